@@ -64,6 +64,7 @@ __all__ = [
     "NAN",
     "AnalogInput",
     "AnalogOutput",
+    "ConfigKeyError",
     "Driver",
     "DriverError",
     "DriverInitializationError",
@@ -101,6 +102,24 @@ class DriverInitializationError(DriverError):
 
     Raised by constructors and :meth:`Driver.open` only, never by a scan call.
     """
+
+
+class ConfigKeyError(DriverInitializationError, ValueError):
+    """A configuration value refused by the part that owns it, at ``path``: the keys and
+    list indices of the offending value relative to the mapping that part was given (``()``
+    for the mapping itself; ``("inputs", 2, "register")``). The configuration validator adds
+    the section's own position, so errors are placed from this path, never from message text.
+    Any package may raise its own ``ValueError`` with a ``path`` attribute of this meaning.
+    """
+
+    def __init__(self, path: tuple = (), message: str = "") -> None:
+        super().__init__(message)
+        self.path = tuple(path)
+        self.message = message
+
+    def within(self, *prefix) -> "ConfigKeyError":
+        """The same error with ``prefix`` put before its path (a nested part's error)."""
+        return type(self)(tuple(prefix) + self.path, self.message)
 
 
 class DriverOperationError(DriverError):
