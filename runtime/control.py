@@ -30,6 +30,7 @@ import struct
 import threading
 from pathlib import Path
 
+from runtime.interfaces import Interface, InterfaceSchema
 from runtime.scan import Command, Executive
 
 log = logging.getLogger("runtime.control")
@@ -37,8 +38,20 @@ log = logging.getLogger("runtime.control")
 MAX_REQUEST = 64 * 1024
 
 
-class ControlServer:
-    """Serve status and commands for ``executive`` on the Unix socket ``path``."""
+class ControlSocketSchema(InterfaceSchema):
+    """``interfaces.control_socket``: ``path`` defaults to :func:`default_socket_path`
+    (``/run/smcrt/control.sock`` for root)."""
+
+    path: str | None = None
+
+
+class ControlServer(Interface):
+    """Serve status and commands for ``executive`` on the Unix socket ``path``.
+
+    The ``control_socket`` interface kind: ``smcrt run --socket PATH`` adds it, or moves it
+    to ``PATH``, whatever the configuration says."""
+
+    config_schema = ControlSocketSchema
 
     def __init__(self, executive: Executive, path: str | os.PathLike, command_timeout: float = 5.0,
                  allowed_uids: set[int] | None = None):
@@ -56,6 +69,24 @@ class ControlServer:
         self._bumptests = None          # runtime.commission.live.LiveBumpTests, on first use
         self._bumptests_lock = threading.Lock()
         executive.housekeeping.append(self._housekeeping)
+
+    @classmethod
+    def implicit_section(cls, context) -> ControlSocketSchema | None:
+        return ControlSocketSchema() if context.socket_path is not None else None
+
+    @classmethod
+    def from_config(cls, section: ControlSocketSchema, *, executive: Executive,
+                    context) -> ControlServer:
+        if context.socket_path is not None:
+            path = context.socket_path
+        elif section.path:
+            path = context.resolve(("path",), section.path)
+        else:
+            path = default_socket_path()
+        return cls(executive, path)
+
+    def describe(self) -> str:
+        return f"control socket {self.path}"
 
     # -- scan side ------------------------------------------------------------------------------
     def _housekeeping(self, executive: Executive, t: float) -> None:

@@ -1,17 +1,23 @@
-"""The operator interfaces' side of the scan: snapshots, command completion, start and stop.
+"""The operator interfaces' side of the scan: a registry of interface kinds, snapshots,
+command completion, start and stop.
 
+* :data:`INTERFACES`, the registry: a key under ``interfaces:`` -> ``(module, class)``,
+  imported only when used; plug-ins register through the entry-point group
+  ``smc_runtime.interfaces``. Each class is an :class:`Interface`: it declares its
+  ``config_schema`` (a pydantic model beside its code), its semantic checks and the loops it
+  names, builds itself from its validated section (:meth:`Interface.from_config`) and has the
+  same hooks as every other kind (``start``, ``stop``, ``describe``, ``ready``, ``stopping``).
 * :class:`ScanBridge`, a housekeeping hook run by the scan thread at the end of a scan (so
   nothing outside that thread ever reads a block; cheap and non-blocking): a *light* snapshot
   of the executive (every loop's :meth:`~runtime.block.LoopBlock.status` and the scan
   counters, no percentiles: sorting the statistics rings belongs to ``smcrt status``, not to a
   periodic publisher) handed to subscribers every ``interval`` seconds of scan time and right
   after a scan that applied an interface's command; and the completion of those commands (a
-  callback per command, from the scan thread, after the scan that applied it). The OPC UA
-  server and the Modbus view use it.
+  callback per command, from the scan thread, after the scan that applied it). The interface
+  kinds that declare ``snapshots`` (OPC UA, the Modbus view) share one.
 * :class:`InterfaceThread`, the base of a network interface served by asyncio in a thread of
   its own (:mod:`runtime.opcua_server`, :mod:`runtime.modbus_view`).
-* :class:`Interfaces`, the interfaces of one runtime (control socket, OPC UA, Modbus view,
-  systemd notifications from :mod:`runtime.notify`) started and stopped together.
+* :class:`Interfaces`, the interfaces of one runtime, by kind, started and stopped together.
 
 The control socket (:mod:`runtime.control`) takes full status snapshots on demand instead
 (``smcrt status`` wants the percentiles); both snapshots are taken by the scan thread.
@@ -20,17 +26,165 @@ The control socket (:mod:`runtime.control`) takes full status snapshots on deman
 from __future__ import annotations
 
 import asyncio
+import importlib
 import logging
 import math
 import threading
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from dataclasses import dataclass
+from importlib.metadata import entry_points
+from pathlib import Path
+from typing import Annotated, ClassVar
+
+from pydantic import BaseModel, ConfigDict, Field
 
 from runtime.scan import Command, Executive
 
 log = logging.getLogger("runtime.interfaces")
 
-__all__ = ["InterfaceThread", "Interfaces", "ScanBridge", "light_status", "refusal_is_out_of_range"]
+__all__ = ["ENTRY_POINT_GROUP", "INTERFACES", "Interface", "InterfaceContext", "InterfaceSchema",
+           "InterfaceThread", "Interfaces", "Port", "ScanBridge", "Seconds", "interface_class",
+           "known_kinds", "light_status", "refusal_is_out_of_range"]
+
+
+# ------------------------------------------------------------------------------ registry
+INTERFACES: dict[str, tuple[str, str]] = {
+    # systemd first: its notifier is up before the servers and closed after them
+    "systemd": ("runtime.notify", "SystemdNotifier"),
+    "control_socket": ("runtime.control", "ControlServer"),
+    "opcua": ("runtime.opcua_server", "OpcUaServer"),
+    "modbus_view": ("runtime.modbus_view", "ModbusView"),
+}
+"""Interface kinds: the key under ``interfaces:`` -> ``(module, class)``. The order is the
+order of start (stop is the reverse) and of the READY status text; plug-ins come after."""
+
+ENTRY_POINT_GROUP = "smc_runtime.interfaces"
+"""Third-party interface kinds::
+
+    [project.entry-points."smc_runtime.interfaces"]
+    faceplate = "mypackage.faceplate:Faceplate"
+"""
+
+
+def _plugins() -> dict[str, str]:
+    return {ep.name: ep.value for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def known_kinds() -> list[str]:
+    """Every interface kind: the built-in ones in :data:`INTERFACES` order, then plug-ins."""
+    return list(INTERFACES) + sorted(set(_plugins()) - set(INTERFACES))
+
+
+def interface_class(kind: str) -> type[Interface]:
+    """The :class:`Interface` class registered for ``kind`` (imported now).
+
+    ``ValueError`` for an unknown kind; ``ImportError`` naming the kind when its module
+    cannot be loaded (a missing optional package); ``TypeError`` when it is no Interface."""
+    if kind in INTERFACES:
+        module, name = INTERFACES[kind]
+    else:
+        plugins = _plugins()
+        if kind not in plugins:
+            raise ValueError(f"unknown interface {kind!r}; known: {', '.join(known_kinds())}")
+        module, _, name = plugins[kind].partition(":")
+    try:
+        found = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as exc:
+        raise ImportError(f"interface {kind!r}: cannot load {module}:{name}: {exc}") from exc
+    if not (isinstance(found, type) and issubclass(found, Interface)):
+        raise TypeError(f"interface {kind!r}: {module}:{name} is not an Interface")
+    return found
+
+
+class InterfaceSchema(BaseModel):
+    """Base of an interface kind's ``config_schema``: the rules of every configuration
+    section (:mod:`runtime.config.schema`): unknown keys refused, strict types, frozen."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+Seconds = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+Port = Annotated[int, Field(ge=0, le=65535)]
+"""A TCP port; 0 asks the OS for a free one."""
+
+
+@dataclass(frozen=True)
+class InterfaceContext:
+    """What :meth:`Interface.from_config` gets beside its section.
+
+    ``resolve(path_within_section, value)``: a file name written in the section, relative to
+    the file holding it; ``socket_path``: the command line's control socket
+    (``smcrt run --socket``), ``None`` without one; ``bridge``: the shared
+    :class:`ScanBridge` for a kind that declares ``snapshots`` (``None`` otherwise)."""
+
+    resolve: Callable[[tuple, str], Path]
+    socket_path: Path | None = None
+    bridge: ScanBridge | None = None
+
+
+class Interface:
+    """An operator interface kind (a key under ``interfaces:``, registered in
+    :data:`INTERFACES` or the entry-point group).
+
+    Class attributes:
+        config_schema: the pydantic model of its section (an :class:`InterfaceSchema`).
+        snapshots: it reads the scan through the shared :class:`ScanBridge`; its schema then
+            has ``publish_interval`` (s), and the bridge runs at the smallest of them.
+        process: where it belongs: ``"scan"`` (beside the scan: the control socket, systemd)
+            or ``"interface"`` (OPC UA, the Modbus view: served from snapshots and commands
+            alone). Declared only: today every interface runs in the scan's process.
+
+    Life cycle (:class:`Interfaces`): :meth:`from_config` (nothing opened), :meth:`start`,
+    :meth:`ready` with the status line made of every :meth:`describe`, :meth:`stopping`
+    when the scan has ended, :meth:`stop`.
+    """
+
+    config_schema: ClassVar[type[BaseModel]]
+    snapshots: ClassVar[bool] = False
+    process: ClassVar[str] = "scan"
+
+    # -- configuration (class side) ----------------------------------------------------------
+    @classmethod
+    def check_config(cls, section: BaseModel) -> None:
+        """Semantic checks of a section the schema accepted: raise a ``ValueError`` with a
+        ``path`` within the section (:class:`drivers.base.ConfigKeyError`)."""
+
+    @classmethod
+    def loop_references(cls, section: BaseModel) -> Iterable[tuple[tuple, str]]:
+        """``(path within the section, loop name)`` of every loop the section names; the
+        validator refuses those that do not exist (at the key when the path ends in it)."""
+        return ()
+
+    @classmethod
+    def implicit_section(cls, context: InterfaceContext) -> BaseModel | None:
+        """The section to run with when the configuration has none (``None``: not run)."""
+        return None
+
+    @classmethod
+    def from_config(cls, section: BaseModel, *, executive: Executive,
+                    context: InterfaceContext) -> Interface | None:
+        """Build (never start) from the validated ``section``; ``None`` when the section
+        asks for nothing to run."""
+        raise NotImplementedError
+
+    # -- life cycle --------------------------------------------------------------------------
+    def start(self) -> None:
+        raise NotImplementedError
+
+    def stop(self) -> None:
+        raise NotImplementedError
+
+    def describe(self) -> str | None:
+        """Where it serves, for the READY status (``"OPC UA opc.tcp://..."``), after start."""
+        return None
+
+    def ready(self, status: str) -> None:
+        """The runtime is up (every interface started, drivers open): ``status`` is the
+        line made of every interface's description."""
+
+    def stopping(self) -> None:
+        """The scan has ended; outputs go to their safe values next."""
 
 
 # ------------------------------------------------------------------------------ snapshots
@@ -141,59 +295,67 @@ class ScanBridge:
 
 
 # ------------------------------------------------------------------------------ together
-class Interfaces:
-    """The operator interfaces of one runtime, started and stopped together.
+class Interfaces(Mapping):
+    """The operator interfaces of one runtime by kind (a read-only mapping), started and
+    stopped together.
 
     Made by :func:`runtime.config.build.build_interfaces` from the ``interfaces`` section, or
-    by hand. Each member is optional: ``control`` (:class:`runtime.control.ControlServer`),
-    ``opcua`` (:class:`runtime.opcua_server.OpcUaServer`), ``modbus``
-    (:class:`runtime.modbus_view.ModbusView`), ``systemd`` (:class:`runtime.notify.SystemdNotifier`).
+    by hand: ``Interfaces(executive, {"control_socket": ControlServer(...), ...})``; members
+    start in the mapping's order and stop in reverse.
     """
 
-    def __init__(self, control=None, opcua=None, modbus=None, systemd=None):
-        self.control, self.opcua, self.modbus, self.systemd = control, opcua, modbus, systemd
-        self._started: list = []
+    def __init__(self, executive: Executive, members: Mapping[str, Interface] | None = None):
+        self.executive = executive
+        self._members = dict(members or {})
+        self._started: list[Interface] = []
+
+    def __getitem__(self, kind: str) -> Interface:
+        return self._members[kind]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._members)
+
+    def __len__(self) -> int:
+        return len(self._members)
 
     def start(self) -> None:
-        """Start every server (on a failure, stop those already started and re-raise)."""
+        """Start every interface (on a failure, stop those already started and re-raise)."""
         try:
-            for srv in (self.control, self.opcua, self.modbus):
-                if srv is not None:
-                    srv.start()
-                    self._started.append(srv)
+            for iface in self._members.values():
+                iface.start()
+                self._started.append(iface)
         except BaseException:
             self.stop()
             raise
 
+    def status(self) -> str:
+        """``running: N loop(s), <each interface's description>``."""
+        parts = [f"{len(self.executive.blocks)} loop(s)"]
+        parts += [d for d in (i.describe() for i in self._started) if d]
+        return "running: " + ", ".join(parts)
+
     def ready(self) -> None:
-        """Tell systemd the runtime is up (after :meth:`start` and the drivers' open)."""
-        if self.systemd is not None:
-            parts = [f"{len(self.systemd.executive.blocks)} loop(s)"]
-            if self.control is not None:
-                parts.append(f"control socket {self.control.path}")
-            if self.opcua is not None:
-                parts.append(f"OPC UA {self.opcua.endpoint}")
-            if self.modbus is not None:
-                parts.append(f"Modbus {self.modbus.host}:{self.modbus.port}")
-            self.systemd.ready("running: " + ", ".join(parts))
+        """Tell every interface the runtime is up (after :meth:`start` and the drivers' open;
+        systemd gets READY=1 with :meth:`status`)."""
+        status = self.status()
+        for iface in self._started:
+            iface.ready(status)
 
     def stopping(self) -> None:
-        if self.systemd is not None:
-            self.systemd.stopping()
+        for iface in self._started:
+            iface.stopping()
 
     def stop(self) -> None:
         while self._started:
-            srv = self._started.pop()
+            iface = self._started.pop()
             try:
-                srv.stop()
+                iface.stop()
             except Exception:
-                log.exception("stopping %r failed", srv)
-        if self.systemd is not None:
-            self.systemd.notifier.close()
+                log.exception("stopping %r failed", iface)
 
 
 # ------------------------------------------------------------------------------ base
-class InterfaceThread:
+class InterfaceThread(Interface):
     """Base of a network interface served by asyncio in its own thread and event loop.
 
     Subclasses implement ``async _setup()`` (bind and build; runs in the interface's loop),
@@ -203,6 +365,8 @@ class InterfaceThread:
     """
 
     thread_name = "interface"
+    snapshots = True
+    process = "interface"
 
     def __init__(self, executive: Executive, bridge: ScanBridge | None, publish_interval: float,
                  write_timeout: float):

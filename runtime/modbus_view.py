@@ -42,14 +42,21 @@ from __future__ import annotations
 import contextvars
 import ipaddress
 import logging
+from typing import Annotated, Literal
 
+from pydantic import Field
+
+from drivers.base import ConfigKeyError
 from drivers.scaling import DecodeError, RegisterFormat
-from runtime.interfaces import InterfaceThread, refusal_is_out_of_range
+from runtime.config.schema import Name
+from runtime.interfaces import (
+    InterfaceSchema, InterfaceThread, Port, Seconds, refusal_is_out_of_range,
+)
 
 log = logging.getLogger("runtime.modbus_view")
 
 __all__ = ["ALARM_BITS", "HEADER", "LOOP_BASE", "LOOP_FIELDS", "LOOP_STRIDE", "MODES",
-           "ModbusView", "QUALITIES", "STATUS_BITS", "loop_base"]
+           "ModbusView", "ModbusViewSchema", "QUALITIES", "STATUS_BITS", "loop_base"]
 
 MAP_VERSION = 1
 LOOP_BASE = 100
@@ -83,6 +90,32 @@ def loop_base(index: int) -> int:
     return LOOP_BASE + LOOP_STRIDE * index
 
 
+class ModbusViewSchema(InterfaceSchema):
+    """``interfaces.modbus_view`` (:class:`ModbusView`); every ``writable`` loop must exist
+    (checked by the validator from :meth:`ModbusView.loop_references`)."""
+
+    host: str = "127.0.0.1"
+    port: Port = 5020
+    device_id: Annotated[int, Field(ge=1, le=247)] = 1
+    allow: list[str] = ["127.0.0.1"]
+    writable: dict[Name, list[Literal["sp", "mode", "output"]]] = {}
+    word_order: Literal["big", "little"] = "big"
+    publish_interval: Seconds = 0.5
+    write_timeout: Seconds = 2.0
+
+
+def _networks(allow) -> list:
+    """The ``allow`` entries as networks (:class:`ConfigKeyError` at the entry that is no
+    address or network)."""
+    out = []
+    for i, a in enumerate(allow):
+        try:
+            out.append(ipaddress.ip_network(a, strict=False))
+        except ValueError as exc:
+            raise ConfigKeyError(("allow", i), f"not an address or network: {exc}") from None
+    return out
+
+
 def _bits(names, table) -> int:
     word = 0
     for n in names:
@@ -94,7 +127,8 @@ def _bits(names, table) -> int:
 
 
 class ModbusView(InterfaceThread):
-    """Serve the register map of ``executive``'s loops over Modbus TCP.
+    """Serve the register map of ``executive``'s loops over Modbus TCP; the ``modbus_view``
+    interface kind.
 
     ``start()`` returns once the server listens (``port`` 0 picks a free port, then
     :attr:`port` holds it); ``stop()`` closes it.
@@ -120,10 +154,7 @@ class ModbusView(InterfaceThread):
             raise ValueError(f"port must be in 0..65535, got {port!r}")
         if not 1 <= device_id <= 247:
             raise ValueError(f"device_id must be in 1..247, got {device_id!r}")
-        try:
-            self.allow = [ipaddress.ip_network(a, strict=False) for a in allow]
-        except ValueError as exc:
-            raise ValueError(f"allow: {exc}") from None
+        self.allow = _networks(allow)
         super().__init__(executive, bridge, publish_interval, write_timeout)
         self.host, self.port, self.device_id = host, int(port), device_id
         self.f32 = RegisterFormat("float32", word_order)
@@ -151,6 +182,26 @@ class ModbusView(InterfaceThread):
         self.refused_connections = 0
 
     thread_name = "modbus-view"
+    config_schema = ModbusViewSchema
+
+    @classmethod
+    def check_config(cls, section: ModbusViewSchema) -> None:
+        _networks(section.allow)
+
+    @classmethod
+    def loop_references(cls, section: ModbusViewSchema):
+        return [(("writable", loop), loop) for loop in section.writable]
+
+    @classmethod
+    def from_config(cls, section: ModbusViewSchema, *, executive, context) -> ModbusView:
+        return cls(executive, context.bridge, host=section.host, port=section.port,
+                   device_id=section.device_id, allow=section.allow,
+                   writable=section.writable, word_order=section.word_order,
+                   publish_interval=section.publish_interval,
+                   write_timeout=section.write_timeout)
+
+    def describe(self) -> str:
+        return f"Modbus {self.host}:{self.port}"
 
     # -- the register image --------------------------------------------------------------------
     def _header_regs(self, snap: dict) -> list[int]:

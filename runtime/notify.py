@@ -23,11 +23,12 @@ import logging
 import os
 import socket
 
+from runtime.interfaces import Interface, InterfaceSchema, Seconds
 from runtime.scan import Executive
 
 log = logging.getLogger("runtime.notify")
 
-__all__ = ["Notifier", "SystemdNotifier", "sd_notify", "watchdog_interval"]
+__all__ = ["Notifier", "SystemdNotifier", "SystemdSchema", "sd_notify", "watchdog_interval"]
 
 
 # ------------------------------------------------------------------------------ sd_notify
@@ -111,7 +112,17 @@ def watchdog_interval(environ: dict | None = None) -> float | None:
 
 
 # ------------------------------------------------------------------------------ systemd
-class SystemdNotifier:
+class SystemdSchema(InterfaceSchema):
+    """``interfaces.systemd``: READY/STOPPING/STATUS when ``$NOTIFY_SOCKET`` is set (unless
+    ``notify`` is false), WATCHDOG=1 per healthy batch when systemd set ``$WATCHDOG_USEC``
+    (``watchdog``); ``status_interval``: s between STATUS checks (see :class:`SystemdNotifier`)."""
+
+    notify: bool = True
+    watchdog: bool = True
+    status_interval: Seconds | None = None
+
+
+class SystemdNotifier(Interface):
     """Housekeeping hook: ``WATCHDOG=1`` per healthy batch, ``STATUS=`` on change.
 
     Args:
@@ -123,7 +134,30 @@ class SystemdNotifier:
         watchdog: send ``WATCHDOG=1`` (default: when systemd set ``$WATCHDOG_USEC``).
 
     :meth:`ready` (after start-up) and :meth:`stopping` are called by the runner.
+
+    The ``systemd`` interface kind: on whenever ``$NOTIFY_SOCKET`` is set (a ``Type=notify``
+    unit waits for READY), with or without its section, unless ``notify: false``.
     """
+
+    config_schema = SystemdSchema
+
+    @classmethod
+    def implicit_section(cls, context) -> SystemdSchema | None:
+        return SystemdSchema() if os.environ.get("NOTIFY_SOCKET") else None
+
+    @classmethod
+    def from_config(cls, section: SystemdSchema, *, executive: Executive,
+                    context) -> SystemdNotifier | None:
+        if not (os.environ.get("NOTIFY_SOCKET") and section.notify):
+            return None
+        return cls(executive, interval=section.status_interval,
+                   watchdog=None if section.watchdog else False)
+
+    def start(self) -> None:
+        """Nothing to start: the hook runs from construction, READY waits for :meth:`ready`."""
+
+    def stop(self) -> None:
+        self.notifier.close()
 
     def __init__(self, executive: Executive, notifier: Notifier | None = None,
                  interval: float | None = None, watchdog: bool | None = None):

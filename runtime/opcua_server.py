@@ -46,12 +46,17 @@ import math
 import os
 import secrets
 from pathlib import Path
+from typing import Annotated, Literal
 
+from pydantic import Field
+
+from drivers.base import ConfigKeyError
+from runtime.interfaces import InterfaceSchema, Port, Seconds
 from runtime.interfaces import InterfaceThread as _InterfaceThread
 
 log = logging.getLogger("runtime.opcua")
 
-__all__ = ["OpcUaServer", "PasswordFile", "hash_password", "verify_password"]
+__all__ = ["OpcUaSchema", "OpcUaServer", "PasswordFile", "hash_password", "verify_password"]
 
 # ------------------------------------------------------------------------- passwords
 _SCRYPT = dict(n=2 ** 14, r=8, p=1)
@@ -183,8 +188,39 @@ _SCAN_TAGS = [
 ]
 
 
+class OpcUaSchema(InterfaceSchema):
+    """``interfaces.opcua`` (:class:`OpcUaServer`); file names relative to the file holding
+    them; ``publish_interval``: s of scan time between snapshots."""
+
+    host: str = "127.0.0.1"
+    port: Port = 4840
+    users_file: str | None = None
+    certificate: str | None = None
+    private_key: str | None = None
+    certificate_users: dict[str, str] = {}
+    security: Annotated[list[Literal["none", "sign", "sign_encrypt"]],
+                        Field(min_length=1)] = ["none"]
+    allow_anonymous: bool = True
+    publish_interval: Seconds = 0.5
+    write_timeout: Seconds = 2.0
+    namespace: str = "urn:smc-runtime"
+    application_uri: str = "urn:smc-runtime:server"
+
+
+def _check_keys(security, certificate, private_key, certificate_users) -> None:
+    """Signing and certificate users need the server's own certificate and key
+    (:class:`ConfigKeyError` at the key that asks for them)."""
+    if set(security) != {"none"} and not (certificate and private_key):
+        raise ConfigKeyError(("security",),
+                             "security sign/sign_encrypt needs certificate and private_key")
+    if certificate_users and not (certificate and private_key):
+        raise ConfigKeyError(("certificate_users",),
+                             "certificate_users needs the server's certificate and private_key")
+
+
 class OpcUaServer(_InterfaceThread):
-    """The OPC UA server of an executive (see the module docstring).
+    """The OPC UA server of an executive (see the module docstring); the ``opcua`` interface
+    kind.
 
     Args:
         executive: the running (or about to run) :class:`~runtime.scan.Executive`.
@@ -215,10 +251,7 @@ class OpcUaServer(_InterfaceThread):
         if bad or not security:
             raise ValueError(f"security must be a non-empty list of none, sign, sign_encrypt; "
                              f"got {list(security)!r}")
-        if set(security) != {"none"} and not (certificate and private_key):
-            raise ValueError("security sign/sign_encrypt needs certificate and private_key")
-        if certificate_users and not (certificate and private_key):
-            raise ValueError("certificate_users needs the server's certificate and private_key")
+        _check_keys(security, certificate, private_key, certificate_users)
         super().__init__(executive, bridge, publish_interval, write_timeout)
         self.host, self.port = host, int(port)
         self.users = PasswordFile(users) if isinstance(users, (str, os.PathLike)) else users
@@ -232,10 +265,34 @@ class OpcUaServer(_InterfaceThread):
         self._server = None
 
     thread_name = "opcua-server"
+    config_schema = OpcUaSchema
+
+    @classmethod
+    def check_config(cls, section: OpcUaSchema) -> None:
+        _check_keys(section.security, section.certificate, section.private_key,
+                    section.certificate_users)
+
+    @classmethod
+    def from_config(cls, section: OpcUaSchema, *, executive, context) -> OpcUaServer:
+        def res(key, v):
+            return str(context.resolve((key,), v)) if v else None
+        return cls(executive, context.bridge, host=section.host, port=section.port,
+                   users=res("users_file", section.users_file),
+                   certificate_users={n: str(context.resolve(("certificate_users", n), p))
+                                      for n, p in section.certificate_users.items()},
+                   certificate=res("certificate", section.certificate),
+                   private_key=res("private_key", section.private_key),
+                   security=section.security, allow_anonymous=section.allow_anonymous,
+                   publish_interval=section.publish_interval,
+                   write_timeout=section.write_timeout, namespace=section.namespace,
+                   application_uri=section.application_uri)
 
     @property
     def endpoint(self) -> str:
         return f"opc.tcp://{self.host}:{self.port}/smc-runtime/"
+
+    def describe(self) -> str:
+        return f"OPC UA {self.endpoint}"
 
     # -- set-up ----------------------------------------------------------------------------
     async def _setup(self) -> None:

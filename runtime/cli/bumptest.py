@@ -356,8 +356,7 @@ def _socket_path(args, cfg) -> Path:
     from runtime.control import default_socket_path
     if args.socket:
         return Path(args.socket)
-    ifaces = cfg.schema.interfaces
-    cs = ifaces.control_socket if ifaces is not None else None
+    cs = (cfg.schema.interfaces or {}).get("control_socket")
     if cs is not None and cs.path:
         return Path(cfg.resolve(("interfaces", "control_socket", "path"), cs.path))
     return default_socket_path()

@@ -25,7 +25,6 @@ from __future__ import annotations
 import importlib
 import logging
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -354,57 +353,54 @@ def check_lockstep(config: Config) -> list[str]:
 
 
 # ------------------------------------------------------------------------------ interfaces
-def interfaces_schema(config: Config):
-    """The validated ``interfaces`` section of ``config`` (``None`` when absent); validation
+def interfaces_schema(config: Config) -> dict:
+    """The validated ``interfaces`` section of ``config``: kind -> its kind's
+    ``config_schema`` instance (``{}`` when absent); validation
     (:mod:`runtime.config.validate`) checked it with positions."""
-    return config.schema.interfaces
+    return dict(config.schema.interfaces or {})
 
 
 def build_interfaces(rt: Runtime, socket_path: str | Path | None = None):
     """The :class:`runtime.interfaces.Interfaces` of ``rt``'s ``interfaces`` section (not started).
 
-    systemd notifications are on whenever ``$NOTIFY_SOCKET`` is set (a ``Type=notify`` unit
-    waits for READY), unless ``systemd.notify`` is false. ``socket_path`` overrides the
-    control socket's path (and enables the socket).
+    Every registered kind (:func:`runtime.interfaces.known_kinds`) with a section, or whose
+    :meth:`~runtime.interfaces.Interface.implicit_section` asks to run without one (systemd
+    under ``$NOTIFY_SOCKET``, the control socket with ``socket_path``), is built by its
+    ``from_config``. The kinds that declare ``snapshots`` share one
+    :class:`~runtime.interfaces.ScanBridge` at the smallest of their ``publish_interval``.
+    ``socket_path`` overrides the control socket's path (and enables the socket).
     """
-    from runtime.interfaces import Interfaces, ScanBridge
-    from runtime.notify import SystemdNotifier
+    from dataclasses import replace
+
+    from runtime.interfaces import (
+        InterfaceContext, Interfaces, ScanBridge, interface_class, known_kinds,
+    )
 
     config, ex = rt.config, rt.executive
-    s = interfaces_schema(config)
-    out = Interfaces()
-    cs = s.control_socket if s is not None else None
-    if cs is not None or socket_path is not None:
-        from runtime.control import ControlServer, default_socket_path
-        path = socket_path or (config.resolve(("interfaces", "control_socket", "path"), cs.path)
-                               if cs.path else default_socket_path())
-        out.control = ControlServer(ex, path)
-    op = s.opcua if s is not None else None
-    mb = s.modbus_view if s is not None else None
-    bridge = None
-    if op is not None or mb is not None:
-        bridge = ScanBridge(ex, min(x.publish_interval for x in (op, mb) if x is not None))
-    if op is not None:
-        from runtime.opcua_server import OpcUaServer
-
-        def res(key, v):
-            return str(config.resolve(("interfaces", "opcua", key), v)) if v else None
-        out.opcua = OpcUaServer(
-            ex, bridge, host=op.host, port=op.port, users=res("users_file", op.users_file),
-            certificate_users={n: str(config.resolve(("interfaces", "opcua",
-                                                      "certificate_users", n), p))
-                               for n, p in op.certificate_users.items()},
-            certificate=res("certificate", op.certificate),
-            private_key=res("private_key", op.private_key), security=op.security,
-            allow_anonymous=op.allow_anonymous, write_timeout=op.write_timeout,
-            namespace=op.namespace, application_uri=op.application_uri)
-    if mb is not None:
-        from runtime.modbus_view import ModbusView
-        out.modbus = ModbusView(ex, bridge, host=mb.host, port=mb.port, device_id=mb.device_id,
-                                allow=mb.allow, writable=mb.writable, word_order=mb.word_order,
-                                write_timeout=mb.write_timeout)
-    sd = s.systemd if s is not None else None
-    if os.environ.get("NOTIFY_SOCKET") and (sd is None or sd.notify):
-        out.systemd = SystemdNotifier(ex, interval=sd.status_interval if sd else None,
-                                      watchdog=None if sd is None or sd.watchdog else False)
-    return out
+    given = interfaces_schema(config)
+    socket = Path(socket_path) if socket_path else None
+    chosen = []
+    for kind in known_kinds():
+        try:
+            cls = interface_class(kind)
+        except (ImportError, TypeError) as exc:
+            if kind in given:
+                raise
+            log.warning("%s (not configured; skipped)", exc)
+            continue
+        prefix = ("interfaces", kind)
+        ctx = InterfaceContext(resolve=lambda path, value, prefix=prefix: config.resolve(
+            prefix + tuple(path), value), socket_path=socket)
+        section = given[kind] if kind in given else cls.implicit_section(ctx)
+        if section is not None:
+            chosen.append((kind, cls, section, ctx))
+    intervals = [s.publish_interval for _k, cls, s, _c in chosen if cls.snapshots]
+    bridge = ScanBridge(ex, min(intervals)) if intervals else None
+    members = {}
+    for kind, cls, section, ctx in chosen:
+        if cls.snapshots:
+            ctx = replace(ctx, bridge=bridge)
+        iface = cls.from_config(section, executive=ex, context=ctx)
+        if iface is not None:
+            members[kind] = iface
+    return Interfaces(ex, members)

@@ -5,9 +5,10 @@ must not be ignored) and is *strict*: a number is a YAML number (``1``, ``0.5``,
 never a string or ``true``; floats must be finite. Units: seconds for every time, engineering
 units of the PV point for set points and PV alarms, of the OP point for outputs.
 
-Sections whose content depends on a ``kind`` (drivers, sim plants) are typed ``Any`` here and
-validated by :mod:`runtime.config.validate` against the model of their kind, so an error
-points at the key inside the driver instead of at a union of every driver type.
+Sections whose content depends on a ``kind`` (drivers, sim plants, operator interfaces) are
+typed ``Any`` here and validated by :mod:`runtime.config.validate` against the model of their
+kind, so an error points at the key inside the driver instead of at a union of every driver
+type. An interface kind's model lives beside its code (:mod:`runtime.interfaces`).
 
 ``docs/configuration.md`` documents every key; keep the two in step.
 """
@@ -26,7 +27,6 @@ __all__ = [
     "ModbusRtuSchema", "ModbusTcpSchema", "NAME_RE", "PlantLagsSchema", "PlantNamedSchema",
     "PlantTFSchema", "RealtimeSchema", "RetainSchema", "ScalingSchema", "ScanSchema",
     "SimChannelSchema", "SimDriverSchema", "SimSchema", "TaskSchema", "TrendSchema", "DRIVER_SCHEMAS",
-    "ControlSocketSchema", "InterfacesSchema", "ModbusViewSchema", "OpcUaSchema", "SystemdSchema",
 ]
 
 NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_.\-]*$")
@@ -451,66 +451,6 @@ class SimSchema(_Model):
     duration: Seconds | None = None
 
 
-# ---------------------------------------------------------------------- interfaces
-Port = Annotated[int, Field(ge=0, le=65535)]
-
-
-class ControlSocketSchema(_Model):
-    """The local control socket (:class:`runtime.control.ControlServer`); ``path`` defaults
-    to :func:`runtime.control.default_socket_path` (``/run/smcrt/control.sock`` for root)."""
-
-    path: str | None = None
-
-
-class OpcUaSchema(_Model):
-    """The OPC UA server (:class:`runtime.opcua_server.OpcUaServer`)."""
-
-    host: str = "127.0.0.1"
-    port: Port = 4840
-    users_file: str | None = None
-    certificate: str | None = None
-    private_key: str | None = None
-    certificate_users: dict[str, str] = {}
-    security: Annotated[list[Literal["none", "sign", "sign_encrypt"]],
-                        Field(min_length=1)] = ["none"]
-    allow_anonymous: bool = True
-    publish_interval: Seconds = 0.5
-    write_timeout: Seconds = 2.0
-    namespace: str = "urn:smc-runtime"
-    application_uri: str = "urn:smc-runtime:server"
-
-
-class ModbusViewSchema(_Model):
-    """The Modbus TCP server view (:class:`runtime.modbus_view.ModbusView`)."""
-
-    host: str = "127.0.0.1"
-    port: Port = 5020
-    device_id: Annotated[int, Field(ge=1, le=247)] = 1
-    allow: list[str] = ["127.0.0.1"]
-    writable: dict[Name, list[Literal["sp", "mode", "output"]]] = {}
-    word_order: Literal["big", "little"] = "big"
-    publish_interval: Seconds = 0.5
-    write_timeout: Seconds = 2.0
-
-
-class SystemdSchema(_Model):
-    """sd_notify (:mod:`runtime.notify`): READY/STOPPING/STATUS when ``$NOTIFY_SOCKET`` is
-    set, WATCHDOG=1 per healthy batch when systemd set ``$WATCHDOG_USEC`` (``watchdog``)."""
-
-    notify: bool = True
-    watchdog: bool = True
-    status_interval: Seconds | None = None
-
-
-class InterfacesSchema(_Model):
-    """Operator interfaces started by ``smcrt run`` (none by default)."""
-
-    control_socket: ControlSocketSchema | None = None
-    opcua: OpcUaSchema | None = None
-    modbus_view: ModbusViewSchema | None = None
-    systemd: SystemdSchema | None = None
-
-
 class ConfigSchema(_Model):
     description: str = ""
     scan: ScanSchema
@@ -519,6 +459,8 @@ class ConfigSchema(_Model):
     retain: RetainSchema | None = None
     trend: TrendSchema | None = None
     sim: SimSchema | None = None
-    interfaces: InterfacesSchema | None = None
+    interfaces: dict[str, Any] | None = None
+    """Kind -> its section, each validated against its interface kind's own model
+    (:mod:`runtime.interfaces`)."""
 
 

@@ -26,7 +26,9 @@ Checks beyond the schema:
 * sim plants through :mod:`sim_plant.catalog` (unknown parameters at their key), a linear
   plant's dead time at most :data:`MAX_DEAD_TIME_SAMPLES` steps of ``dt``, simulated once at
   the driver's ``dt`` (and, nonlinear plants, from ``u0``);
-* ``interfaces``: its schema, and every ``modbus_view.writable`` loop exists.
+* ``interfaces``: each kind through the registry of :mod:`runtime.interfaces` (unknown kinds
+  refused at their key): its own schema and checks, and every loop it names exists
+  (``modbus_view.writable``).
 """
 
 from __future__ import annotations
@@ -45,8 +47,8 @@ from pydantic import BaseModel, ValidationError
 
 from runtime.config.loader import ConfigError, Document, Issue, Path_, apply_overrides, load_yaml
 from runtime.config.schema import (
-    DRIVER_SCHEMAS, NAME_RE, ConfigSchema, InterfacesSchema, LoopSchema, RetainSchema,
-    ScanSchema, SimDriverSchema, SimSchema, TrendSchema,
+    DRIVER_SCHEMAS, NAME_RE, ConfigSchema, LoopSchema, RetainSchema, ScanSchema,
+    SimDriverSchema, SimSchema, TrendSchema,
 )
 from runtime.models import ProcessModel
 
@@ -347,22 +349,49 @@ class _Validator:
             loops=loop_schemas, retain=retain, trend=trend, sim=sim, interfaces=interfaces)
         return Config(self.doc.file, self.doc, schema, drivers or {}, specs, tasks or {})
 
-    def interfaces(self, data: dict):
-        """The ``interfaces`` section (operator interfaces of ``smcrt run``); every loop a
-        Modbus view makes writable must exist."""
-        if data.get("interfaces") is None:
+    def interfaces(self, data: dict) -> dict[str, BaseModel] | None:
+        """The ``interfaces`` section (operator interfaces of ``smcrt run``): each key an
+        interface kind of :mod:`runtime.interfaces`, validated against its kind's
+        ``config_schema`` and ``check_config``; every loop it names must exist. ``null``
+        sections are left out."""
+        from runtime.interfaces import interface_class, known_kinds
+
+        section = data.get("interfaces")
+        if section is None:
             return None
-        s = validate_model(InterfacesSchema, data["interfaces"], ("interfaces",), self.doc,
-                           self.issues)
-        if s is not None and s.modbus_view is not None:
-            loops = data.get("loops") if isinstance(data.get("loops"), dict) else {}
-            for loop in s.modbus_view.writable:
+        if not isinstance(section, dict):
+            self.err(("interfaces",), f"must be a mapping (got {_show(section)})")
+            return None
+        kinds = known_kinds()
+        loops = data.get("loops") if isinstance(data.get("loops"), dict) else {}
+        out = {}
+        for kind, body in section.items():
+            p = ("interfaces", kind)
+            if kind not in kinds:
+                self.err(p, "unknown key" + suggest(kind, kinds), key=True)
+                continue
+            if body is None:
+                continue
+            try:
+                cls = interface_class(kind)
+            except (ImportError, TypeError) as exc:
+                self.err(p, str(exc), key=True)
+                continue
+            s = validate_model(cls.config_schema, body, p, self.doc, self.issues)
+            if s is None:
+                continue
+            try:
+                cls.check_config(s)
+            except ValueError as exc:
+                self.err(p + tuple(getattr(exc, "path", ())), getattr(exc, "message", str(exc)))
+                continue
+            for ref, loop in cls.loop_references(s):
                 if loop not in loops:
-                    self.err(("interfaces", "modbus_view", "writable", loop),
-                             f"unknown loop {loop!r}" + suggest(loop, loops)
+                    self.err(p + tuple(ref), f"unknown loop {loop!r}" + suggest(loop, loops)
                              + (f"; loops: {', '.join(loops)}" if loops else "; no loops"),
-                             key=True)
-        return s
+                             key=ref[-1] == loop)
+            out[kind] = s
+        return out
 
     def file_section(self, key: str, cls, data: dict):
         if data.get(key) is None:

@@ -135,13 +135,16 @@ def test_interfaces_are_checked_by_validation(tmp_path):
     p = write(tmp_path, SIL + "interfaces:\n  modbus_view: {port: 5021, writable: {tic2: [sp]}}\n"
                               "  opcua: {prot: 1}\n")
     f = str(p)
-    assert issues(p) == [f"{f}:26:11: interfaces.opcua.prot: unknown key (did you mean "
+    # each interface kind is validated on its own: one's error does not hide another's
+    assert issues(p) == [f"{f}:25:40: interfaces.modbus_view.writable.tic2: unknown loop "
+                         "'tic2' (did you mean 'tic1'?); loops: tic1",
+                         f"{f}:26:11: interfaces.opcua.prot: unknown key (did you mean "
                          "'port'?)"]
     p = write(tmp_path, SIL + "interfaces:\n  modbus_view: {port: 5021, writable: {tic2: [sp]}}\n")
     assert issues(p) == [f"{p}:25:40: interfaces.modbus_view.writable.tic2: unknown loop "
                          "'tic2' (did you mean 'tic1'?); loops: tic1"]
     ok = load_config(write(tmp_path, SIL + "interfaces:\n  modbus_view: {writable: {tic1: [sp]}}\n"))
-    assert ok.schema.interfaces.modbus_view.writable == {"tic1": ["sp"]}
+    assert ok.schema.interfaces["modbus_view"].writable == {"tic1": ["sp"]}
 
 
 TANK = """

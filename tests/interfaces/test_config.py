@@ -57,9 +57,9 @@ def test_deploy_example_builds_its_interfaces(tmp_path, monkeypatch):
     cfg = load_config(tmp_path / "runtime.yaml")
     rt = build(cfg, use_retain=False, use_config_trend=False)
     ifaces = build_interfaces(rt)
-    assert ifaces.control.path == tmp_path / "run" / "control.sock"
-    assert ifaces.opcua.host == "127.0.0.1" and ifaces.opcua.users.path == users
-    assert ifaces.modbus.writable == {"tic101": {"sp"}} and ifaces.systemd is not None
+    assert ifaces["control_socket"].path == tmp_path / "run" / "control.sock"
+    assert ifaces["opcua"].host == "127.0.0.1" and ifaces["opcua"].users.path == users
+    assert ifaces["modbus_view"].writable == {"tic101": {"sp"}} and "systemd" in ifaces
 
 
 def test_smcrt_run_serves_the_interfaces_and_notifies_systemd(tmp_path):

@@ -167,8 +167,9 @@ def test_networks_in_the_allow_list():
         v = ModbusView(r.executive, allow=["127.0.0.0/30", "::1"])
     assert v.allowed("127.0.0.2") and v.allowed("::ffff:127.0.0.1") and v.allowed("::1")
     assert not v.allowed("127.0.0.5") and not v.allowed("not-an-ip")
-    with pytest.raises(ValueError, match="allow"):
-        ModbusView(r.executive, allow=["300.1.1.1"])
+    with pytest.raises(ValueError, match="not an address or network") as exc:
+        ModbusView(r.executive, allow=["127.0.0.1", "300.1.1.1"])
+    assert exc.value.path == ("allow", 1)
     with pytest.raises(ValueError, match="unknown loop"):
         ModbusView(r.executive, writable={"nope": ["sp"]})
 

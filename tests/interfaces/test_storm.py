@@ -75,10 +75,11 @@ def test_command_storm_causes_no_overrun_and_no_unlogged_change(tmp_path):
         ex.housekeeping.append(watch)
         bridge = ScanBridge(ex, 0.05)
         sock = tmp_path / "ctl" / "control.sock"
-        ifaces = Interfaces(
-            control=ControlServer(ex, sock),
-            opcua=OpcUaServer(ex, bridge, port=free_port(), users=users),
-            modbus=ModbusView(ex, bridge, port=0, writable={"tic1": ["sp", "mode", "output"]}))
+        ifaces = Interfaces(ex, {
+            "control_socket": ControlServer(ex, sock),
+            "opcua": OpcUaServer(ex, bridge, port=free_port(), users=users),
+            "modbus_view": ModbusView(ex, bridge, port=0,
+                                      writable={"tic1": ["sp", "mode", "output"]})})
         ifaces.start()
         try:
             _wait_scans(ex, 5)
@@ -141,7 +142,7 @@ def _storm(ifaces, sock) -> dict[str, list]:
 
     async def opcua_client(i):
         out = results.setdefault(f"opcua{i}", [])
-        c = Client(ifaces.opcua.endpoint, timeout=10)
+        c = Client(ifaces["opcua"].endpoint, timeout=10)
         c.set_user("op1")
         c.set_password("pw")
         async with c:
@@ -158,7 +159,7 @@ def _storm(ifaces, sock) -> dict[str, list]:
 
     async def modbus_client(i):
         out = results.setdefault(f"modbus{i}", [])
-        v = ifaces.modbus
+        v = ifaces["modbus_view"]
         c = AsyncModbusTcpClient("127.0.0.1", port=v.port, timeout=5, retries=0)
         await c.connect()
         f32 = AsyncModbusTcpClient.DATATYPE.FLOAT32
