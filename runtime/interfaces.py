@@ -80,7 +80,8 @@ def interface_class(kind: str) -> type[Interface]:
     """The :class:`Interface` class registered for ``kind`` (imported now).
 
     ``ValueError`` for an unknown kind; ``ImportError`` naming the kind when its module
-    cannot be loaded (a missing optional package); ``TypeError`` when it is no Interface."""
+    cannot be loaded (a missing optional package); ``TypeError`` when it is no Interface or
+    has no ``config_schema``."""
     if kind in INTERFACES:
         module, name = INTERFACES[kind]
     else:
@@ -94,6 +95,10 @@ def interface_class(kind: str) -> type[Interface]:
         raise ImportError(f"interface {kind!r}: cannot load {module}:{name}: {exc}") from exc
     if not (isinstance(found, type) and issubclass(found, Interface)):
         raise TypeError(f"interface {kind!r}: {module}:{name} is not an Interface")
+    schema = getattr(found, "config_schema", None)
+    if not (isinstance(schema, type) and issubclass(schema, BaseModel)):
+        raise TypeError(f"interface {kind!r}: {module}:{name} declares no config_schema "
+                        "(a pydantic model)")
     return found
 
 

@@ -15,8 +15,7 @@ from runtime.config.loader import ConfigError
 from runtime.config.validate import load_config
 from runtime.interfaces import (
     ENTRY_POINT_GROUP, INTERFACES, Interface, InterfaceContext, Interfaces, InterfaceSchema,
-    Seconds,
-    interface_class, known_kinds,
+    Seconds, interface_class, known_kinds,
 )
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -181,6 +180,9 @@ def test_registry_errors(tmp_path, monkeypatch, caplog):
     monkeypatch.setitem(INTERFACES, "schema_only", (__name__, "ProbeSchema"))
     with pytest.raises(TypeError, match="is not an Interface"):
         interface_class("schema_only")
+    monkeypatch.setitem(INTERFACES, "no_schema", (__name__, "Interface"))
+    with pytest.raises(TypeError, match="declares no config_schema"):
+        interface_class("no_schema")
     monkeypatch.setitem(INTERFACES, "broken", ("tests.interfaces.no_such_module", "X"))
     p = _write(tmp_path, "  broken: {}\n")
     [issue] = _issues(p)
