@@ -17,7 +17,8 @@ import json
 import sys
 
 from runtime.models import ProcessModel
-from runtime.tuning import TUNERS, TuningResult, tune
+from runtime.laws import LAWS
+from runtime.tuning import TuningResult, tune, tuning_rule
 
 # Units for parameters of tuners that publish none (module attribute PARAM_UNITS).
 _GENERIC_UNITS = {"kc": "OP/PV", "kp": "OP/PV", "ti": "s", "td": "s", "tau_f": "s",
@@ -27,7 +28,7 @@ KIND_ALIASES = {"foptd": "foptd", "fopdt": "foptd", "ifoptd": "ifoptd", "ifopdt"
 
 
 def _units(law: str) -> dict[str, str]:
-    module = importlib.import_module(TUNERS[law][0])
+    module = importlib.import_module(tuning_rule(law).__module__)
     return {**_GENERIC_UNITS, **getattr(module, "PARAM_UNITS", {}).get(law, {})}
 
 
@@ -85,8 +86,9 @@ def run(args: argparse.Namespace) -> int:
 def register(sub) -> None:
     p = sub.add_parser("tune", help="tuning of a law from a FOPTD/IFOPTD model",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("law", choices=sorted(TUNERS), metavar="LAW",
-                   help="law kind: " + ", ".join(sorted(TUNERS)))
+    p.add_argument("law", metavar="LAW",
+                   help="law kind: " + ", ".join(LAWS) + " (or a plug-in law with a tuning "
+                        "rule)")
     p.add_argument("--gain", type=float, required=True,
                    help="process gain K, PV units per OP unit (IFOPTD: per OP unit per second); "
                         "negative for a reverse-acting process")

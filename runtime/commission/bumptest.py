@@ -795,17 +795,14 @@ def alternative_laws(model_kind: str) -> list[str]:
     """Built-in law kinds with a tuning rule that accept a ``model_kind`` model, in registry
     order."""
     from runtime.laws import LAWS, law_class
-    from runtime.tuning import TUNERS
 
     out = []
     for kind in LAWS:
-        if kind not in TUNERS:
-            continue
         try:
             cls = law_class(kind)
         except (ImportError, ValueError):
             continue
-        if model_kind in cls.model_kinds:
+        if cls.tuner is not None and model_kind in cls.model_kinds:
             out.append(kind)
     return out
 

@@ -13,13 +13,15 @@ Checks beyond the schema:
   signals, scaling ranges); their errors are placed at the point they name;
 * point names are unique across all drivers (they are the process image's signal names);
 * a task's period is a whole multiple of the base scan period; ``phase < divisor``;
-* each loop: law kind known; the model kind suits the law (``spsmc``/``mm99`` need IFOPTD);
-  PV an input, OP an output of some driver (and no other loop writes that output); the
-  cascade source an input or ``loop:NAME`` of another loop, with no cascade cycle; limits
-  ordered; safe and initial values inside the limits; the model's dead time at most
-  :data:`MAX_DEAD_TIME_SAMPLES` periods of the loop; the tuning (numbers, or ``auto`` from
+* each loop: law kind known; the model kind one the law's class declares (``model_kinds``:
+  ``spsmc``/``mm99`` need IFOPTD); PV an input, OP an output of some driver (and no other
+  loop writes that output); the cascade source an input or ``loop:NAME`` of another loop,
+  with no cascade cycle; limits ordered; safe and initial values inside the limits; the
+  model's dead time at most :data:`MAX_DEAD_TIME_SAMPLES` periods of the loop; the tuning
+  keys those of the law's ``tuning_schema()`` and the ``tuner_options`` those of its tuning
+  rule (unknown ones at their key, with a suggestion); the tuning (numbers, or ``auto`` from
   :func:`runtime.tuning.tune`) accepted by the law's constructor, which is called once at the
-  loop's period: its ``ValueError`` is reported at the tuning key it names;
+  loop's period: its :class:`~runtime.laws.base.TuningError` is placed at the key it carries;
 * ``retain``/``trend``: the directory of the file exists;
 * a driver's ``lockstep``: its ``period`` equals ``scan.period`` (one tick advances the
   simulated plant by one scan), CAN ids fit 11 bits unless ``extended``, tick and ack differ;
@@ -32,7 +34,6 @@ Checks beyond the schema:
 from __future__ import annotations
 
 import difflib
-import inspect
 import math
 import re
 import sys
@@ -755,8 +756,9 @@ class _Validator:
     # -- loops ------------------------------------------------------------------------------
     def loops(self, schemas: dict[str, LoopSchema], scan: ScanSchema,
               tasks: dict[str, tuple[int, int]], drivers: dict[str, DriverSpec] | None):
-        from runtime.laws import LAWS, law_class
+        from runtime.laws import known_kinds, law_class
 
+        kinds = known_kinds()
         inputs: dict[str, str] = {}
         outputs: dict[str, str] = {}
         for d in (drivers or {}).values():
@@ -767,18 +769,18 @@ class _Validator:
         for name, s in schemas.items():
             p = ("loops", name)
             ok = True
-            # law and model kind
-            try:
-                cls = law_class(s.law)
-            except ValueError:
-                self.err(p + ("law",), f"unknown law {s.law!r}" + suggest(s.law, LAWS)
-                         + f"; known: {', '.join(LAWS)}")
-                cls = None
+            # law and model kind (declared by the law's class)
+            cls = None
+            if s.law not in kinds:
+                self.err(p + ("law",), f"unknown law {s.law!r}" + suggest(s.law, kinds)
+                         + f"; known: {', '.join(kinds)}")
                 ok = False
-            except ImportError as exc:
-                self.err(p + ("law",), f"law {s.law!r} cannot be loaded: {exc}")
-                cls = None
-                ok = False
+            else:
+                try:
+                    cls = law_class(s.law)
+                except (ImportError, ValueError) as exc:
+                    self.err(p + ("law",), f"law {s.law!r} cannot be loaded: {exc}")
+                    ok = False
             if cls is not None and s.model.kind not in cls.model_kinds:
                 need = "/".join(k.upper() for k in cls.model_kinds)
                 self.err(p + ("model", "kind"), f"law {s.law} needs an {need} model "
@@ -896,7 +898,7 @@ class _Validator:
         return ok
 
     def tuning(self, p: Path_, s: LoopSchema, cls) -> tuple[dict | None, dict | None]:
-        from runtime.tuning import TUNERS, tune
+        from runtime.tuning import tune, tuning_options
 
         tp = p + ("tuning",)
         t = s.tuning
@@ -918,23 +920,31 @@ class _Validator:
             self.err(tp, f"must be 'auto' or a mapping of parameter names to values "
                          f"(got {_show(t)})")
             return None, None
+        if not auto_all and not self.tuning_keys(tp, s.law, cls, wanted):
+            return None, None
         needs_tuner = auto_all or any(v == "auto" for v in wanted.values())
         params, sources = {}, {}
         if needs_tuner:
-            if s.law not in TUNERS:
+            if cls.tuner is None:
                 self.err(tp, f"law {s.law} has no tuning rule: give its parameters as numbers")
+                return None, None
+            op = p + ("tuner_options",)
+            allowed = tuning_options(s.law)
+            bad = [k for k in s.tuner_options if k not in allowed]
+            for k in bad:
+                self.err(op + (k,), f"not an option of the {s.law} tuning rule"
+                         + suggest(k, allowed) + f"; options: {', '.join(allowed) or 'none'}",
+                         key=True)
+            if bad:
                 return None, None
             model = ProcessModel(s.model.kind, s.model.gain, s.model.tau, s.model.dead_time)
             try:
                 result = tune(s.law, model, **s.tuner_options)
-            except TypeError as exc:
-                m = re.search(r"argument '(\w+)'", str(exc))
-                self.err(p + ("tuner_options",) + ((m.group(1),) if m else ()),
-                         f"not an option of the {s.law} tuning rule: {exc}")
-                return None, None
             except ValueError as exc:
-                self.err(p + ("tuner_options",) if s.tuner_options else p + ("model",),
-                         f"tuning rule for {s.law} refused: {exc}")
+                option = getattr(exc, "name", None)         # a CheckError names its option
+                at = (op + (option,) if option in s.tuner_options
+                      else op if s.tuner_options else p + ("model",))
+                self.err(at, f"tuning rule for {s.law} refused: {exc}")
                 return None, None
             rule = {k: result.sources.get(k, "tuning rule") for k in result.params}
             if auto_all:
@@ -956,50 +966,33 @@ class _Validator:
                 params[k], sources[k] = v, "config"
         return params, sources
 
+    def tuning_keys(self, tp: Path_, law: str, cls, wanted: dict) -> bool:
+        """The keys of a tuning mapping against the law's :meth:`tuning_schema`: unknown keys
+        at their key (with a suggestion), required keys missing (``auto`` counts as given)."""
+        schema = cls.tuning_schema()
+        bad = [k for k in wanted if k not in schema.keys]
+        for k in bad:
+            self.err(tp + (k,), f"not a parameter of law {law}" + suggest(k, schema.keys)
+                     + f"; parameters: {', '.join(schema.keys)}", key=True)
+        missing = [k for k in schema.required if k not in wanted]
+        if missing and not bad:
+            self.err(tp, f"missing parameter(s) {', '.join(map(repr, missing))} of law {law} "
+                         "(give them or use auto)")
+        return not bad and not missing
+
     def build_law(self, p: Path_, s: LoopSchema, cls, model, period, tuning) -> bool:
+        """Construct the law once at the loop's period: a :class:`TuningError` is placed at
+        its key; any other refusal is the model's (the period and the keys are checked)."""
+        from runtime.laws import TuningError
+
         tp = p + ("tuning",)
         try:
-            sig = inspect.signature(cls.__init__)
-            takes_any = any(x.kind is x.VAR_KEYWORD for x in sig.parameters.values())
-            names = [n for n, x in sig.parameters.items()
-                     if x.kind is x.KEYWORD_ONLY]
-        except (TypeError, ValueError):
-            takes_any, names = True, []
-        if not takes_any:
-            bad = [k for k in tuning if k not in names]
-            for k in bad:
-                self.err(tp + (k,), f"not a parameter of law {s.law}" + suggest(k, names)
-                         + f"; parameters: {', '.join(names)}", key=True)
-            if bad:
-                return False
-        try:
             cls(model, period, **tuning)
-        except TypeError as exc:
-            msg = str(exc)
-            m = re.search(r"missing \d+ required keyword-only arguments?: (.*)", msg)
-            if m:
-                self.err(tp, f"missing parameter(s) {m.group(1)} of law {s.law} (give them or "
-                             "use auto)")
-            else:
-                m = re.search(r"unexpected keyword argument '(\w+)'", msg)
-                if m and m.group(1) in tuning:
-                    self.err(tp + (m.group(1),), f"not a parameter of law {s.law}", key=True)
-                else:
-                    self.err(tp, f"law {s.law} refused the tuning: {msg}")
+        except TuningError as exc:
+            self.err(tp + exc.path, exc.message)
             return False
         except ValueError as exc:
-            msg = str(exc)
-            key = next((k for k in tuning if re.match(rf"^{re.escape(k)}\b", msg)), None)
-            if key is None:
-                key = next((k for k in tuning if re.search(rf"\b{re.escape(k)}\b", msg)), None)
-            if key is not None:
-                text = re.sub(rf"^{re.escape(key)}\s+", "", msg)
-                text = re.sub(r", got (.*)$", r" (got \1)", text)
-                self.err(tp + (key,), text)
-            elif re.search(r"\bTs\b|sample period", msg):
-                self.err(p + ("task",), f"law {s.law} at period {period:g} s: {msg}")
-            else:
-                self.err(tp if isinstance(s.tuning, dict) else p, f"law {s.law}: {msg}")
+            self.err(p + ("model",), f"law {s.law} refused the model: {exc}")
             return False
         return True
 

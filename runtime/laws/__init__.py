@@ -1,8 +1,12 @@
 """Discrete control laws, chosen by name like python-can chooses an interface.
 
-``LAWS`` maps a config ``kind`` to ``(module, class)``; modules are imported only when a law of
-that kind is created. Third-party laws register through the entry-point group
-``smc_runtime.laws`` (``name = "package.module:Class"``).
+One entry per kind: ``LAWS`` maps a config ``kind`` to ``"module:Class"``, imported only when
+that kind is looked up. Everything else about the kind is declared on its class
+(:class:`~runtime.laws.base.ControlLaw`): ``kind`` (the same key), ``model_kinds`` (the reduced
+models it accepts), ``tuner`` (its tuning rule, ``"module:function"``, or ``None``) and
+``tuning_schema()`` (its tuning keys, which are required); its constructor refuses a value with
+:class:`~runtime.laws.base.TuningError` at the key. Third-party laws register through the
+entry-point group ``smc_runtime.laws`` (``name = "package.module:Class"``).
 
 >>> from runtime.models import FOPTD
 >>> from runtime.laws import create_law
@@ -12,42 +16,49 @@ that kind is created. Third-party laws register through the entry-point group
 from __future__ import annotations
 
 import importlib
-from importlib.metadata import entry_points
 
-from runtime.laws.base import ControlLaw
+from runtime.laws.base import ControlLaw, TuningError, TuningSchema
 from runtime.models import ProcessModel
 
-LAWS: dict[str, tuple[str, str]] = {
+LAWS: dict[str, str] = {
     # the paper's laws
-    "imsmc": ("runtime.laws.imsmc", "IMSMC"),
-    "tdsmc": ("runtime.laws.tdsmc", "TDSMC"),
-    "spsmc": ("runtime.laws.spsmc", "SPSMC"),
+    "imsmc": "runtime.laws.imsmc:IMSMC",
+    "tdsmc": "runtime.laws.tdsmc:TDSMC",
+    "spsmc": "runtime.laws.spsmc:SPSMC",
     # the baselines of Section 4, and a plain PID
-    "smc": ("runtime.laws.smc_classic", "ClassicSMC"),
-    "imc": ("runtime.laws.imc", "IMC"),
-    "smith_pid": ("runtime.laws.smith_pid", "SmithPID"),
-    "mm99": ("runtime.laws.mm99", "MM99"),
-    "pid": ("runtime.laws.pid", "PID"),
+    "smc": "runtime.laws.smc_classic:ClassicSMC",
+    "imc": "runtime.laws.imc:IMC",
+    "smith_pid": "runtime.laws.smith_pid:SmithPID",
+    "mm99": "runtime.laws.mm99:MM99",
+    "pid": "runtime.laws.pid:PID",
 }
 
 ENTRY_POINT_GROUP = "smc_runtime.laws"
 
 
 def _plugin_laws() -> dict[str, str]:
+    from importlib.metadata import entry_points     # only when a plug-in may be asked for
+
     return {ep.name: ep.value for ep in entry_points(group=ENTRY_POINT_GROUP)}
 
 
+def known_kinds() -> list[str]:
+    """Every law kind: the built-in ones in registry order, then the plug-ins, sorted."""
+    return list(LAWS) + sorted(set(_plugin_laws()) - set(LAWS))
+
+
 def law_class(kind: str) -> type[ControlLaw]:
-    """The class registered for ``kind``; ``ValueError`` listing the known kinds otherwise."""
-    if kind in LAWS:
-        module, cls = LAWS[kind]
-    else:
-        plugins = _plugin_laws()
-        if kind not in plugins:
-            known = sorted(set(LAWS) | set(plugins))
-            raise ValueError(f"unknown law kind {kind!r}; known: {', '.join(known)}")
-        module, _, cls = plugins[kind].partition(":")
-    return getattr(importlib.import_module(module), cls)
+    """The class registered for ``kind``; ``ValueError`` listing the known kinds otherwise, or
+    when the class is not a :class:`ControlLaw` declaring that ``kind``."""
+    target = LAWS.get(kind) or _plugin_laws().get(kind)
+    if target is None:
+        raise ValueError(f"unknown law kind {kind!r}; known: {', '.join(known_kinds())}")
+    module, _, name = target.partition(":")
+    cls = getattr(importlib.import_module(module), name)
+    if not (isinstance(cls, type) and issubclass(cls, ControlLaw)) or cls.kind != kind:
+        raise ValueError(f"law kind {kind!r} is registered as {target}, which is not a "
+                         f"ControlLaw with kind = {kind!r}")
+    return cls
 
 
 def create_law(kind: str, model: ProcessModel, ts: float, **tuning) -> ControlLaw:
@@ -55,4 +66,5 @@ def create_law(kind: str, model: ProcessModel, ts: float, **tuning) -> ControlLa
     return law_class(kind)(model, ts, **tuning)
 
 
-__all__ = ["LAWS", "ControlLaw", "create_law", "law_class"]
+__all__ = ["LAWS", "ControlLaw", "TuningError", "TuningSchema", "create_law", "known_kinds",
+           "law_class"]

@@ -27,21 +27,71 @@ Sign convention: ``e = sp - pv``; the laws multiply by ``sign(K)`` (paper eq 5) 
 reverse-acting process (``K < 0``) is handled without the caller flipping anything.
 
 Laws are pure: floats in, floats out; no I/O, no clock, no globals, no randomness.
+
+A law kind declares itself on its class (the registry, :mod:`runtime.laws`, holds only where
+the class is): ``kind``, ``model_kinds``, ``tuner`` and :meth:`ControlLaw.tuning_schema`. A
+tuning value the constructor refuses raises :class:`TuningError` at its key (:func:`tuned`).
 """
 
 from __future__ import annotations
 
+import inspect
 import math
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
 from typing import ClassVar
 
 from runtime.checks import (  # noqa: F401 - re-exported for the laws
+    CheckError,
     check_choice,
     check_finite,
     check_nonnegative,
+    check_number,
     check_positive,
 )
 from runtime.models import ProcessModel, check_sample_period
+
+
+class TuningError(ValueError):
+    """A tuning value a law refuses, at ``path``: the keys of the offending value within the
+    law's tuning mapping (``("lam",)``; ``()`` for the tuning as a whole). ``message`` says
+    what is wrong without naming the key (a configuration shows it at the key: ``"must be a
+    finite number > 0 (got -1)"``); ``str()`` is ``text``, a sentence naming the value, when
+    given, else ``message``. The same meaning as ``drivers.base.ConfigKeyError.path``."""
+
+    def __init__(self, path: tuple = (), message: str = "", *, text: str | None = None) -> None:
+        super().__init__(text or message)
+        self.path = tuple(path)
+        self.message = message
+
+
+def tuned(key: str, check, value, *args, name: str | None = None):
+    """``check(name or key, value, *args)`` for the tuning key ``key``: a check of
+    :mod:`runtime.checks` (or one raising :class:`~runtime.checks.CheckError` alike) whose
+    refusal becomes a :class:`TuningError` at ``(key,)``; ``name`` is the key as the error
+    names it (``"lam (lambda)"``). Other errors (``float()`` of a word) pass unchanged."""
+    try:
+        return check(name or key, value, *args)
+    except CheckError as exc:
+        raise TuningError((key,), f"must be {exc.requirement} (got {exc.value!r})",
+                          text=str(exc)) from None
+
+
+@dataclass(frozen=True)
+class TuningSchema:
+    """The tuning keys a law kind takes: ``keys`` in constructor order, ``required`` the keys
+    without a default. Values are checked by the constructor (:class:`TuningError`)."""
+
+    keys: tuple[str, ...]
+    required: tuple[str, ...]
+
+    @classmethod
+    def of(cls, init) -> "TuningSchema":
+        """The keyword-only parameters of a constructor ``init``."""
+        params = [p for p in inspect.signature(init).parameters.values()
+                  if p.kind is p.KEYWORD_ONLY]
+        return cls(tuple(p.name for p in params),
+                   tuple(p.name for p in params if p.default is p.empty))
 
 
 ERROR_READINGS = ("predictor", "literal")
@@ -118,6 +168,16 @@ class ControlLaw(ABC):
     """Registry key, the ``kind`` of a loop's ``law`` in the config."""
     model_kinds: ClassVar[tuple[str, ...]] = ("foptd",)
     """Which reduced models (``foptd``, ``ifoptd``) this law is designed for."""
+    tuner: ClassVar[str | None] = None
+    """The tuning rule, ``"module:function"`` (``function(model, **options) ->
+    runtime.tuning.TuningResult``, imported only when used); ``None``: no rule, the tuning is
+    given as numbers."""
+
+    @classmethod
+    def tuning_schema(cls) -> TuningSchema:
+        """The tuning keys this law takes: by default its constructor's keyword-only
+        parameters (a law taking ``**kwargs`` overrides this)."""
+        return TuningSchema.of(cls.__init__)
 
     def __init__(self, model: ProcessModel, ts: float, *, bumpless_time: float | None = None):
         if not isinstance(model, ProcessModel):
@@ -130,7 +190,8 @@ class ControlLaw(ABC):
         self.model = model
         self.ts = check_sample_period(ts)
         self.bumpless_time = (
-            model.tau if bumpless_time is None else check_positive("bumpless_time", bumpless_time)
+            model.tau if bumpless_time is None
+            else tuned("bumpless_time", check_positive, bumpless_time)
         )
         self._bias_decay = math.exp(-self.ts / self.bumpless_time)
         self._bias = 0.0

@@ -51,7 +51,7 @@ from __future__ import annotations
 
 import math
 
-from runtime.laws.base import ControlLaw, check_positive
+from runtime.laws.base import ControlLaw, check_positive, tuned
 from runtime.models import LagZOH, ProcessModel
 
 
@@ -70,12 +70,13 @@ class IMC(ControlLaw):
 
     kind = "imc"
     model_kinds = ("foptd",)
+    tuner = "runtime.tuning.classic:imc"
 
     def __init__(self, model: ProcessModel, ts: float, *, tau_f: float,
                  tau_q: float | None = None, bumpless_time: float | None = None):
         super().__init__(model, ts, bumpless_time=bumpless_time)
-        self.tau_f = check_positive("tau_f", tau_f)
-        self.tau_q = model.tau if tau_q is None else check_positive("tau_q", tau_q)
+        self.tau_f = tuned("tau_f", check_positive, tau_f)
+        self.tau_q = model.tau if tau_q is None else tuned("tau_q", check_positive, tau_q)
         k = model.gain
         r = self.tau_q / self.tau_f
         self._c_w = r / k                  # direct term on w

@@ -32,6 +32,7 @@ from runtime.laws.base import (
     check_positive,
     inverse_sat,
     sat,
+    tuned,
 )
 from runtime.models import LagZOH, ProcessModel
 
@@ -51,14 +52,15 @@ class IMSMC(ControlLaw):
 
     kind = "imsmc"
     model_kinds = ("foptd",)
+    tuner = "runtime.tuning.paper:imsmc"
 
     def __init__(self, model: ProcessModel, ts: float, *, lam: float, kd: float, delta: float,
                  error_reading: str = "predictor", bumpless_time: float | None = None):
         super().__init__(model, ts, bumpless_time=bumpless_time)
-        self.lam = check_positive("lam (lambda)", lam)
-        self.kd = check_nonnegative("kd (KD)", kd)
-        self.delta = check_positive("delta", delta)
-        self.error_reading = check_choice("error_reading", error_reading, ERROR_READINGS)
+        self.lam = tuned("lam", check_positive, lam, name="lam (lambda)")
+        self.kd = tuned("kd", check_nonnegative, kd, name="kd (KD)")
+        self.delta = tuned("delta", check_positive, delta)
+        self.error_reading = tuned("error_reading", check_choice, error_reading, ERROR_READINGS)
         self._predictor = error_reading == "predictor"
         k, tau = model.gain, model.tau
         self._sgn = model.sign

@@ -56,7 +56,13 @@ from __future__ import annotations
 
 import math
 
-from runtime.laws.base import ControlLaw, check_choice, check_nonnegative, check_positive
+from runtime.laws.base import (
+    ControlLaw,
+    check_choice,
+    check_nonnegative,
+    check_positive,
+    tuned,
+)
 from runtime.models import DelayLine, IntegratingLagZOH, ProcessModel, split_dead_time
 
 PREDICTORS = ("ipdt", "ifoptd")
@@ -117,18 +123,20 @@ class MM99(ControlLaw):
 
     kind = "mm99"
     model_kinds = ("ifoptd",)
+    tuner = "runtime.tuning.baselines:mm99"
 
     def __init__(self, model: ProcessModel, ts: float, *, kr: float, ko: float, td: float,
                  derivative_filter: float | None = None, predictor: str = "ipdt",
                  bumpless_time: float | None = None):
         super().__init__(model, ts, bumpless_time=bumpless_time)
-        self.kr = check_positive("kr (Kr)", kr)
-        self.ko = check_positive("ko (Ko)", ko)
-        self.td = check_nonnegative("td (Td)", td)
-        self.predictor = check_choice("predictor", predictor, PREDICTORS)
+        self.kr = tuned("kr", check_positive, kr, name="kr (Kr)")
+        self.ko = tuned("ko", check_positive, ko, name="ko (Ko)")
+        self.td = tuned("td", check_nonnegative, td, name="td (Td)")
+        self.predictor = tuned("predictor", check_choice, predictor, PREDICTORS)
         if derivative_filter is None:
             derivative_filter = max(DERIVATIVE_FILTER_FRACTION * self.td, self.ts)
-        self.derivative_filter = check_positive("derivative_filter (Tf)", derivative_filter)
+        self.derivative_filter = tuned("derivative_filter", check_positive, derivative_filter,
+                                       name="derivative_filter (Tf)")
         k = model.gain
         self._sgn = model.sign
         self._kr = self._sgn * self.kr

@@ -73,7 +73,9 @@ from runtime.laws.base import (
     ControlLaw,
     check_choice,
     check_nonnegative,
+    check_number,
     check_positive,
+    tuned,
 )
 from runtime.models import ProcessModel
 
@@ -84,7 +86,7 @@ def _optional_time(name: str, value: float | None) -> float:
     """``None`` or ``inf`` -> ``inf`` (term off); else a finite value > 0."""
     if value is None:
         return math.inf
-    v = float(value)
+    v = check_number(name, value)
     if v == math.inf:
         return v
     return check_positive(name, v)
@@ -129,21 +131,22 @@ class PID(ControlLaw):
 
     kind = "pid"
     model_kinds = ("foptd", "ifoptd")
+    tuner = "runtime.tuning.classic:pid"
 
     def __init__(self, model: ProcessModel, ts: float, *, kc: float, ti: float | None = None,
                  td: float = 0.0, n: float = 10.0, b: float = 1.0, c: float = 0.0,
                  form: str = "isa", tracking_time: float | None = None,
                  bumpless_time: float | None = None):
         super().__init__(model, ts, bumpless_time=bumpless_time)
-        self.kc = check_positive("kc", kc)
-        self.ti = _optional_time("ti", ti)
-        self.td = check_nonnegative("td", td)
-        self.n = check_positive("n", n)
-        self.b = check_nonnegative("b", b)
-        self.c = check_nonnegative("c", c)
-        self.form = check_choice("form", form, PID_FORMS)
-        self.tracking_time = None if tracking_time is None else check_positive(
-            "tracking_time", tracking_time)
+        self.kc = tuned("kc", check_positive, kc)
+        self.ti = tuned("ti", _optional_time, ti)
+        self.td = tuned("td", check_nonnegative, td)
+        self.n = tuned("n", check_positive, n)
+        self.b = tuned("b", check_nonnegative, b)
+        self.c = tuned("c", check_nonnegative, c)
+        self.form = tuned("form", check_choice, form, PID_FORMS)
+        self.tracking_time = None if tracking_time is None else tuned(
+            "tracking_time", check_positive, tracking_time)
         kp, ki, kd, tf = parallel_gains(self.form, self.kc, self.ti, self.td, self.n)
         self.kp, self.ki, self.kd, self.tf = kp, ki, kd, tf
         sgn = model.sign

@@ -61,7 +61,14 @@ from __future__ import annotations
 
 import math
 
-from runtime.laws.base import ControlLaw, check_nonnegative, check_positive, inverse_sat, sat
+from runtime.laws.base import (
+    ControlLaw,
+    check_nonnegative,
+    check_positive,
+    inverse_sat,
+    sat,
+    tuned,
+)
 from runtime.models import ProcessModel
 
 DERIVATIVE_FILTER_FRACTION = 0.1
@@ -86,6 +93,7 @@ class ClassicSMC(ControlLaw):
 
     kind = "smc"
     model_kinds = ("foptd",)
+    tuner = "runtime.tuning.baselines:classic_smc"
 
     def __init__(self, model: ProcessModel, ts: float, *, lam1: float, lam0: float, kd: float,
                  delta: float, derivative_filter: float | None = None,
@@ -94,13 +102,14 @@ class ClassicSMC(ControlLaw):
         if model.dead_time <= 0.0:
             raise ValueError("dead_time (t0) of the model must be > 0 for the classical SMC: "
                              "its second-order model comes from the dead time, 1/(t0 s + 1)")
-        self.lam1 = check_positive("lam1 (lambda1)", lam1)
-        self.lam0 = check_nonnegative("lam0 (lambda0)", lam0)
-        self.kd = check_nonnegative("kd (KD)", kd)
-        self.delta = check_positive("delta", delta)
+        self.lam1 = tuned("lam1", check_positive, lam1, name="lam1 (lambda1)")
+        self.lam0 = tuned("lam0", check_nonnegative, lam0, name="lam0 (lambda0)")
+        self.kd = tuned("kd", check_nonnegative, kd, name="kd (KD)")
+        self.delta = tuned("delta", check_positive, delta)
         if derivative_filter is None:
             derivative_filter = max(DERIVATIVE_FILTER_FRACTION * model.tau, self.ts)
-        self.derivative_filter = check_positive("derivative_filter (Tf)", derivative_filter)
+        self.derivative_filter = tuned("derivative_filter", check_positive, derivative_filter,
+                                       name="derivative_filter (Tf)")
         k, tau, t0 = model.gain, model.tau, model.dead_time
         self._sgn = model.sign
         self._inv_k = 1.0 / k

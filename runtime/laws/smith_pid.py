@@ -30,7 +30,7 @@ Direction: from ``sign(K)`` through the PID; the models carry ``K`` with its sig
 
 from __future__ import annotations
 
-from runtime.laws.base import ControlLaw
+from runtime.laws.base import ControlLaw, TuningSchema
 from runtime.laws.pid import PID
 from runtime.models import LagZOH, ProcessModel
 
@@ -49,6 +49,12 @@ class SmithPID(ControlLaw):
 
     kind = "smith_pid"
     model_kinds = ("foptd",)
+    tuner = "runtime.tuning.classic:smith_pid"
+
+    @classmethod
+    def tuning_schema(cls) -> TuningSchema:
+        """The PID's keys (its ``bumpless_time`` is taken by the predictor)."""
+        return PID.tuning_schema()
 
     def __init__(self, model: ProcessModel, ts: float, *, bumpless_time: float | None = None,
                  **pid):

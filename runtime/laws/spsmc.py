@@ -52,6 +52,7 @@ from runtime.laws.base import (
     check_positive,
     inverse_sat,
     sat,
+    tuned,
 )
 from runtime.models import IntegratingLagZOH, ProcessModel
 
@@ -78,19 +79,22 @@ class SPSMC(ControlLaw):
 
     kind = "spsmc"
     model_kinds = ("ifoptd",)
+    tuner = "runtime.tuning.paper:spsmc"
 
     def __init__(self, model: ProcessModel, ts: float, *, lam1: float, lam0: float, kd: float,
                  delta: float, ko: float, tau_d: float, derivative_filter_n: float = 10.0,
                  error_reading: str = "predictor", bumpless_time: float | None = None):
         super().__init__(model, ts, bumpless_time=bumpless_time)
-        self.lam1 = check_positive("lam1 (lambda1)", lam1)
-        self.lam0 = check_positive("lam0 (lambda0)", lam0)
-        self.kd = check_nonnegative("kd (KD)", kd)
-        self.delta = check_positive("delta", delta)
-        self.ko = check_nonnegative("ko (Ko, a magnitude: the law applies sign(K))", ko)
-        self.tau_d = check_nonnegative("tau_d", tau_d)
-        self.derivative_filter_n = check_positive("derivative_filter_n", derivative_filter_n)
-        self.error_reading = check_choice("error_reading", error_reading, ERROR_READINGS)
+        self.lam1 = tuned("lam1", check_positive, lam1, name="lam1 (lambda1)")
+        self.lam0 = tuned("lam0", check_positive, lam0, name="lam0 (lambda0)")
+        self.kd = tuned("kd", check_nonnegative, kd, name="kd (KD)")
+        self.delta = tuned("delta", check_positive, delta)
+        self.ko = tuned("ko", check_nonnegative, ko,
+                        name="ko (Ko, a magnitude: the law applies sign(K))")
+        self.tau_d = tuned("tau_d", check_nonnegative, tau_d)
+        self.derivative_filter_n = tuned("derivative_filter_n", check_positive,
+                                         derivative_filter_n)
+        self.error_reading = tuned("error_reading", check_choice, error_reading, ERROR_READINGS)
         self._predictor = error_reading == "predictor"
         k, tau = model.gain, model.tau
         self._sgn = model.sign

@@ -39,6 +39,7 @@ from runtime.laws.base import (
     check_positive,
     sat,
     solve_bracketed,
+    tuned,
 )
 from runtime.models import LagZOH, ProcessModel
 
@@ -62,18 +63,19 @@ class TDSMC(ControlLaw):
 
     kind = "tdsmc"
     model_kinds = ("foptd",)
+    tuner = "runtime.tuning.paper:tdsmc"
 
     def __init__(self, model: ProcessModel, ts: float, *, ks: float, kd: float, delta: float,
                  setpoint_derivative: str = "none", setpoint_filter: float | None = None,
                  bumpless_time: float | None = None):
         super().__init__(model, ts, bumpless_time=bumpless_time)
-        self.ks = check_positive("ks (Ks)", ks)
-        self.kd = check_nonnegative("kd (KD)", kd)
-        self.delta = check_positive("delta", delta)
-        self.setpoint_derivative = check_choice(
-            "setpoint_derivative", setpoint_derivative, SETPOINT_DERIVATIVES)
+        self.ks = tuned("ks", check_positive, ks, name="ks (Ks)")
+        self.kd = tuned("kd", check_nonnegative, kd, name="kd (KD)")
+        self.delta = tuned("delta", check_positive, delta)
+        self.setpoint_derivative = tuned("setpoint_derivative", check_choice,
+                                         setpoint_derivative, SETPOINT_DERIVATIVES)
         self.setpoint_filter = (model.tau if setpoint_filter is None
-                                else check_positive("setpoint_filter", setpoint_filter))
+                                else tuned("setpoint_filter", check_positive, setpoint_filter))
         k, tau = model.gain, model.tau
         self._gain_s = self.ks * model.sign
         self._inv_k = 1.0 / k

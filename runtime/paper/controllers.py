@@ -7,45 +7,30 @@ Two sources of tuning:
   printed symbols are mapped to their laws' keywords here, one function per law.
 * ``"equations"``: :func:`runtime.tuning.tune` on the comparison's model.
 
-A law or tuning rule that is not installed (its module does not exist yet) raises
-:class:`Unavailable`, which the harness reports as a missing result instead of failing.
+A law kind that is not registered, or has no tuning rule, raises :class:`Unavailable`, which
+the harness reports as a missing result instead of failing.
 """
 
 from __future__ import annotations
 
-import importlib
 import inspect
 
-from runtime.laws import LAWS, law_class
+from runtime.laws import law_class
 from runtime.paper.cases import Comparison
-from runtime.tuning import TUNERS, tune
+from runtime.tuning import tune
 
 
 class Unavailable(RuntimeError):
-    """A law, a tuning rule or a tool the harness needs is not available (not written yet)."""
-
-
-def _module_exists(module: str) -> bool:
-    try:
-        importlib.import_module(module)
-    except ModuleNotFoundError as exc:
-        if exc.name and (module == exc.name or module.startswith(exc.name + ".")):
-            return False
-        raise
-    return True
+    """A law, a tuning rule or a tool the harness needs is not available."""
 
 
 def require_law(kind: str):
-    """The law class for ``kind``, or :class:`Unavailable` when its module is absent."""
-    if kind not in LAWS:
-        try:
-            return law_class(kind)          # a plug-in law (entry point), if installed
-        except (ValueError, ImportError) as exc:
-            raise Unavailable(f"law {kind!r} is not available: {exc}") from exc
-    module, _ = LAWS[kind]
-    if not _module_exists(module):
-        raise Unavailable(f"law {kind!r} is not available: module {module} does not exist")
-    return law_class(kind)
+    """The law class for ``kind``, or :class:`Unavailable` when no law of that kind is
+    registered (or a plug-in's module cannot be imported)."""
+    try:
+        return law_class(kind)
+    except (ValueError, ImportError) as exc:
+        raise Unavailable(f"law {kind!r} is not available: {exc}") from exc
 
 
 def _accepts(cls, name: str) -> bool:
@@ -99,12 +84,8 @@ def resolve(comp: Comparison) -> tuple[dict, dict, list[str]]:
             sources = {k: f"{comp.table} (printed)" for k in params}
         notes = [comp.note] if comp.note else []
     elif comp.tuning == "equations":
-        if comp.law not in TUNERS:
+        if cls.tuner is None:
             raise Unavailable(f"no tuning rule is registered for law {comp.law!r}")
-        module, _ = TUNERS[comp.law]
-        if not _module_exists(module):
-            raise Unavailable(f"tuning rule for {comp.law!r} is not available: module {module} "
-                              f"does not exist")
         result = tune(comp.law, comp.model)
         params, sources, notes = dict(result.params), dict(result.sources), list(result.notes)
         if comp.note:

@@ -1,7 +1,8 @@
 """Tuning equations, each value tagged with the equation that produced it.
 
 ``tune(law, model) -> TuningResult``: the tuning for a registered law kind from a reduced
-process model. ``result.params`` are the keyword arguments the law's constructor takes;
+process model, by the rule the law's class names (``ControlLaw.tuner``, :mod:`runtime.laws`).
+``result.params`` are the keyword arguments the law's constructor takes;
 ``result.sources`` names, per parameter, the equation (or rule) that produced it;
 ``result.notes`` lists choices made (a bound taken as a value, a free parameter defaulted) and
 ``result.table_differences`` where the paper's printed tables differ from the equations.
@@ -13,6 +14,8 @@ Modules: :mod:`runtime.tuning.paper` (eqs 17-19, 23-25, 30-35), :mod:`runtime.tu
 from __future__ import annotations
 
 import importlib
+import inspect
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from runtime.models import ProcessModel
@@ -38,7 +41,7 @@ class TuningResult:
     """Tuning of one law for one model.
 
     Attributes:
-        law: registry kind of the law (``runtime.laws.LAWS``).
+        law: registry kind of the law (:mod:`runtime.laws`).
         model: the model the tuning was computed from.
         params: constructor keyword arguments of the law (units in the law's docstring).
         sources: for each key of ``params``, the equation or rule that produced it
@@ -65,25 +68,29 @@ class TuningResult:
         }
 
 
-TUNERS: dict[str, tuple[str, str]] = {
-    "imsmc": ("runtime.tuning.paper", "imsmc"),
-    "tdsmc": ("runtime.tuning.paper", "tdsmc"),
-    "spsmc": ("runtime.tuning.paper", "spsmc"),
-    "smc": ("runtime.tuning.baselines", "classic_smc"),
-    "imc": ("runtime.tuning.classic", "imc"),
-    "smith_pid": ("runtime.tuning.classic", "smith_pid"),
-    "mm99": ("runtime.tuning.baselines", "mm99"),
-    "pid": ("runtime.tuning.classic", "pid"),
-}
+def tuning_rule(law: str) -> Callable[..., TuningResult]:
+    """The tuning rule the law kind ``law`` declares (its class's ``tuner``, imported now);
+    ``ValueError`` for an unknown kind or a law without one."""
+    from runtime.laws import law_class
+
+    target = law_class(law).tuner
+    if target is None:
+        raise ValueError(f"no tuning rule for law {law!r}: give its tuning as numbers")
+    module, _, fn = target.partition(":")
+    return getattr(importlib.import_module(module), fn)
+
+
+def tuning_options(law: str) -> tuple[str, ...]:
+    """The free choices (``options`` of :func:`tune`) the tuning rule of ``law`` takes: its
+    parameters after the model."""
+    params = list(inspect.signature(tuning_rule(law)).parameters.values())[1:]
+    return tuple(p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY))
 
 
 def tune(law: str, model: ProcessModel, ts: float | None = None, **options) -> TuningResult:
     """Tuning for law ``law`` from ``model``; ``options`` are the tuner's free choices."""
-    if law not in TUNERS:
-        raise ValueError(f"no tuning rule for law {law!r}; known: {', '.join(sorted(TUNERS))}")
-    module, fn = TUNERS[law]
-    f = getattr(importlib.import_module(module), fn)
+    f = tuning_rule(law)
     return f(model, **options) if ts is None else f(model, ts=ts, **options)
 
 
-__all__ = ["TUNERS", "TableDifference", "TuningResult", "tune"]
+__all__ = ["TableDifference", "TuningResult", "tune", "tuning_options", "tuning_rule"]

@@ -32,11 +32,15 @@ from tests.properties.strategies import ANY_FLOAT, weighted
 
 
 def law_specs() -> dict[str, LawSpec]:
-    """Every registered law on a model it accepts (the paper's cases 4.1 and 4.3, also
-    reverse acting), tuned by its own rule (:func:`runtime.tuning.tune`)."""
+    """Every registered law with a tuning rule on a model it accepts (the paper's cases 4.1
+    and 4.3, also reverse acting), tuned by its own rule (:func:`runtime.tuning.tune`); a law
+    without a rule has no tuning to start from and is left out."""
     out = {}
     for kind in LAWS:
-        kinds = law_class(kind).model_kinds
+        cls = law_class(kind)
+        if cls.tuner is None:
+            continue
+        kinds = cls.model_kinds
         for sign in (1.0, -1.0):
             model = FOPTD(sign, 1.3, 5.68) if "foptd" in kinds else IFOPTD(sign, 1.28, 20.64)
             out[f"{kind}{'+' if sign > 0 else '-'}"] = LawSpec(kind, model,
