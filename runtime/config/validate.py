@@ -898,6 +898,7 @@ class _Validator:
         return ok
 
     def tuning(self, p: Path_, s: LoopSchema, cls) -> tuple[dict | None, dict | None]:
+        from runtime.laws import TuningError
         from runtime.tuning import tune, tuning_options
 
         tp = p + ("tuning",)
@@ -940,11 +941,15 @@ class _Validator:
             model = ProcessModel(s.model.kind, s.model.gain, s.model.tau, s.model.dead_time)
             try:
                 result = tune(s.law, model, **s.tuner_options)
-            except ValueError as exc:
-                option = getattr(exc, "name", None)         # a CheckError names its option
-                at = (op + (option,) if option in s.tuner_options
-                      else op if s.tuner_options else p + ("model",))
-                self.err(at, f"tuning rule for {s.law} refused: {exc}")
+            except TuningError as exc:
+                if exc.path and exc.path[0] in s.tuner_options:
+                    self.err(op + exc.path, exc.message)
+                else:       # a default the rule cannot use for this model ("tau_c ... given")
+                    self.err(op if s.tuner_options else p + ("model",),
+                             f"tuning rule for {s.law} refused: {exc}")
+                return None, None
+            except ValueError as exc:       # the model (kind, dead time)
+                self.err(p + ("model",), f"tuning rule for {s.law} refused: {exc}")
                 return None, None
             rule = {k: result.sources.get(k, "tuning rule") for k in result.params}
             if auto_all:

@@ -53,28 +53,35 @@ from runtime.models import ProcessModel, check_sample_period
 
 
 class TuningError(ValueError):
-    """A tuning value a law refuses, at ``path``: the keys of the offending value within the
-    law's tuning mapping (``("lam",)``; ``()`` for the tuning as a whole). ``message`` says
-    what is wrong without naming the key (a configuration shows it at the key: ``"must be a
-    finite number > 0 (got -1)"``); ``str()`` is ``text``, a sentence naming the value, when
-    given, else ``message``. The same meaning as ``drivers.base.ConfigKeyError.path``."""
+    """A tuning value refused, at ``path``: the keys of the offending value within the mapping
+    the law (or its tuning rule) was given (``("lam",)``; ``()`` for the mapping as a whole).
+    ``message`` says what is wrong without naming the key (a configuration shows it at the
+    key: ``"must be a finite number > 0 (got -1)"``); ``str()`` is ``text`` when given, else
+    the last key and ``message``. The same meaning as ``drivers.base.ConfigKeyError.path``."""
 
     def __init__(self, path: tuple = (), message: str = "", *, text: str | None = None) -> None:
-        super().__init__(text or message)
         self.path = tuple(path)
         self.message = message
+        super().__init__(text or (f"{self.path[-1]} {message}" if self.path else message))
+
+    @classmethod
+    def refused(cls, key: str, requirement: str, value, *, name: str | None = None
+                ) -> "TuningError":
+        """``key`` must be ``requirement`` and is ``value``; ``str()`` names it ``name``
+        (``"lam (lambda)"``, default ``key``) in the words of :mod:`runtime.checks`."""
+        return cls((key,), f"must be {requirement} (got {value!r})",
+                   text=f"{name or key} must be {requirement}, got {value!r}")
 
 
 def tuned(key: str, check, value, *args, name: str | None = None):
     """``check(name or key, value, *args)`` for the tuning key ``key``: a check of
-    :mod:`runtime.checks` (or one raising :class:`~runtime.checks.CheckError` alike) whose
-    refusal becomes a :class:`TuningError` at ``(key,)``; ``name`` is the key as the error
-    names it (``"lam (lambda)"``). Other errors (``float()`` of a word) pass unchanged."""
+    :mod:`runtime.checks` whose :class:`~runtime.checks.CheckError` becomes a
+    :class:`TuningError` at ``(key,)``; ``name`` is the key as the error names it
+    (``"lam (lambda)"``). Other errors (``OverflowError`` of ``float()``) pass unchanged."""
     try:
         return check(name or key, value, *args)
     except CheckError as exc:
-        raise TuningError((key,), f"must be {exc.requirement} (got {exc.value!r})",
-                          text=str(exc)) from None
+        raise TuningError.refused(key, exc.requirement, exc.value, name=exc.name) from None
 
 
 @dataclass(frozen=True)

@@ -33,6 +33,7 @@ from runtime.laws.base import check_positive as _positive
 from runtime.models import FOPTD, IFOPTD, ProcessModel
 from runtime.tuning import TuningResult
 from runtime.tuning.paper import PAPER_MODEL_RTOL, PaperTable, compare_with_table
+from runtime.tuning.checks import TuningError, tuned
 from runtime.tuning.checks import require_model as _require
 
 CS2000 = "Camacho & Smith, ISA Trans. 39 (2000) 205-218"
@@ -115,9 +116,9 @@ def classic_smc(model: ProcessModel, *, lam0_ratio: float = SMC_LAM0_BOUND,
         ts: sample period (s); accepted for the registry's signature, not used by the rules.
     """
     _require(model, "foptd", "classical SMC")
-    r = _positive("lam0_ratio", lam0_ratio)
+    r = tuned("lam0_ratio", _positive, lam0_ratio)
     if r > SMC_LAM0_BOUND:
-        raise ValueError(f"lam0_ratio must be <= 1/4 (lambda0 <= lambda1^2/4), got {lam0_ratio!r}")
+        raise TuningError.refused("lam0_ratio", "<= 1/4 (lambda0 <= lambda1^2/4)", lam0_ratio)
     k, tau, t0 = abs(model.gain), model.tau, model.dead_time
     lam1 = (t0 + tau) / (t0 * tau)
     lam0 = r * lam1 * lam1
@@ -139,7 +140,7 @@ def classic_smc(model: ProcessModel, *, lam0_ratio: float = SMC_LAM0_BOUND,
     if r == SMC_LAM0_BOUND:
         notes.append("lambda0 is its bound lambda1^2/4 taken as the value (critical damping)")
     if derivative_filter is not None:
-        params["derivative_filter"] = _positive("derivative_filter", derivative_filter)
+        params["derivative_filter"] = tuned("derivative_filter", _positive, derivative_filter)
         sources["derivative_filter"] = "given"
     return _with_table(TuningResult("smc", model, params, sources, notes))
 
@@ -162,11 +163,11 @@ def mm99(model: ProcessModel, *, tr: float | None = None, lumped_time: float | N
     """
     _require(model, "ifoptd", "MM99")
     if predictor not in ("ipdt", "ifoptd"):
-        raise ValueError(f"predictor must be 'ipdt' or 'ifoptd', got {predictor!r}")
+        raise TuningError.refused("predictor", "'ipdt' or 'ifoptd'", predictor)
     kv = abs(model.gain)
-    lumped = model.tau + model.dead_time if lumped_time is None else _positive("lumped_time",
-                                                                               lumped_time)
-    t_r = MM99_TR_FRACTION * lumped if tr is None else _positive("tr", tr)
+    lumped = (model.tau + model.dead_time if lumped_time is None
+              else tuned("lumped_time", _positive, lumped_time))
+    t_r = MM99_TR_FRACTION * lumped if tr is None else tuned("tr", _positive, tr)
     kr = 1.0 / (kv * t_r)
     ko = MM99_KO_COEFFICIENT / (kv * lumped)
     td = MM99_TD_FACTOR * lumped
@@ -187,7 +188,7 @@ def mm99(model: ProcessModel, *, tr: float | None = None, lumped_time: float | N
         "Ko of eq 34 divides by Km; the law takes magnitudes and applies sign(Kv) itself",
     ]
     if derivative_filter is not None:
-        params["derivative_filter"] = _positive("derivative_filter", derivative_filter)
+        params["derivative_filter"] = tuned("derivative_filter", _positive, derivative_filter)
         sources["derivative_filter"] = "given"
     return _with_table(TuningResult("mm99", model, params, sources, notes))
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from runtime.checks import positive_or_none  # noqa: F401 - re-exported for the tuners
+from runtime.laws.base import TuningError, tuned  # noqa: F401 - re-exported for the tuners
 from runtime.models import ProcessModel
 
 

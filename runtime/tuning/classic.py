@@ -34,7 +34,7 @@ import math
 
 from runtime.models import FOPTD, ProcessModel
 from runtime.tuning import TableDifference, TuningResult
-from runtime.tuning.checks import positive_or_none
+from runtime.tuning.checks import TuningError, positive_or_none, tuned
 
 DAHLIN_SOURCE = (
     "Dahlin synthesis for FOPTD, series PID (Smith & Corripio, Principles and Practice of "
@@ -80,10 +80,11 @@ def dahlin_pid(model: ProcessModel, tau_c: float | None = None,
     """
     _check_foptd(model, "Dahlin PID")
     tau, theta, k = model.tau, model.dead_time, abs(model.gain)
-    tc = positive_or_none("tau_c", tau_c)
+    tc = tuned("tau_c", positive_or_none, tau_c)
     if tc is None:
         if theta <= 0.0:
-            raise ValueError("tau_c must be given when the model has no dead time (theta = 0)")
+            raise TuningError(("tau_c",), "must be given when the model has no dead time "
+                                          "(theta = 0)")
         tc = theta
         tc_src = "default tau_c = theta"
     else:
@@ -185,16 +186,16 @@ def smith_pid(model: ProcessModel, tau_c: float | None = None, theta_rule: str =
     """
     _check_foptd(model, "Smith predictor PID")
     if theta_rule not in SMITH_THETA_RULES:
-        raise ValueError(f"theta_rule must be one of {SMITH_THETA_RULES}, got {theta_rule!r}")
-    n = positive_or_none("n", n)
+        raise TuningError.refused("theta_rule", f"one of {SMITH_THETA_RULES}", theta_rule)
+    n = tuned("n", positive_or_none, n)
     if n is None:
-        raise ValueError("n must be a finite number > 0, got None")
+        raise TuningError.refused("n", "a finite number > 0", None)
     if theta_rule == "model":
         base = dahlin_pid(model, tau_c)
         theta_src = "the model's dead time theta (as the paper's Table 2)"
     else:
         if tau_c is None:
-            raise ValueError("tau_c must be given with theta_rule='delay_free'")
+            raise TuningError(("tau_c",), "must be given with theta_rule='delay_free'")
         base = dahlin_pid(FOPTD(model.gain, model.tau, 0.0), tau_c)
         theta_src = "theta = 0: the delay-free model the PID sees through the predictor"
     params = dict(base.params)
@@ -220,9 +221,9 @@ def imc_filter_time(model: ProcessModel, gain_error: float = 0.25,
     iff ``tau_f > d sqrt((1 + eK)/(1 - eK))``. Time-constant errors are not covered.
     """
     if not 0.0 <= gain_error < 1.0:
-        raise ValueError(f"gain_error must be in [0, 1), got {gain_error!r}")
+        raise TuningError.refused("gain_error", "in [0, 1)", gain_error)
     if not (math.isfinite(dead_time_error) and dead_time_error >= 0.0):
-        raise ValueError(f"dead_time_error must be a finite number >= 0, got {dead_time_error!r}")
+        raise TuningError.refused("dead_time_error", "a finite number >= 0", dead_time_error)
     d = dead_time_error * model.dead_time
     return d * math.sqrt((1.0 + gain_error) / (1.0 - gain_error))
 
@@ -250,8 +251,8 @@ def imc(model: ProcessModel, tau_f: float | None = None, tau_q: float | None = N
         gain_error, dead_time_error: relative model errors for the default ``tau_f``.
     """
     _check_foptd(model, "IMC")
-    tf = positive_or_none("tau_f", tau_f)
-    tq = positive_or_none("tau_q", tau_q)
+    tf = tuned("tau_f", positive_or_none, tau_f)
+    tq = tuned("tau_q", positive_or_none, tau_q)
     notes = []
     if tf is None:
         tf = imc_filter_time(model, gain_error, dead_time_error)
@@ -306,14 +307,15 @@ def pid(model: ProcessModel, rule: str = "simc", tau_c: float | None = None,
     """
     _check_foptd(model, "PID")
     if rule not in PID_RULES:
-        raise ValueError(f"rule must be one of {PID_RULES}, got {rule!r}")
+        raise TuningError.refused("rule", f"one of {PID_RULES}", rule)
     if rule == "dahlin":
         return dahlin_pid(model, tau_c)
     tau, theta, k = model.tau, model.dead_time, abs(model.gain)
-    tc = positive_or_none("tau_c", tau_c)
+    tc = tuned("tau_c", positive_or_none, tau_c)
     if tc is None:
         if theta <= 0.0:
-            raise ValueError("tau_c must be given when the model has no dead time (theta = 0)")
+            raise TuningError(("tau_c",), "must be given when the model has no dead time "
+                                          "(theta = 0)")
         tc, tc_src = theta, "SIMC recommendation tau_c = theta"
     else:
         tc_src = "tau_c given"

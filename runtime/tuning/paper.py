@@ -40,6 +40,7 @@ from runtime.tuning import TableDifference, TuningResult
 from runtime.tuning.classic import DAHLIN_SOURCE, dahlin_pid
 from runtime.tuning.checks import positive_or_none as _positive
 from runtime.tuning.checks import require_model as _require
+from runtime.tuning.checks import tuned
 
 IMSMC_LAM_FRACTION = 0.70
 """Default ``lambda`` as a fraction of the eq-17 bound ``1/(tau + theta)`` (Table 1: 0.10/0.143)."""
@@ -206,7 +207,8 @@ def imsmc(model: ProcessModel, lam: float | None = None, kd: float | None = None
         ``params`` ``lam``, ``kd``, ``delta`` for :class:`runtime.laws.imsmc.IMSMC`.
     """
     _require(model, "foptd", "IM-SMC")
-    lam_v, kd_v = _positive("lam (lambda)", lam), _positive("kd (KD)", kd)
+    lam_v = tuned("lam", _positive, lam, name="lam (lambda)")
+    kd_v = tuned("kd", _positive, kd, name="kd (KD)")
     k, tau, theta = abs(model.gain), model.tau, model.dead_time
     lam_bound = 1.0 / (tau + theta)
     kd_bound = (0.8 / k) * (tau / theta) ** 0.76
@@ -256,7 +258,7 @@ def tdsmc(model: ProcessModel, kp: float | None = None) -> TuningResult:
         ``params`` ``ks``, ``kd``, ``delta`` for :class:`runtime.laws.tdsmc.TDSMC`.
     """
     _require(model, "foptd", "TDSMC")
-    kp_v = _positive("kp", kp)
+    kp_v = tuned("kp", _positive, kp)
     k, tau, theta = abs(model.gain), model.tau, model.dead_time
     if kp_v is None:
         kp_v = float(dahlin_pid(model).params["kc"])
@@ -297,7 +299,7 @@ def spsmc(model: ProcessModel, delta: float | None = None) -> TuningResult:
         :class:`runtime.laws.spsmc.SPSMC`.
     """
     _require(model, "ifoptd", "SPSMC")
-    delta_v = _positive("delta", delta)
+    delta_v = tuned("delta", _positive, delta)
     km, tau, theta = model.gain, model.tau, model.dead_time
     k = abs(km)
     cr = theta / tau
