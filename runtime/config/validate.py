@@ -999,6 +999,9 @@ class _Validator:
         except ValueError as exc:
             self.err(p + ("model",), f"law {s.law} refused the model: {exc}")
             return False
+        except TypeError as exc:        # a law whose tuning_schema() does not match its keywords
+            self.err(tp, f"law {s.law} refused the tuning: {exc}")
+            return False
         return True
 
     def cascade_cycles(self, schemas: dict[str, LoopSchema]) -> None:
