@@ -245,6 +245,17 @@ class LoopBlock:
         self._sp_step = c.sp_ramp * self.period if c.sp_ramp is not None else _INF
         self.executions = 0
 
+    @property
+    def configured_law(self) -> LawSpec:
+        """The law as the configuration gave it (for warm starts); setting it recomputes the
+        ``configured`` fingerprint of :meth:`retained`, which is otherwise computed once."""
+        return self._configured_law
+
+    @configured_law.setter
+    def configured_law(self, spec: LawSpec) -> None:
+        self._configured_law = spec
+        self._configured_fp = _fingerprint(spec)
+
     # -- helpers ---------------------------------------------------------------------------
     def _clamp_sp(self, v: float) -> float:
         c = self.config
@@ -519,13 +530,25 @@ class LoopBlock:
         }
 
     def retained(self) -> dict:
-        """What survives a restart: mode, set point, manual output, the law's model and tuning
-        in service, and (``configured``) the model and tuning the configuration gave, so that a
-        warm start can tell an online change from an edited configuration."""
+        """What survives a restart: mode, set point, manual output, the last output ``op``,
+        the law's model and tuning in service, and (``configured``) the model and tuning the
+        configuration gave, so that a warm start can tell an online change from an edited
+        configuration. ``configured`` is computed once and shared between calls: read only."""
         return {"mode": self.mode.value, "sp": self.sp_target, "manual_op": self.manual_op,
                 "op": self.op, "tuning": dict(self.law_spec.tuning),
                 "model": self.law_spec.model.to_dict(),
-                "configured": _fingerprint(self.configured_law)}
+                "configured": self._configured_fp}
+
+    def retained_key(self) -> tuple:
+        """The settings of :meth:`retained` an operator or the runtime changes (mode, SP
+        target, manual output, law in service, configured law), cheap to compare every scan:
+        two equal keys mean equal :meth:`retained` apart from the automatic values, ``op`` and,
+        while it follows a signal (CASCADE, or MANUAL with ``sp_track_pv_in_manual``), ``sp``.
+        The laws are the :class:`LawSpec` objects (equal when identical, else by value)."""
+        mode = self.mode
+        follows = mode is _CASCADE or (mode is _MANUAL and self.config.sp_track_pv_in_manual)
+        return (mode, None if follows else self.sp_target, self.manual_op, self.law_spec,
+                self._configured_law)
 
     def restore(self, state: dict) -> list[str]:
         """Warm start from :meth:`retained`; returns warnings for values that were refused."""
@@ -534,7 +557,7 @@ class LoopBlock:
         tuning = state.get("tuning")
         model = state.get("model")
         saved_cfg = state.get("configured")
-        if saved_cfg is not None and saved_cfg != _fingerprint(self.configured_law):
+        if saved_cfg is not None and saved_cfg != self._configured_fp:
             # the configuration's model or tuning was edited since the state was saved: the
             # configuration wins (an online change of the old configuration is dropped)
             if tuning != self.law_spec.tuning or (model is not None
