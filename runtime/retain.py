@@ -50,10 +50,11 @@ an I/O error other than "not found" (permission denied, EIO) raises :class:`Reta
 because it is an installation problem to report at start-up, not a reason to forget the state.
 Leftover temporary files of an interrupted save are removed.
 
-Policy (:class:`RetainPolicy`): save on change and every ``period_s``; ``now`` is the scan's
-clock, passed in. Saving costs an fsync (measured figures in ``docs/retain-and-trend.md``);
-``background=True`` moves the write to one writer thread (:class:`BackgroundWriter`) where the
-newest state wins.
+*When* to save is the caller's business: the runtime's rules (on a change of an operator
+setting, rate-limited, the automatic output at a low rate without fsync) are in
+:class:`runtime.housekeeping.RetainHook`. :class:`BackgroundWriter` moves writes off the scan
+thread: one writer thread, the newest state wins. :attr:`RetainStore.writes` and
+:attr:`RetainStore.fsyncs` count what reached the file system.
 """
 
 from __future__ import annotations
@@ -70,14 +71,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from runtime.laws.base import check_nonnegative, check_positive
-
 __all__ = [
     "FORMAT",
     "VERSION",
     "BackgroundWriter",
     "RetainError",
-    "RetainPolicy",
     "RetainRecord",
     "RetainStore",
     "copy_state",
@@ -209,12 +207,18 @@ class RetainStore:
     fsync:
         ``fsync`` the data and the directory (default). ``False`` keeps the atomicity against a
         process kill but gives up durability across power loss; only for tests and benchmarks.
+        One :meth:`save` may override it (``save(..., fsync=False)``: the runtime's output-only
+        saves).
     clock:
         Source of ``written_at`` (seconds since the epoch); default :func:`time.time`.
 
     ``save`` is serialised by a lock, so two threads of one process never write at once. The
     store does not lock against another *process* using the same path: give every runtime its
     own file.
+
+    Counters (since construction): :attr:`writes`, files written (completed saves);
+    :attr:`fsyncs`, ``fsync`` calls made by saves (two per synced save: the file and its
+    directory).
     """
 
     def __init__(self, path: str | os.PathLike, *, backup: bool = True, fsync: bool = True,
@@ -237,6 +241,8 @@ class RetainStore:
         self._link_warned = False
         self.last_record: RetainRecord | None = None
         """The record returned by the last successful :meth:`load_record`."""
+        self.writes = 0
+        self.fsyncs = 0
 
     # -- writing ---------------------------------------------------------------------------
 
@@ -259,14 +265,17 @@ class RetainStore:
         return b"%s\"sha256\":\"%s\",%s\n" % (body[:head], digest.encode(), body[head:])
 
     def save(self, state: dict, *, written_at: float | None = None,
-             checked: bool = False) -> None:
-        """Write ``state`` atomically (see the module docstring); returns once it is on disk.
+             checked: bool = False, fsync: bool | None = None) -> None:
+        """Write ``state`` atomically (see the module docstring); returns once it is on disk
+        (in the page cache only, without fsync).
 
         ``ValueError``/``TypeError`` for a state that cannot be retained (nothing is written);
         ``OSError`` if the file system refuses (the previous file is left untouched).
         ``checked=True`` skips the check for a state returned by :func:`copy_state`.
+        ``fsync`` overrides the store's ``fsync`` for this save (``None``: the store's).
         """
         data = self.encode(state, written_at, checked=checked)
+        sync = self.fsync if fsync is None else bool(fsync)
         with self._lock:
             fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=_TMP_SUFFIX,
                                        dir=self.directory)
@@ -274,8 +283,9 @@ class RetainStore:
                 with os.fdopen(fd, "wb") as f:
                     f.write(data)
                     f.flush()
-                    if self.fsync:
+                    if sync:
                         os.fsync(f.fileno())
+                        self.fsyncs += 1
                 if self.backup and self._main_good:
                     self._link_backup()
                 os.replace(tmp, self.path)
@@ -286,8 +296,10 @@ class RetainStore:
                     pass
                 raise
             self._main_good = True
-            if self.fsync:
+            self.writes += 1
+            if sync:
                 _fsync_dir(self.directory)
+                self.fsyncs += 1
 
     def _link_backup(self) -> None:
         tmp = self.directory / f".{self.path.name}.bak{os.getpid()}{_TMP_SUFFIX}"
@@ -420,8 +432,10 @@ class BackgroundWriter:
     :meth:`save` copies the state (:func:`copy_state`, so the caller may mutate its dict at
     once) and returns without touching the disk. If a state is still waiting when a newer one
     arrives, the older one is dropped (counted in :attr:`superseded`): the newest state wins, and
-    there is never more than one write in progress. A failed write is logged and counted
-    (:attr:`errors`, :attr:`last_error`); the next submitted state is written as usual.
+    there is never more than one write in progress. A dropped state that asked for an fsync
+    passes that on to the one replacing it, so a durable save is never downgraded. A failed
+    write is logged and counted (:attr:`errors`, :attr:`last_error`); the next submitted state
+    is written as usual.
 
     The thread is a daemon: a process that exits without :meth:`close` loses at most the state
     that was waiting, never the integrity of the file (the store's rename protocol).
@@ -431,6 +445,7 @@ class BackgroundWriter:
         self.store = store
         self._cond = threading.Condition()
         self._pending: dict | None = None
+        self._pending_fsync: bool | None = None
         self._submitted = 0
         self._written = 0  # sequence number of the last state taken from the slot and done
         self._closed = False
@@ -441,19 +456,22 @@ class BackgroundWriter:
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
-    def save(self, state: dict) -> None:
+    def save(self, state: dict, *, fsync: bool | None = None) -> None:
         """Queue a copy of ``state`` for writing (replacing any state still waiting)."""
-        self.submit(copy_state(state))
+        self.submit(copy_state(state), fsync=fsync)
 
-    def submit(self, snapshot: dict) -> None:
+    def submit(self, snapshot: dict, *, fsync: bool | None = None) -> None:
         """Queue ``snapshot``, a result of :func:`copy_state` that nobody mutates any more
-        (what :class:`RetainPolicy` passes: it saves the scan a second copy)."""
+        (what :class:`runtime.housekeeping.RetainHook` passes: it saves the scan a second
+        copy). ``fsync`` as in :meth:`RetainStore.save` (``None``: the store's setting)."""
         with self._cond:
             if self._closed:
                 raise RuntimeError("BackgroundWriter is closed")
+            want = self.store.fsync if fsync is None else bool(fsync)
             if self._pending is not None:
                 self.superseded += 1
-            self._pending = snapshot
+                want = want or bool(self._pending_fsync)
+            self._pending, self._pending_fsync = snapshot, want
             self._submitted += 1
             self._cond.notify_all()
 
@@ -476,9 +494,10 @@ class BackgroundWriter:
                 self._cond.wait_for(lambda: self._pending is not None or self._closed)
                 if self._pending is None:
                     return
-                state, seq, self._pending = self._pending, self._submitted, None
+                state, sync, seq = self._pending, self._pending_fsync, self._submitted
+                self._pending = self._pending_fsync = None
             try:
-                self.store.save(state, checked=True)
+                self.store.save(state, checked=True, fsync=sync)
                 self.writes += 1
             except Exception as exc:  # noqa: BLE001 - a writer thread must not die
                 self.errors += 1
@@ -488,87 +507,3 @@ class BackgroundWriter:
             with self._cond:
                 self._written = seq
                 self._cond.notify_all()
-
-
-class RetainPolicy:
-    """When to save: on change (by value) and every ``period_s`` seconds of the scan clock.
-
-    Call :meth:`maybe_save` from the scan's housekeeping with the state built this scan and the
-    scan's time ``now`` (s, any origin, virtual or real; the policy never reads a clock). It
-    compares ``state`` with a private copy of the last saved state using ``==`` (a deep
-    comparison by value, no serialisation: a few microseconds for tens of loops) and saves when
-
-    * nothing was saved yet, or the state differs and at least ``min_interval_s`` has passed
-      since the last save (a pending change is saved as soon as the interval is over), or
-    * ``period_s`` has passed since the last save (refreshes ``written_at``; re-creates a file
-      that was deleted).
-
-    A failed write (``OSError``: disk full, read-only file system) is logged and counted in
-    :attr:`errors` and never raised into the scan; the next attempt comes ``retry_s`` later. A
-    state that cannot be retained (NaN, unsupported type) raises ``ValueError``/``TypeError``:
-    that is a bug to fix, not a condition to run with.
-
-    ``background=True`` hands each save to a :class:`BackgroundWriter` (the scan pays for a
-    deep copy only); write errors are then reported by the writer (``policy.writer.errors``).
-    """
-
-    def __init__(self, store: RetainStore, period_s: float, *, min_interval_s: float = 0.0,
-                 retry_s: float = 1.0, background: bool = False) -> None:
-        self.store = store
-        self.period_s = check_positive("period_s", period_s)
-        self.min_interval_s = check_nonnegative("min_interval_s", min_interval_s)
-        self.retry_s = check_nonnegative("retry_s", retry_s)
-        self.writer = BackgroundWriter(store) if background else None
-        self._last: dict | None = None
-        self._last_time = -math.inf
-        self._not_before = -math.inf
-        self.saves = 0
-        self.errors = 0
-        self.last_error: OSError | None = None
-
-    @property
-    def last_saved_at(self) -> float | None:
-        """Scan time of the last successful (or, in background, submitted) save."""
-        return None if self._last is None else self._last_time
-
-    def maybe_save(self, state: dict, now: float) -> bool:
-        """Save ``state`` if it changed or the period is over; ``True`` if it was saved."""
-        if now < self._not_before:
-            return False
-        if self._last is None:
-            due = True
-        elif now - self._last_time >= self.period_s:
-            due = True
-        else:
-            due = now - self._last_time >= self.min_interval_s and state != self._last
-        if not due:
-            return False
-        return self._save(state, now)
-
-    def save_now(self, state: dict, now: float) -> bool:
-        """Save unconditionally (operator command, orderly shutdown); ``True`` on success."""
-        return self._save(state, now)
-
-    def _save(self, state: dict, now: float) -> bool:
-        snapshot = copy_state(state)
-        try:
-            if self.writer is not None:
-                self.writer.submit(snapshot)
-            else:
-                self.store.save(snapshot, checked=True)
-        except OSError as exc:
-            self.errors += 1
-            self.last_error = exc
-            self._not_before = now + self.retry_s
-            log.error("retained state: save to %s failed (%s); retrying in %g s",
-                      self.store.path, exc, self.retry_s)
-            return False
-        self._last = snapshot
-        self._last_time = now
-        self.saves += 1
-        return True
-
-    def close(self, timeout: float | None = None) -> bool:
-        """Wait for a background write to finish and stop the writer (no-op without one)."""
-        return True if self.writer is None else self.writer.close(timeout)
-

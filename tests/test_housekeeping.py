@@ -43,6 +43,23 @@ def test_each_loop_is_trended_at_its_own_period(tmp_path):
     assert tr["b"]["t"][:3] == [0.05, 0.25, 0.45]
 
 
+def test_build_trends_each_loop_once_per_execution_in_the_trend_format(tmp_path):
+    """build() wires the same TrendHook: a loop on a task of divisor 4 has one row per
+    execution, not per scan; labels are the enum names (AUTO, GOOD)."""
+    from runtime.config.build import build
+    from runtime.config.validate import load_config
+    cfg = load_config("config/examples/paper-4.1-imsmc.yaml",
+                      ["scan.tasks.slow.divisor=4", "loops.tic1.task=slow"])
+    rt = build(cfg, clock=VirtualClock(), trend_path=tmp_path / "t.csv", trend_append=False)
+    rt.open()
+    rt.executive.run(scans=40, open_drivers=False)
+    rt.shutdown()
+    rows = (tmp_path / "t.csv").read_text().splitlines()
+    assert rows[0] == "t,loop,sp,pv,op,mode,quality,limited"
+    assert len(rows) == 1 + 10 and rows[2].startswith("0.2,tic1,")
+    assert all(r.split(",")[5:7] == ["AUTO", "GOOD"] for r in rows[1:])
+
+
 def test_stats_logger_logs_a_line_per_period(caplog):
     r = rig()
     r.executive.housekeeping.append(StatsLogger(10.0))

@@ -1,4 +1,7 @@
-"""Retained state: atomic checksummed file, corrupt-file handling, save policy, real SIGKILLs."""
+"""Retained state: atomic checksummed file, corrupt-file handling, background writer, real SIGKILLs.
+
+When the runtime saves (the policy) is tested with :class:`runtime.housekeeping.RetainHook` in
+``tests/test_runtime_retain.py``."""
 
 from __future__ import annotations
 
@@ -21,7 +24,6 @@ from runtime.retain import (
     VERSION,
     BackgroundWriter,
     RetainError,
-    RetainPolicy,
     RetainStore,
     copy_state,
 )
@@ -247,59 +249,39 @@ def test_copy_state_is_deep_and_keeps_tuples():
     assert copy["a"]["b"][0] == 1.0
 
 
-# -- the policy ----------------------------------------------------------------------------
+# -- counters, fsync per save, the background writer ------------------------------------
 
-def test_policy_saves_on_change_and_periodically_on_the_given_clock(tmp_path):
-    path = tmp_path / "retain.json"
-    policy = RetainPolicy(RetainStore(path, fsync=False), period_s=10.0)
-    state = make_state(1)
-    saved = [t for t in (0.0, 1.0, 2.0, 9.9, 10.0, 15.0, 19.9, 20.0)
-             if policy.maybe_save(state, t)]
-    assert saved == [0.0, 10.0, 20.0]
-    state["loops"]["TIC000"]["sp"] = 60.0  # mutated in place: the policy kept its own copy
-    assert policy.maybe_save(state, 20.1)
-    assert RetainStore(path).load()["loops"]["TIC000"]["sp"] == 60.0
-    assert not policy.maybe_save(state, 20.2)
-    assert policy.saves == 4 and policy.last_saved_at == 20.1
-
-
-def test_policy_min_interval_delays_but_never_loses_a_change(tmp_path):
-    path = tmp_path / "retain.json"
-    policy = RetainPolicy(RetainStore(path, fsync=False), period_s=100.0, min_interval_s=1.0)
-    results = []
-    for k in range(30):  # a value that changes every 0.1 s
-        results.append(policy.maybe_save({"sp": float(k)}, k * 0.1))
-    assert [k for k, r in enumerate(results) if r] == [0, 10, 20]
-    assert policy.maybe_save({"sp": 29.0}, 3.0)  # the last change is saved once allowed
-    assert RetainStore(path).load() == {"sp": 29.0}
+def test_store_counts_writes_and_fsyncs_and_a_save_may_skip_fsync(tmp_path, monkeypatch):
+    calls = []
+    real = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (calls.append(fd), real(fd))[1])
+    store = RetainStore(tmp_path / "retain.json")
+    store.save({"n": 1})                       # file and directory
+    store.save({"n": 2}, fsync=False)          # atomic rename, no fsync
+    assert (store.writes, store.fsyncs, len(calls)) == (2, 2, 2)
+    assert RetainStore(tmp_path / "retain.json").load() == {"n": 2}
+    never = RetainStore(tmp_path / "other.json", fsync=False)
+    never.save({"n": 1})
+    never.save({"n": 2}, fsync=True)           # an explicit fsync overrides the store's
+    assert (never.writes, never.fsyncs, len(calls)) == (2, 2, 4)
 
 
-def test_policy_write_failure_is_counted_not_raised_and_retried(tmp_path, caplog):
-    directory = tmp_path / "state"
-    directory.mkdir()
-    policy = RetainPolicy(RetainStore(directory / "retain.json", fsync=False),
-                          period_s=5.0, retry_s=1.0)
-    directory.rmdir()  # the file system goes away under the runtime
-    with caplog.at_level(logging.ERROR, logger="runtime.retain"):
-        assert not policy.maybe_save({"sp": 1.0}, 0.0)
-    assert policy.errors == 1 and isinstance(policy.last_error, OSError)
-    assert any("failed" in r.getMessage() for r in caplog.records)
-    assert not policy.maybe_save({"sp": 1.0}, 0.5)  # within retry_s: not even attempted
-    assert policy.errors == 1
-    directory.mkdir()
-    assert policy.maybe_save({"sp": 1.0}, 1.0)
-    assert RetainStore(directory / "retain.json").load() == {"sp": 1.0}
-
-
-@pytest.mark.parametrize("name, kwargs", [
-    ("period_s", {"period_s": 0.0}),
-    ("period_s", {"period_s": math.nan}),
-    ("min_interval_s", {"period_s": 1.0, "min_interval_s": -1.0}),
-    ("retry_s", {"period_s": 1.0, "retry_s": math.inf}),
-])
-def test_policy_rejects_bad_parameters(tmp_path, name, kwargs):
-    with pytest.raises(ValueError, match=name):
-        RetainPolicy(RetainStore(tmp_path / "r.json"), **kwargs)
+def test_background_writer_keeps_the_fsync_of_a_superseded_state(tmp_path):
+    store = RetainStore(tmp_path / "retain.json")
+    writer = BackgroundWriter(store)
+    gate = store._lock
+    with gate:                                 # hold the writer back: states pile up
+        writer.save({"n": 0}, fsync=False)     # taken by the thread, blocked on the lock
+        deadline = time.monotonic() + 10.0
+        while writer._pending is not None and time.monotonic() < deadline:
+            time.sleep(0.001)
+        writer.save({"n": 1})                  # durable...
+        writer.save({"n": 2}, fsync=False)     # ...superseded by a state without fsync
+    assert writer.flush(timeout=10.0)
+    writer.close(timeout=10.0)
+    assert RetainStore(tmp_path / "retain.json").load() == {"n": 2}
+    assert writer.superseded == 1 and store.writes == 2
+    assert store.fsyncs == 2                   # {"n": 2} was written with fsync
 
 
 def test_background_writer_newest_state_wins(tmp_path):
@@ -331,16 +313,6 @@ def test_background_writer_reports_errors_and_goes_on(tmp_path):
     assert writer.flush(timeout=10.0)
     assert RetainStore(directory / "retain.json").load() == {"counter": 2}
     writer.close(timeout=10.0)
-
-
-def test_policy_in_background_mode(tmp_path):
-    path = tmp_path / "retain.json"
-    policy = RetainPolicy(RetainStore(path), period_s=1.0, background=True)
-    for k in range(50):
-        policy.maybe_save({"sp": float(k // 5)}, k * 0.01)
-    assert policy.saves == 10
-    assert policy.close(timeout=10.0)
-    assert RetainStore(path).load() == {"sp": 9.0}
 
 
 # -- the real kill -------------------------------------------------------------------------

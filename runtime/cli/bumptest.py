@@ -129,17 +129,11 @@ def _warm_start(rt, cfg, notes: list[str]) -> None:
     r = cfg.schema.retain
     if r is None or r.cold_start:
         return
+    from runtime.housekeeping import warm_start
     from runtime.retain import RetainStore
     store = RetainStore(cfg.resolve(("retain", "path"), r.path), backup=r.backup, fsync=False)
-    state = store.load()
-    if state is None:
-        notes.append(f"no retained state in {store.path}: loops start from their configured "
-                     f"initial state")
-        return
-    for n, st in (state.get("loops") or {}).items():
-        if n in rt.blocks and isinstance(st, dict):
-            notes += rt.blocks[n].restore(st)
-    notes.append(f"warm start from {store.path} (read only)")
+    notes += warm_start(rt.blocks, store)
+    notes.append("retained state read only: a bump test does not save it")
 
 
 def _schedule(rt, scenario) -> str | None:

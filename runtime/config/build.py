@@ -3,7 +3,9 @@
 :func:`build` creates (does not open) the drivers, one :class:`~runtime.block.LoopBlock` per
 loop, their :class:`~runtime.scan.LoopBinding`, the tasks and the
 :class:`~runtime.scan.Executive` on the requested clock, plus the housekeeping hooks of the
-trend recorder and the retained state. It is the same wiring ``tests/sil.py`` does by hand.
+trend and the retained state (:class:`~runtime.housekeeping.TrendHook`,
+:class:`~runtime.housekeeping.RetainHook`, after :func:`~runtime.housekeeping.warm_start`).
+It is the same wiring ``tests/sil.py`` does by hand.
 
 Sim drivers get the :class:`~sim_plant.device.PlantDevice` of their channels, with the
 actuator and sensor models the channels describe. Scenario events that act on the plant
@@ -22,7 +24,6 @@ has none, so the watchdog and the shutdown path drive it there.
 
 from __future__ import annotations
 
-import importlib
 import logging
 import math
 import os
@@ -34,20 +35,15 @@ from runtime.block import AlarmLimits, LawSpec, LoopBlock, LoopConfig
 from runtime.clock import Clock, RealTimeClock, VirtualClock
 from runtime.config.loader import ConfigError, Issue
 from runtime.config.validate import Config
+from runtime.housekeeping import RetainHook, TrendHook, retained_state, warm_start
+from runtime.retain import RetainStore
 from runtime.scan import Executive, LoopBinding, Task
+from runtime.trend import TrendRecorder
 
 log = logging.getLogger("runtime.config")
 
 __all__ = ["History", "Runtime", "SimPlant", "build", "build_interfaces", "check_lockstep",
-           "interfaces_schema", "optional_module"]
-
-
-def optional_module(name: str):
-    """Import ``name`` or return ``None`` (a module another helper has not written yet)."""
-    try:
-        return importlib.import_module(name)
-    except ImportError:
-        return None
+           "interfaces_schema"]
 
 
 class SimPlant:
@@ -122,8 +118,8 @@ class Runtime:
     devices: dict[str, SimPlant] = field(default_factory=dict)
     loads: dict[str, _LoadHandle] = field(default_factory=dict)
     sensors: dict[str, str] = field(default_factory=dict)
-    trend: object | None = None
-    retain: object | None = None
+    trend: TrendHook | None = None
+    retain: RetainHook | None = None
     history: History | None = None
     notes: list[str] = field(default_factory=list)
     lockstep: list[str] = field(default_factory=list)
@@ -141,7 +137,8 @@ class Runtime:
             raise
 
     def retained_state(self) -> dict:
-        return {"loops": {n: b.retained() for n, b in self.blocks.items()}}
+        """What :attr:`retain` saves (:func:`runtime.housekeeping.retained_state`)."""
+        return retained_state(self.blocks)
 
     def shutdown(self) -> dict[str, list[str]]:
         """Orderly stop: every output to its safe value, drivers closed, trend flushed,
@@ -158,9 +155,7 @@ class Runtime:
         if self.trend is not None:
             self.trend.close()
         if self.retain is not None:
-            t = self.executive.k * self.executive.period
-            self.retain.save_now(self.retained_state(), t)
-            self.retain.close(timeout=5.0)
+            self.retain.close(self.executive)   # the final save: synchronous, with fsync
         return failed
 
 
@@ -278,50 +273,27 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
     path = trend_path if trend_path is not None else (
         config.resolve(("trend", "path"), tcfg.path) if tcfg is not None else None)
     if path is not None:
-        mod = optional_module("runtime.trend")
-        if mod is None:
-            rt_notes.append("trend: runtime.trend is not yet available; no trend is written")
-        else:
-            kw = {}
-            if tcfg is not None:
-                kw = dict(max_bytes=tcfg.max_bytes, backups=tcfg.backups,
-                          flush_every_s=tcfg.flush_every)
-            trend = mod.TrendRecorder(path, append=trend_append, **kw)
-            items = list(blocks.items())
-
-            def record_trend(ex, t, rec=trend, items=items):
-                for n, b in items:
-                    rec.record(t, n, b.sp, b.pv, b.op, b.mode.name, b.pv_quality.name,
-                               b.limited)
-            hooks.append(record_trend)
+        kw = {}
+        if tcfg is not None:
+            kw = dict(max_bytes=tcfg.max_bytes, backups=tcfg.backups,
+                      flush_every_s=tcfg.flush_every)
+        trend = TrendHook(TrendRecorder(path, append=trend_append, **kw))
+        hooks.append(trend)
 
     retain = None
     rcfg = schema.retain if use_retain else None
     if rcfg is not None:
-        mod = optional_module("runtime.retain")
-        if mod is None:
-            rt_notes.append("retain: runtime.retain is not yet available; state is not "
-                            "retained")
+        store = RetainStore(config.resolve(("retain", "path"), rcfg.path),
+                            backup=rcfg.backup, fsync=rcfg.fsync)
+        if cold_start or rcfg.cold_start:
+            rt_notes.append(f"retain: cold start (retained state in {store.path} not read)")
         else:
-            store = mod.RetainStore(config.resolve(("retain", "path"), rcfg.path),
-                                    backup=rcfg.backup, fsync=rcfg.fsync)
-            retain = mod.RetainPolicy(store, rcfg.period)
-            if cold_start or rcfg.cold_start:
-                rt_notes.append(f"retain: cold start (retained state in {store.path} not read)")
-            else:
-                state = store.load()
-                if state is None:
-                    rt_notes.append(f"retain: no retained state in {store.path}: cold start")
-                else:
-                    for n, st in (state.get("loops") or {}).items():
-                        if n in blocks and isinstance(st, dict):
-                            for w in blocks[n].restore(st):
-                                rt_notes.append(f"retain: {w}")
-                    rt_notes.append(f"retain: warm start from {store.path}")
-
-            def save(ex, t, policy=retain, blocks=blocks):
-                policy.maybe_save({"loops": {n: b.retained() for n, b in blocks.items()}}, t)
-            hooks.append(save)
+            rt_notes.extend(f"retain: {n}" for n in warm_start(blocks, store))
+        # lockstep (virtual clock): writes in the scan thread, at the same scans every run
+        retain = RetainHook(store, period=rcfg.period, min_interval=rcfg.min_interval_s,
+                            op_interval=rcfg.op_interval,
+                            background=not isinstance(clock, VirtualClock))
+        hooks.append(retain)
 
     ex = Executive(period, drivers, bindings, tasks=tasks, clock=clock,
                    watchdog_factor=schema.scan.watchdog_factor,

@@ -18,7 +18,8 @@ import re
 import warnings
 from typing import Annotated, Any, Literal
 
-from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field
+from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, ValidationInfo,
+                      field_validator)
 
 __all__ = [
     "AlarmsSchema", "CanDriverSchema", "CanLockstepSchema", "CanopenDriverSchema",
@@ -430,11 +431,32 @@ class LoopSchema(_Model):
 
 # ------------------------------------------------------------------- retain and trend
 class RetainSchema(_Model):
+    """Retained state (:class:`runtime.housekeeping.RetainHook`): ``period`` (s) between
+    synced saves without a change; ``min_interval`` (s, <= ``period``; default 1 s or
+    ``period`` if shorter) at least between synced saves of changed settings; ``op_interval``
+    (s) at least between output-only saves (no fsync)."""
+
     path: str
     period: Seconds = 10.0
+    min_interval: NonNeg | None = None
+    op_interval: Seconds = 1.0
     cold_start: bool = False
     backup: bool = True
     fsync: bool = True
+
+    @field_validator("min_interval")
+    @classmethod
+    def _min_interval_within_period(cls, v: float | None, info: ValidationInfo) -> float | None:
+        period = info.data.get("period")
+        if v is not None and period is not None and v > period:
+            raise ValueError(f"must be <= retain.period ({period:g} s): a synced save comes "
+                             "every period anyway")
+        return v
+
+    @property
+    def min_interval_s(self) -> float:
+        """``min_interval`` with its default applied, s."""
+        return min(1.0, self.period) if self.min_interval is None else self.min_interval
 
 
 class TrendSchema(_Model):
