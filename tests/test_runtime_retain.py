@@ -215,6 +215,22 @@ def test_a_file_written_before_the_format_marker_still_warm_starts(tmp_path):
     assert len(notes) == 1 and "format 'smc-runtime/loops/99'" in notes[0] and "cold" in notes[0]
 
 
+def test_a_file_written_by_main_warm_starts_build(tmp_path):
+    """tests/retained_state_main.json: written by main's build() (commit 14b0e39) for paper
+    4.1 on a virtual clock, after SP 1.3 and kd 0.8 by command and an orderly shutdown."""
+    path = tmp_path / "retain.json"
+    shutil.copy(Path(__file__).with_name("retained_state_main.json"), path)
+    rt = _lockstep_41(tmp_path)
+    assert [n for n in rt.notes if n.startswith("retain:")] == [f"retain: warm start from {path}"]
+    b = rt.blocks["tic1"]
+    assert (b.mode.value, b.sp_target, b.law_spec.tuning["kd"]) == ("auto", 1.3, 0.8)
+    assert b.op == 1.0806286239595024
+    rt.executive.run(scans=1, open_drivers=False)
+    rt.shutdown()
+    state = RetainStore(path).load()
+    assert state["format"] == RETAIN_FORMAT and state["loops"]["tic1"]["tuning"]["kd"] == 0.8
+
+
 def test_retained_values_outside_limits_are_refused_with_warnings(tmp_path):
     store = RetainStore(tmp_path / "r.json")
     store.save({"format": RETAIN_FORMAT,
