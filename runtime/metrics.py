@@ -211,6 +211,18 @@ def _window(t: np.ndarray, t_start: float, t_end: float) -> np.ndarray:
     return idx
 
 
+def _require_finite(t: np.ndarray, r: np.ndarray, y: np.ndarray, u: np.ndarray,
+                    idx: np.ndarray) -> None:
+    """Refuse samples ``idx`` when one is not finite (a NaN PV before the first good reading):
+    the window's metrics would be NaN or wrong."""
+    bad = ~(np.isfinite(r[idx]) & np.isfinite(y[idx]) & np.isfinite(u[idx]))
+    if bad.any():
+        i = int(idx[np.flatnonzero(bad)[0]])
+        raise ValueError(f"trend sample at t={t[i]:g} s is not finite (r={r[i]!r}, y={y[i]!r}, "
+                         f"u={u[i]!r}; {int(bad.sum())} such sample(s) in the window): "
+                         "metrics need finite samples")
+
+
 def _envelope(e: np.ndarray) -> tuple[float, float]:
     n = e.size
     m = max(1, n // 4)
@@ -233,6 +245,9 @@ def phase_metrics(t, r, y, u, t_start: float, t_end: float, *, phase: str,
         u_initial: output before the first sample of the trend (for the total variation of a
             window that starts the trend; e.g. 0 for a loop starting at rest). Ignored when the
             window has a sample before it.
+
+    Every sample of the window (and the one closing it at ``t_end``) must be finite:
+    ``ValueError`` naming the first that is not (drop a bad PV's samples first).
     """
     t, r, y, u = _as_arrays(t, r, y, u)
     if phase not in ("setpoint", "load"):
@@ -245,6 +260,7 @@ def phase_metrics(t, r, y, u, t_start: float, t_end: float, *, phase: str,
     # trend has one, closes the last interval), so the integrals of adjacent windows add up.
     j = int(idx[-1]) + 1
     closed = j < t.size and abs(t[j] - t_end) <= 1e-9
+    _require_finite(t, r, y, u, np.arange(i0, j + 1) if closed else idx)
     ti, ei = (t[i0:j + 1], r[i0:j + 1] - y[i0:j + 1]) if closed else (tw, e)
     peak = float(np.max(np.abs(e)))
     if phase == "setpoint":

@@ -152,3 +152,16 @@ def test_phase_metrics_validates():
         phase_metrics(t, z, z, z, 5.0, 6.0, phase="load")
     with pytest.raises(ValueError, match="equal lengths"):
         iae(t, z[:-1])
+
+
+def test_phase_metrics_refuses_a_window_with_a_nan_sample_by_its_time():
+    t = np.arange(0.0, 10.0, 0.5)
+    r = np.ones_like(t)
+    y = 1.0 - np.exp(-t)
+    y[2] = math.nan                     # no good reading at t = 1 s
+    with pytest.raises(ValueError, match=r"t=1 s is not finite .*1 such sample"):
+        phase_metrics(t, r, y, np.zeros_like(t), 0.0, 10.0, phase="load")
+    # the same window without the bad sample is measured
+    ok = np.isfinite(y)
+    m = phase_metrics(t[ok], r[ok], y[ok], np.zeros_like(t)[ok], 0.0, 10.0, phase="load")
+    assert math.isfinite(m.settling_band) and m.iae > 0

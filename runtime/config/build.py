@@ -89,18 +89,24 @@ class _LoadHandle:
 
 @dataclass
 class History:
-    """Per-loop samples of every scan, kept in memory for metrics: ``t`` (s), ``sp``, ``pv``
-    (PV units), ``op`` (OP units)."""
+    """Per-loop samples of the loop's own executions, kept in memory for metrics: ``t`` (s, the
+    scan instant of the execution), ``sp``, ``pv`` (PV units), ``op`` (OP units). A loop in a
+    slower or phased task has a sample only at the scans its task ran (none before its first
+    execution, when its PV is not read yet)."""
 
     loops: dict[str, dict[str, list]] = field(default_factory=dict)
 
     def hook(self, blocks: dict[str, LoopBlock]):
         cols = {n: {"t": [], "sp": [], "pv": [], "op": []} for n in blocks}
         self.loops = cols
-        items = [(b, cols[n]) for n, b in blocks.items()]
+        items = [[b, cols[n], b.executions] for n, b in blocks.items()]
 
         def record(ex, t):
-            for b, c in items:
+            for item in items:
+                b, c, seen = item
+                if b.executions == seen:
+                    continue            # its task did not run this scan
+                item[2] = b.executions
                 c["t"].append(t)
                 c["sp"].append(b.sp)
                 c["pv"].append(b.pv)

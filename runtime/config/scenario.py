@@ -364,6 +364,10 @@ def loop_phases(rt: Runtime, scenario: Scenario, t_end: float) -> dict[str, list
     for name, spec in rt.config.loops.items():
         h = rt.history.loops[name]
         t, r, y, u = (np.asarray(h[c], dtype=float) for c in ("t", "sp", "pv", "op"))
+        # metrics over the executions with a PV (none before the first good reading)
+        ok = np.isfinite(r) & np.isfinite(y) & np.isfinite(u)
+        t_all = t
+        t, r, y, u = t[ok], r[ok], y[ok], u[ok]
         pv = spec.schema.pv
         sp_prev = spec.schema.initial_sp
         starts: list[tuple[float, str, str, float | None]] = []   # (t, kind, label, step)
@@ -408,7 +412,7 @@ def loop_phases(rt: Runtime, scenario: Scenario, t_end: float) -> dict[str, list
                               u_initial=spec.schema.initial_output)
             d = {k: _clean(v) for k, v in m.to_dict().items()}
             d["name"] = label
-            if not (np.all(np.isfinite(y[(t >= t0 - 1e-9) & (t < t1 - 1e-9)]))):
+            if not np.all(ok[(t_all >= t0 - 1e-9) & (t_all < t1 - 1e-9)]):
                 d["note"] = "PV not finite in part of the phase (sensor fault)"
             phases.append(d)
         out[name] = phases
