@@ -31,6 +31,7 @@ import threading
 from pathlib import Path
 
 from runtime.scan import Command, Executive
+from runtime.control_client import default_socket_path, request  # noqa: F401  (the client half)
 
 log = logging.getLogger("runtime.control")
 
@@ -239,31 +240,3 @@ def _listening(path: Path) -> bool:
         except OSError:
             return True     # e.g. a full backlog or a timeout: someone is there
     return True
-
-
-def default_socket_path() -> Path:
-    """``$SMCRT_SOCKET``, else ``$XDG_RUNTIME_DIR/smcrt/control.sock``, else
-    ``/run/smcrt/control.sock`` for root and ``/tmp/smcrt-<uid>/control.sock`` otherwise."""
-    env = os.environ.get("SMCRT_SOCKET")
-    if env:
-        return Path(env)
-    xdg = os.environ.get("XDG_RUNTIME_DIR")
-    if xdg:
-        return Path(xdg) / "smcrt" / "control.sock"
-    if os.getuid() == 0:
-        return Path("/run/smcrt/control.sock")
-    return Path(f"/tmp/smcrt-{os.getuid()}/control.sock")
-
-
-def request(path: str | os.PathLike, obj: dict, timeout: float = 10.0) -> dict:
-    """Send one request to a control socket and return the reply (client side)."""
-    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
-        s.settimeout(timeout)
-        s.connect(str(path))
-        f = s.makefile("rwb")
-        f.write(json.dumps(obj).encode() + b"\n")
-        f.flush()
-        line = f.readline(16 * 1024 * 1024)
-    if not line:
-        raise ConnectionError(f"{path}: connection closed without a reply")
-    return json.loads(line)

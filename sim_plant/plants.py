@@ -29,8 +29,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import expm
-from scipy.signal import tf2ss
 
 from runtime.models import DelayLine, split_dead_time
 
@@ -43,6 +41,8 @@ PLAIN_MAX_ORDER = 8
 
 
 def _zoh(a: np.ndarray, b: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    from scipy.linalg import expm       # here, not at import: scipy costs 1-2 s of start-up
+
     n = a.shape[0]
     m = np.zeros((n + 1, n + 1))
     m[:n, :n] = a * h
@@ -104,6 +104,8 @@ class LTIPlant:
             raise ValueError(f"dead_time must be >= 0, got {tf.dead_time!r}")
         if backend not in ("auto", "python", "numpy"):
             raise ValueError(f"backend must be 'auto', 'python' or 'numpy', got {backend!r}")
+        from scipy.signal import tf2ss     # construction only (see _zoh)
+
         a, b, c, d = tf2ss(np.asarray(tf.num, float), np.asarray(tf.den, float))
         if np.any(np.abs(d) > 0):
             raise ValueError("plant must be strictly proper")

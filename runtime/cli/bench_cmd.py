@@ -55,8 +55,7 @@ def _run(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("bench", help="run the benchmarks (figures, never pass/fail)",
-                       description=__doc__.split("\n\n")[0])
+    p = sub.add_parser("bench", description=__doc__.split("\n\n")[0])
     p.add_argument("names", nargs="*", metavar="NAME",
                    help=f"any of: {', '.join(BENCHES)} (default: all); after '--', arguments "
                         "for the benchmark, e.g. smcrt bench laws -- --rounds 3")

@@ -353,7 +353,7 @@ def _restore_signals(previous: dict) -> None:
 
 def _socket_path(args, cfg) -> Path:
     """``--socket``, else the config's ``interfaces.control_socket.path``, else the default."""
-    from runtime.control import default_socket_path
+    from runtime.control_client import default_socket_path
     if args.socket:
         return Path(args.socket)
     ifaces = cfg.schema.interfaces
@@ -375,7 +375,7 @@ def _run_live(args, cfg, options):
     import time
 
     from runtime.commission.bumptest import BumpTestRecord
-    from runtime.control import request
+    from runtime.control_client import request
 
     path = _socket_path(args, cfg)
     display = _Display(quiet=False)
@@ -562,7 +562,7 @@ def _analyse(args, cfg, spec, rec, kind, clock_name, doc, law_class) -> int:
 def _apply_live(args, cfg, model, params: dict) -> tuple[bool, str]:
     """``--apply``: put the new model and tuning in service in the running loop (one
     ``model`` command through the control socket: bumpless, in the command log)."""
-    from runtime.control import request
+    from runtime.control_client import request
     path = _socket_path(args, cfg)
     value = {"model": model.to_dict(), "tuning": dict(params)}
     try:
@@ -613,8 +613,7 @@ def _report(args, spec, rec, ident, check, tunings, errors) -> list[str]:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("bumptest", help="step test of a loop -> model -> tuning -> config "
-                                        "proposal", description=__doc__,
+    p = sub.add_parser("bumptest", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("config", metavar="CONFIG", help="YAML configuration file")
     p.add_argument("--loop", required=True, metavar="NAME", help="the loop to test")

@@ -359,7 +359,7 @@ def _add_set(p) -> None:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("validate", help="check a configuration file (all errors at once)",
+    p = sub.add_parser("validate",
                        description="Check CONFIG: schema, cross-references, laws and drivers "
                                    "built once (never opened). Prints an OK summary (exit 0) "
                                    "or every error as FILE:LINE:COL: key.path: message "
@@ -369,7 +369,7 @@ def register(sub) -> None:
     _add_set(p)
     p.set_defaults(func=cmd_validate)
 
-    p = sub.add_parser("run", help="run a configuration in real time with its drivers",
+    p = sub.add_parser("run",
                        description="Run CONFIG in real time with its real drivers. Logs to "
                                    "stderr. SIGINT/SIGTERM stop it cleanly: outputs to their "
                                    "safe values, drivers closed, retained state saved (exit "
@@ -389,7 +389,7 @@ def register(sub) -> None:
     _add_set(p)
     p.set_defaults(func=cmd_run)
 
-    p = sub.add_parser("sim", help="lockstep simulation of a configuration with a scenario",
+    p = sub.add_parser("sim",
                        description="Run CONFIG in lockstep (virtual clock, as fast as the "
                                    "machine allows, bit-reproducible) with a scenario of timed "
                                    "events; print IAE, ISE, overshoot, settling time and total "

@@ -11,7 +11,7 @@ import json
 import math
 import sys
 
-from runtime.control import default_socket_path, request
+from runtime.control_client import default_socket_path, request
 
 
 def _add_socket(p: argparse.ArgumentParser) -> None:
@@ -93,30 +93,30 @@ def _command(args, loop, action, value) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("status", help="status of a running runtime (loops, tasks, drivers)")
+    p = sub.add_parser("status")
     _add_socket(p)
     p.add_argument("--json", action="store_true", help="print the status as JSON")
     p.set_defaults(func=_status)
 
-    p = sub.add_parser("set", help="change a loop's set point")
+    p = sub.add_parser("set")
     _add_socket(p)
     p.add_argument("loop")
     p.add_argument("--sp", type=float, required=True, help="new set point (PV units)")
     p.set_defaults(func=lambda a: _command(a, a.loop, "sp", a.sp))
 
-    p = sub.add_parser("mode", help="change a loop's mode")
+    p = sub.add_parser("mode")
     _add_socket(p)
     p.add_argument("loop")
     p.add_argument("mode", choices=["auto", "manual", "cascade"])
     p.set_defaults(func=lambda a: _command(a, a.loop, "mode", a.mode))
 
-    p = sub.add_parser("output", help="set a loop's manual output (MANUAL mode)")
+    p = sub.add_parser("output")
     _add_socket(p)
     p.add_argument("loop")
     p.add_argument("value", type=float, help="output (OP units)")
     p.set_defaults(func=lambda a: _command(a, a.loop, "output", a.value))
 
-    p = sub.add_parser("ack", help="acknowledge alarms (all loops, or one)")
+    p = sub.add_parser("ack")
     _add_socket(p)
     p.add_argument("loop", nargs="?", default=None)
     p.add_argument("--alarm", default=None, help="only this alarm")

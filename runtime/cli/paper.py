@@ -30,7 +30,7 @@ def register(sub) -> None:
     from runtime.paper.run import DEFAULT_TS
 
     p = sub.add_parser(
-        "paper", help="reproduce Section 4 of Camacho, Rojas, Garcia-Gabin (2007)",
+        "paper",
         description="Identify eqs 36/38/40, tune every controller of Section 4 from the printed "
                     "tables and from the equations, run the closed loops on the exact plants, "
                     "and report metrics, the paper's claims and figures like Figs 6-11.")

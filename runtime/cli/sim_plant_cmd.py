@@ -7,7 +7,6 @@ from __future__ import annotations
 def register(sub) -> None:
     from sim_plant.cli import add_serve_arguments, run_serve
 
-    p = sub.add_parser("sim-plant", help="serve a simulated plant over Modbus TCP and/or CAN "
-                                         "(SIL; see docs/sil.md)")
+    p = sub.add_parser("sim-plant")
     add_serve_arguments(p)
     p.set_defaults(func=run_serve)

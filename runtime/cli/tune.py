@@ -83,8 +83,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("tune", help="tuning of a law from a FOPTD/IFOPTD model",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser("tune", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("law", choices=sorted(TUNERS), metavar="LAW",
                    help="law kind: " + ", ".join(sorted(TUNERS)))
     p.add_argument("--gain", type=float, required=True,
