@@ -22,3 +22,13 @@ def test_bench_laws_runs_and_prints_ratios_as_json():
 def test_unknown_benchmark_is_a_usage_error():
     out = smcrt("bench", "nope")
     assert out.returncode == 2 and "unknown benchmark" in out.stderr
+
+
+def test_bench_startup_runs_and_prints_ratios_as_json():
+    out = smcrt("bench", "startup", "--json", "--", "--rounds", "1")
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout)
+    assert data["benchmark"] == "startup" and data["baseline"]["command"] == "python -c pass"
+    assert set(data["commands"]) == {"smcrt --help", "smcrt status --help",
+                                     "smcrt validate --help"}
+    assert all(v["ratio_best"] > 0 for v in data["commands"].values())

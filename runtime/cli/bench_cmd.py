@@ -16,6 +16,7 @@ BENCHES = {
     "io": "per-scan I/O time over Modbus TCP (grouped vs naive), CAN frames/s",
     "scan": "real-time executive latency vs cyclictest, loops per core",
     "sil": "lockstep SIL speed in-process, over virtual CAN, over Modbus TCP",
+    "startup": "start-up of smcrt --help, status --help, validate --help vs python -c pass",
 }
 
 
