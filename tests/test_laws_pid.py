@@ -160,7 +160,8 @@ def test_invalid_parameters_name_the_parameter(kw, name):
 @pytest.mark.parametrize("kw", [dict(kc=0.03, ti=1.3), dict(kc=0.03, ti=1.3, td=0.4),
                                 dict(kc=0.04, ti=2.0, td=0.4, form="series")])
 def test_iae_of_a_monotone_setpoint_step_is_du_over_integral_gain(kw):
-    """NOTES.md: IAE = (change of output)/(integral gain), whatever P and D are."""
+    """IAE = (change of output)/(integral gain), whatever P and D are (docs/paper-notes.md,
+    'Integral check')."""
     k = 2.0
     law = PID(FOPTD(k, 1.3, 5.68), TS, **kw)
     dr = 0.5

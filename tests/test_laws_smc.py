@@ -17,7 +17,7 @@ from tests.closed_loop import simulate, step
 
 TS = 0.05
 
-# Tables 1-3 (TDSMC with the eq-23/24 values, see NOTES.md)
+# Tables 1-3 (TDSMC with the eq-23/24 values, docs/paper-notes.md, 'Table 2')
 IMSMC_T1 = dict(lam=0.10, kd=0.90, delta=0.69)
 TDSMC_T2 = dict(ks=1.07, kd=0.145, delta=0.695)
 SPSMC_T3 = dict(lam1=1.172, lam0=0.172, kd=0.09, delta=0.139, ko=0.033, tau_d=8.77)
@@ -64,7 +64,8 @@ def test_spsmc_rejects_constant_load_on_integrating_plant_without_offset():
 
 
 def test_spsmc_literal_reading_leaves_the_predicted_offset_under_load():
-    # NOTES.md: without e_m in the SMC's error the output settles at r + d/Ko.
+    # docs/paper-notes.md, 'Error reading': without e_m in the SMC's error the output
+    # settles at r + d/Ko.
     law = spsmc(error_reading="literal")
     plant = lags(1.0, [1.28], 20.64, integrator=True)
     t, y, u = simulate(law, plant, TS, 900.0, step(0.0, 1.0), load=step(70.0, -0.1))

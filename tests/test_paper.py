@@ -75,7 +75,8 @@ def test_no_steady_state_offset_after_setpoint_and_load(case_key, comp_key):
 
 
 def test_literal_spsmc_leaves_the_offset_d_over_ko():
-    """NOTES.md: with e = r - y_m^- the SPSMC settles at y = r + d/Ko under a load d."""
+    """With e = r - y_m^- the SPSMC settles at y = r + d/Ko under a load d (docs/paper-notes.md,
+    'Error reading')."""
     case = _case("4.3")
     sc = replace(case.scenarios[0], load_time=300.0, t_end=1500.0)
     _, params, trend = _run("4.3", "spsmc-table-literal", sc)
@@ -89,9 +90,10 @@ def test_literal_imsmc_overshoots_much_more_on_case41(report):
     assert lit.iae > pred.iae
 
 
-# The integral identities (NOTES.md: "IAE of a set-point step = change of output / integral
-# gain" for monotone loops with integral action). With e = r - y, plant gain = model gain
-# K = 1, a step dr at rest and a later load L, the steady state of each law fixes int e:
+# The integral identities (docs/paper-notes.md, 'Integral check': the IAE of a set-point step is
+# the change of output over the integral gain, for monotone loops with integral action). With
+# e = r - y, plant gain = model gain K = 1, a step dr at rest and a later load L, the steady
+# state of each law fixes int e:
 #   IMC:        u = C e with C ~ 1/(K (tau_f + t0m) s) at low frequency
 #               -> int e = (tau_f + t0m) dr (set point), -(tau_f + t0m) K L (load)
 #   Smith-PID:  the PID's input e' = e - (y_m^- - y_m) and int e' = du Ti/Kc (series PID)
@@ -104,7 +106,7 @@ def test_integral_identity_imc(report):
     r = report.run("4.1", "nominal", "imc-table")
     tau_f, t0m = r.params["tau_f"], r.comparison.model.dead_time
     sp, ld = r.metrics.setpoint, r.metrics.load
-    assert sp.monotone                                  # IAE = int e: the NOTES check applies
+    assert sp.monotone                                  # IAE = int e: the integral check applies
     assert sp.iae == pytest.approx((tau_f + t0m) * 1.0, abs=TS)
     assert ld.integral_error == pytest.approx(-(tau_f + t0m) * 0.1, abs=TS * 0.1)
 

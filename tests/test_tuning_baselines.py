@@ -45,7 +45,7 @@ def test_classic_smc_lam0_ratio():
 def test_classic_smc_against_table1_on_eq37():
     r = classic_smc(EQ37)
     diffs = {d.param: d for d in r.table_differences}
-    # eq 37 reproduces delta only; lambda1, lambda0 and KD differ (NOTES.md lead confirmed)
+    # eq 37 reproduces delta only; lambda1, lambda0 and KD differ (docs/paper-notes.md, 'Table 1')
     assert set(diffs) == {"lam1", "lam0", "kd"}
     assert rounds_to(r.params["delta"], "0.70")
     assert diffs["lam1"].printed == 0.87 and diffs["lam1"].computed == pytest.approx(0.9453, abs=1e-4)

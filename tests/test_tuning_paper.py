@@ -49,7 +49,7 @@ def test_imsmc_defaults_reproduce_table1_on_eq37():
     t = paper_table("4.1")
     for p in ("lam", "kd", "delta"):
         assert round(r.params[p], 2) == pytest.approx(t.value(p))
-    # the printed values satisfy the bounds as NOTES says
+    # the printed values satisfy the bounds (docs/paper-notes.md, 'Bounds printed as tuning rules')
     assert 0.10 <= 1 / (1.3 + 5.68) == pytest.approx(0.1433, abs=1e-4)
     assert 0.8 * (1.3 / 5.68) ** 0.76 == pytest.approx(0.261, abs=1e-3)
 

@@ -45,7 +45,7 @@ from runtime.models import ProcessModel, check_sample_period
 
 
 ERROR_READINGS = ("predictor", "literal")
-"""How the SMC laws read the tracking error ``e(t)`` of eqs 14 and 29 (see ``NOTES.md``).
+"""How the SMC laws read the tracking error ``e(t)`` of eqs 14 and 29 (docs/paper-notes.md, 'Error reading').
 
 * ``"predictor"`` (default): ``e = r - (y_m^- + e_m)`` with ``e_m = y - y_m``, the
   Smith-predictor-corrected error of Figs 4 and 5. With a perfect model it equals the error of

@@ -40,9 +40,9 @@ whole controller is exact for signals held between samples, like every model in
       D_k = a D_{k-1} + (sigma Kd / Tf) (v_k - v_{k-1}),     v = c r - y
 
   A PV step ``dy`` gives a first derivative move of ``Kd dy/Tf = N Kc dy`` (ISA) that decays
-  with ``a``; it is bounded for any ``Ts``. ``N`` must be finite: an unfiltered derivative
-  with a long ``Td`` (5.25 in Table 2) at a small ``Ts`` is numerically destabilising
-  (``NOTES.md``).
+  with ``a``; it is bounded for any ``Ts``. ``N`` must be finite: it bounds the derivative's
+  move per sample, which a long ``Td`` (5.25 in Table 2) needs (docs/paper-notes.md,
+  'Derivative filter').
 * proportional: ``P_k = sigma Kp (b r_k - y_k)``;  ``u_k = P_k + I_k + D_k``.
 
 Anti-windup (``track``): back-calculation. When the applied output ``u_a`` differs from the

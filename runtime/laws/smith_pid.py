@@ -17,8 +17,8 @@ by the PID's integral action without offset.
 The primary controller *is* :class:`runtime.laws.pid.PID` (composition, not a copy): its
 settings, forms (``form="series"`` for Dahlin's settings, :func:`runtime.tuning.classic.smith_pid`),
 set-point weights and the filtered derivative apply unchanged, with ``y_p`` as its PV. The
-derivative acts on ``y_p`` (``c = 0``) and must be filtered: Table 2's ``Td = 5.25`` unfiltered
-at a small sample period destabilises the loop numerically (``NOTES.md``); ``n`` defaults to 10.
+derivative acts on ``y_p`` (``c = 0``) and is filtered, which Table 2's long ``Td = 5.25`` needs
+(docs/paper-notes.md, 'Derivative filter'); ``n`` defaults to 10.
 
 Anti-windup: both models are driven by the applied output, and the PID back-calculates its
 integral to the applied output (see :mod:`runtime.laws.pid`). ``initialize(sp, pv, u)`` sets

@@ -29,7 +29,7 @@ Per sample ``k``::
     u    = u_r - u_d
 
 ``dy_m^-/dt`` is the model state ``v``, not a difference. Tuning (``runtime.tuning.spsmc``):
-eqs 30-35 (eq 31 read as ``lam0 = lam1^2/8``, see NOTES.md).
+eqs 30-35 (eq 31 read as ``lam0 = lam1^2/8``, docs/paper-notes.md, 'Eq 31').
 
 Units: ``lam1`` 1/s, ``lam0`` 1/s^2, ``KD`` OP units, ``delta`` PV units/s (the units of
 ``S``), ``Ko`` OP units per PV unit (a magnitude), ``tau_d`` s.

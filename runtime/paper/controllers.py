@@ -64,8 +64,8 @@ def _smc_table(printed: dict, cls) -> dict:
 
 
 def _smith_pid_table(printed: dict, cls) -> dict:
-    # Table 2's settings are Dahlin's series-form PID (NOTES.md); tell the law so when it can
-    # take the form as an option.
+    # Table 2's settings are Dahlin's series-form PID (docs/paper-notes.md, 'Smith predictor +
+    # Dahlin PID'); tell the law so when it can take the form as an option.
     params = {"kc": printed["Kc"], "ti": printed["Ti"], "td": printed["Td"]}
     if _accepts(cls, "form"):
         params["form"] = "series"

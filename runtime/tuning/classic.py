@@ -181,7 +181,7 @@ def smith_pid(model: ProcessModel, tau_c: float | None = None, theta_rule: str =
         tau_c: closed-loop time constant (s) of Dahlin's rule; default ``theta`` (model rule).
         theta_rule: ``"model"`` (default, as the paper) or ``"delay_free"``.
         n: derivative filter factor of the PID (``Tf = Td/N``), default 10; the paper's
-            ``Td = 5.25`` must be filtered (``NOTES.md``).
+            ``Td = 5.25`` must be filtered (docs/paper-notes.md, 'Derivative filter').
     """
     _check_foptd(model, "Smith predictor PID")
     if theta_rule not in SMITH_THETA_RULES:
@@ -200,7 +200,8 @@ def smith_pid(model: ProcessModel, tau_c: float | None = None, theta_rule: str =
     params = dict(base.params)
     params["n"] = float(n)
     sources = dict(base.sources)
-    sources["n"] = "derivative filter Tf = Td/N, N = 10 default (NOTES.md: filter Td)"
+    sources["n"] = ("derivative filter Tf = Td/N, N = 10 default "
+                    "(docs/paper-notes.md, 'Derivative filter')")
     notes = [f"Dahlin's rule applied with {theta_src}"] + list(base.notes)
     diffs = list(base.table_differences) if theta_rule == "model" else []
     return TuningResult(law="smith_pid", model=model, params=params, sources=sources,

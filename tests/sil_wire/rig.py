@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[2]
 PERIOD = 0.1
 #: case 4.1, IM-SMC with Table 1's tuning (the law of tests/sil.py)
 IMSMC_41 = LawSpec("imsmc", FOPTD(1.0, 1.3, 5.68), dict(lam=0.10, kd=0.90, delta=0.69))
-#: case 4.2, TDSMC with Table 2's tuning (KD from eq 23, see NOTES.md)
+#: case 4.2, TDSMC with Table 2's tuning (KD from eq 23, docs/paper-notes.md, 'Table 2')
 TDSMC_42 = LawSpec("tdsmc", FOPTD(1, 1.3, 10.68), dict(ks=1.07, kd=0.145, delta=0.695))
 
 
