@@ -277,8 +277,6 @@ def test_plot_unknown_loop_lists_the_loops(tmp_path, capsys):
 def test_plot_through_smcrt_main(tmp_path):
     from runtime.cli import main as cli
 
-    if "runtime.cli.plot" not in cli.COMMAND_MODULES:
-        pytest.skip("runtime.cli.plot is not yet listed in runtime.cli.main.COMMAND_MODULES")
     path = tmp_path / "trend.csv"
     with TrendRecorder(path) as rec:
         scenario(rec, n=20)
