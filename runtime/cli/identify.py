@@ -66,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("identify", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser("identify", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("file", metavar="FILE.csv", help="step test with header t,u,y")
     p.add_argument("--kind", required=True, choices=sorted(KIND_ALIASES),
                    help="fopdt (self-regulating) or ifopdt (integrating)")

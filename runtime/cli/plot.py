@@ -130,7 +130,8 @@ def _dpi(text: str) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("plot", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser("plot", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("trend", metavar="TREND.csv", help="trend file written by the runtime")
     p.add_argument("--out", metavar="PNG", help="output image (default: TREND.png)")
     p.add_argument("--loop", action="append", metavar="NAME",

@@ -83,7 +83,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("tune", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser("tune", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("law", choices=sorted(TUNERS), metavar="LAW",
                    help="law kind: " + ", ".join(sorted(TUNERS)))
     p.add_argument("--gain", type=float, required=True,
