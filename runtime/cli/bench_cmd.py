@@ -16,6 +16,7 @@ BENCHES = {
     "io": "per-scan I/O time over Modbus TCP (grouped vs naive), CAN frames/s",
     "scan": "real-time executive latency vs cyclictest, loops per core",
     "sil": "lockstep SIL speed in-process, over virtual CAN, over Modbus TCP",
+    "startup": "start-up of smcrt --help, status --help, validate --help vs python -c pass",
 }
 
 
@@ -55,8 +56,7 @@ def _run(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("bench", help="run the benchmarks (figures, never pass/fail)",
-                       description=__doc__.split("\n\n")[0])
+    p = sub.add_parser("bench", description=__doc__.split("\n\n")[0])
     p.add_argument("names", nargs="*", metavar="NAME",
                    help=f"any of: {', '.join(BENCHES)} (default: all); after '--', arguments "
                         "for the benchmark, e.g. smcrt bench laws -- --rounds 3")

@@ -84,8 +84,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("tune", help="tuning of a law from a FOPTD/IFOPTD model",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser("tune", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("law", metavar="LAW",
                    help="law kind: " + ", ".join(LAWS) + " (or a plug-in law with a tuning "
                         "rule)")

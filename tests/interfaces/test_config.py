@@ -96,7 +96,7 @@ def test_smcrt_run_serves_the_interfaces_and_notifies_systemd(tmp_path):
         _out, err = proc.communicate(timeout=30)
         assert proc.returncode == 0, err
         th.join(30)
-        assert "WATCHDOG=1" in msgs
+        assert any("WATCHDOG=1" in m.splitlines() for m in msgs)
         assert any(m.startswith("STOPPING=1") for m in msgs), (msgs[-3:], err[-2000:])
         assert not sock.exists()                      # the socket is removed on exit
     finally:
