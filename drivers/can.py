@@ -43,40 +43,36 @@ with ``start`` in DBC numbering (``little_endian``/Intel: the least significant 
 enough for the signals). ``float: true`` makes the signal an IEEE 754 float (``length`` 32 or
 64; with 64 bits, scale 1 and offset 0 a Python float crosses the bus exactly).
 
-Lockstep (software in the loop)
--------------------------------
-With ``lockstep={tick_id, ack_id, period, ...}`` (off by default) the driver takes part in the
-tick exchange of :mod:`drivers.lockstep`: after its output frames, :meth:`write_outputs`
-sends a tick frame; :meth:`read_inputs` waits, bounded by the lockstep ``timeout``, for the ack
-frame that the simulator sends after its sensor frames, and returns the values as of that ack.
-A lockstep driver has no notifier thread: the read receives and decodes the frames itself
-(:meth:`_receive_until`, one thread hand-off fewer per scan); with extra listeners
-(:meth:`add_listener`) it keeps the notifier and waits on a condition variable the listener
-signals. A read that times out is ``BAD``/``TIMEOUT`` for every input. Values whose frames came
-with that exchange
-are stamped with the read's clock time (they are the plant at that time); a signal whose frame
-did not come keeps its reception time, so it ages into ``STALE`` as in field use (a simulated
-"frames stop" fault). :meth:`add_listener` lets the simulator's CAN node
-(:mod:`sim_plant.serve_can`) hook its tick handling onto the same notifier thread.
+Hooks for a layer on top (public)
+---------------------------------
+A protocol layered over the signal frames (the lockstep exchange of :mod:`drivers.lockstep`,
+the simulator's node in :mod:`sim_plant.serve_can`) uses these and nothing else:
 
-With ``lockstep: {embed: true}`` (protocol version 2) the tick rides as a 6-byte trailer in the
-last output frame sent and the ack in the simulator's last sensor frame, two frames per scan
-instead of four; a frame longer than 8 bytes with its trailer is sent as CAN FD, so a SocketCAN
-bus needs ``bus_options: {fd: true}`` (checked at construction).
+* :meth:`send_frame`: one frame of the layer's own (not a signal frame);
+* ``receive_in_caller``: no notifier thread; the owner takes each frame with :meth:`recv`
+  and hands it to :meth:`handle_frame` (or :meth:`accept`) in its own thread (one thread
+  hand-off fewer per exchange); :meth:`add_listener` still forces a notifier;
+* :meth:`handle_frame`: what the notifier calls for every frame (a subclass may take its own
+  frames first); :meth:`accept`: decode and store the signals of one frame, given its signal
+  bytes (a layer strips what it appended);
+* ``last_frame_hook``: transforms the last frame of every write (a layer appends a trailer);
+  ``last_frame_hooked`` says whether that frame was sent;
+* :attr:`received_frames`, :attr:`sent_frames` (signal bytes per frame id), :attr:`latest`
+  (the last value or fault stored per input).
 """
 
 from __future__ import annotations
 
 import contextlib
 import copy
+import functools
 import math
 import struct
-import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import can
 import cantools
@@ -94,9 +90,6 @@ from drivers.base import (
     Reason,
 )
 from drivers.scaling import IDENTITY, Identity, scaling_from_config
-
-if TYPE_CHECKING:
-    from drivers.lockstep import CanLockstep
 
 __all__ = ["CanDriver", "CAN_ERR_BUSOFF"]
 
@@ -182,6 +175,11 @@ class _Frame:
     signals: list[tuple[str, str, float, float]]
     double: bool = False
 
+    @functools.cached_property
+    def points(self) -> tuple[str, ...]:
+        """The names of the points it feeds (once parsing is complete)."""
+        return tuple(p for p, _, _, _ in self.signals)
+
     def encode(self, values: Mapping[str, float]) -> bytes:
         """The frame's signal bytes for ``values`` (physical), as cantools
         ``encode(values, scaling=True, strict=True)``: ``EncodeError`` outside the DBC range."""
@@ -199,89 +197,16 @@ class _Frame:
 
 
 class _Listener(can.Listener):
-    """Runs on the Notifier thread; never raises (python-can would stop the notifier)."""
+    """Runs on the Notifier thread: hands every frame to :meth:`CanDriver.handle_frame`."""
 
     def __init__(self, driver: CanDriver) -> None:
         self.d = driver
 
     def on_message_received(self, msg: can.Message) -> None:
-        d = self.d
-        stats = d.stats
-        if msg.is_error_frame:
-            stats.count("error_frames")
-            if msg.arbitration_id & CAN_ERR_BUSOFF:
-                stats.count("bus_off")
-                d._bus_fault = Fault(Reason.BUS_OFF, "bus-off")
-            elif msg.arbitration_id & CAN_ERR_RESTARTED:
-                d._bus_fault = None
-            return
-        key = (msg.arbitration_id, msg.is_extended_id)
-        if key == d._ack_key:
-            d._on_ack(msg.data)
-            return
-        frame = d._rx.get(key)
-        if frame is None:
-            stats.count("unknown_id")
-            return
-        if d._embed:  # lockstep version 2: a tick or an ack may ride after the signal bytes
-            data, trailer = d._ls.split_trailer(msg.data, frame.message.length)
-            self._store(frame, msg, data)
-            if trailer is not None:
-                d._on_trailer(*trailer)
-            return
-        self._store(frame, msg, msg.data)
-
-    def _store(self, frame: _Frame, msg: can.Message, data: bytes | bytearray) -> None:
-        d = self.d
-        stats = d.stats
-        now = d.clock()
-        d._bus_fault = None
-        stats.count("frames_rx")
-        n = len(data)
-        latest = d._latest
-        if (n != frame.message.length) if frame.exact_dlc else (n < frame.min_len):
-            stats.count("wrong_dlc")
-            fault = Fault(Reason.WRONG_DLC, f"id 0x{msg.arbitration_id:X}: dlc {n}")
-            for point, _, _, _ in frame.signals:
-                latest[point] = fault
-            return
-        if frame.double:  # n >= 8 (checked above): one plain double at byte 0
-            point, _, lo, hi = frame.signals[0]
-            v = _DOUBLE_LE.unpack_from(data)[0]
-            if v < lo or v > hi:
-                stats.count("out_of_range")
-            latest[point] = Raw(v, now)
-            d._fresh.add(point)
-            return
-        try:
-            values = frame.message.decode(bytes(data), decode_choices=False, allow_truncated=True)
-        except Exception as exc:  # cantools raises assorted errors on malformed payloads
-            stats.count("decode_errors")
-            fault = Fault(Reason.DECODE_ERROR, str(exc))
-            for point, _, _, _ in frame.signals:
-                latest[point] = fault
-            return
-        for point, sig, lo, hi in frame.signals:
-            v = values.get(sig)
-            if v is None:
-                continue
-            try:
-                v = float(v)
-            except OverflowError:  # cantools decodes integer-scaled signals as Python ints
-                stats.count("decode_errors")
-                latest[point] = Fault(Reason.DECODE_ERROR,
-                                      f"id 0x{msg.arbitration_id:X}: {sig} beyond the float range")
-                continue
-            if v < lo or v > hi:
-                stats.count("out_of_range")
-            latest[point] = Raw(v, now)
-            d._fresh.add(point)
+        self.d.handle_frame(msg)
 
     def on_error(self, exc: Exception) -> None:
-        d = self.d
-        d.stats.record_error(Reason.BUS_ERROR, f"{d.name}: receive failed: {exc}")
-        d._bus_fault = Fault(Reason.BUS_ERROR, str(exc))
-        time.sleep(0.01)  # a dead interface must not spin the notifier thread
+        self.d._receive_failed(exc)
 
 
 class CanDriver(Driver):
@@ -312,7 +237,6 @@ class CanDriver(Driver):
         tx_mode: str = "cyclic",
         heartbeat: float = 1.0,
         send_timeout: float = 0.01,
-        lockstep: Mapping[str, Any] | None = None,
         name: str = "",
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
@@ -351,42 +275,15 @@ class CanDriver(Driver):
         self.bus: can.BusABC | None = None
         self._notifier: can.Notifier | None = None
         self._extra_listeners: list[can.Listener] = []
-        #: the owner receives itself (feeds frames to ``_rx_listener`` in its own loop): no
-        #: notifier even without ``lockstep`` (the simulator's lockstep node)
-        self._self_receive = False
-        # lockstep: config, ack frame key, latest ack and count (listener thread, under _ack_cv),
-        # the ack awaited (None: unsynchronised), the tick owed and whether it was sent
-        self.lockstep: CanLockstep | None = None
-        self._ack_key: tuple[int, bool] | None = None
-        self._ack_cv = threading.Condition()
-        self._ack: int | None = None
-        self._ack_count = 0
-        self._expect: int | None = None
-        self._tick_due: int | None = None
-        self._ticked = False
-        self._embed = False  # version 2: trailers in the signal frames (see _outgoing_trailer)
-        self._trailer_sent = False  # whether the last _write_raw sent its trailer
-        self._fresh: set[str] = set()  # inputs received since the last lockstep read
-        self._trailer_packers: dict[int, Any] = {}  # version 2: signal bytes -> trailer_packer
-        self._ls: Any = None  # the module drivers.lockstep, bound when lockstep is used
-        if lockstep is not None:
-            from drivers import lockstep as _ls  # stdlib-only protocol definition
-            from drivers.lockstep import CanLockstep
-
-            self._ls = _ls
-
-            try:
-                ls = CanLockstep.from_config(lockstep)
-            except ValueError as exc:
-                raise ValueError(f"{self.name}: {exc}") from None
-            for what, fid in (("tick_id", ls.tick_id), ("ack_id", ls.ack_id)):
-                if (fid, ls.extended) in self._rx or (fid, ls.extended) in self._tx:
-                    raise ValueError(f"{self.name}: lockstep {what} 0x{fid:X} is also a signal frame")
-            self.lockstep = ls
-            self._ack_key = (ls.ack_id, ls.extended)
-            self._embed = ls.embed
-            if ls.embed:
-                self._check_fd()
+        self._rx_listener = _Listener(self)
+        #: no notifier thread (unless :meth:`add_listener` asks for one): the owner receives
+        #: with :meth:`recv` and :meth:`handle_frame` in its own thread
+        self.receive_in_caller = False
+        #: ``hook(signal bytes) -> (bytes, is_fd) | None`` applied to the last frame of every
+        #: write that sends one (``None``: that frame as it is); ``last_frame_hooked``: whether
+        #: the latest write sent a frame the hook changed
+        self.last_frame_hook: Callable[[bytes], tuple[bytes, bool] | None] | None = None
+        self.last_frame_hooked = False
 
     # ---- config ------------------------------------------------------------------------------
     def _parse(self, cfgs: Iterable[Mapping[str, Any]], frames: dict, output: bool) -> list[Any]:
@@ -516,22 +413,32 @@ class CanDriver(Driver):
             raise ValueError(f"{where}: signal does not fit in 8 bytes")
         return sig, (fid, ext), float(cfg.get("initial", 0.0))
 
-    def _check_fd(self) -> None:
-        """Lockstep version 2 on a bus that is not ``virtual``: a frame that needs CAN FD with
-        its trailer needs ``fd: true`` in ``bus_options``."""
-        from drivers.lockstep import TRAILER_SIZE
-
-        if self.bus_config.get("interface") == "virtual" or self.bus_config.get("fd"):
-            return
-        for key, f in (*self._rx.items(), *self._tx.items()):
-            if f.message.length + TRAILER_SIZE > 8:
-                raise ValueError(
-                    f"{self.name}: lockstep embed: frame 0x{key[0]:X} ({f.message.length} bytes) "
-                    f"needs CAN FD with its {TRAILER_SIZE}-byte trailer: set bus_options: {{fd: true}}")
-
     @classmethod
     def from_config(cls, **config: Any) -> CanDriver:
+        """Build from config keys (the constructor's); a ``lockstep`` mapping gives the driver
+        in lockstep with a simulated plant (:func:`drivers.lockstep.in_lockstep`)."""
+        if config.get("lockstep") is not None:
+            from drivers.lockstep import in_lockstep
+
+            return in_lockstep(cls, **config)
+        config.pop("lockstep", None)
         return cls(**config)
+
+    @property
+    def received_frames(self) -> dict[tuple[int, bool], int]:
+        """``{(id, extended): signal bytes}`` of the frames this driver receives (a copy)."""
+        return {key: f.message.length for key, f in self._rx.items()}
+
+    @property
+    def sent_frames(self) -> dict[tuple[int, bool], int]:
+        """``{(id, extended): signal bytes}`` of the frames this driver sends (a copy)."""
+        return {key: f.message.length for key, f in self._tx.items()}
+
+    @property
+    def fd_capable(self) -> bool:
+        """Whether the bus carries CAN FD frames: the ``virtual`` interface carries any frame,
+        another needs ``fd: true`` in ``bus_options``."""
+        return self.bus_config.get("interface") == "virtual" or bool(self.bus_config.get("fd"))
 
     # ---- lifecycle ---------------------------------------------------------------------------
     def _open(self) -> None:
@@ -542,22 +449,24 @@ class CanDriver(Driver):
         self._latest.clear()
         self._tx_last.clear()
         self._bus_fault = None
-        with self._ack_cv:
-            self._ack, self._ack_count = None, 0
-        self._expect, self._tick_due, self._ticked = None, None, False
-        self._fresh.clear()
-        self._rx_listener = _Listener(self)
-        if (self.lockstep is not None or self._self_receive) and not self._extra_listeners:
-            return  # lockstep: the read receives in the scan thread (_receive_until), no notifier
+        if self.receive_in_caller and not self._extra_listeners:
+            return  # the owner receives (recv + handle_frame): no notifier
         self._notifier = can.Notifier(self.bus, [self._rx_listener, *self._extra_listeners], timeout=0.1)
 
     def add_listener(self, listener: can.Listener) -> None:
         """Call ``listener`` on the notifier thread for every frame, after the driver's own
         decoding of it (so a listener sees the signal values of that frame already stored).
-        Call it before :meth:`open` on a lockstep driver (which otherwise has no notifier)."""
+        Call it before :meth:`open` on a driver with ``receive_in_caller`` (which otherwise
+        has no notifier)."""
         self._extra_listeners.append(listener)
         if self._notifier is not None:
             self._notifier.add_listener(listener)
+
+    @property
+    def has_notifier(self) -> bool:
+        """Whether a notifier thread receives the frames (open, and not ``receive_in_caller``
+        without listeners)."""
+        return self._notifier is not None
 
     def _close(self) -> None:
         if self._notifier is not None:
@@ -568,161 +477,118 @@ class CanDriver(Driver):
                 self.bus.shutdown()
             self.bus = None
 
+    # ---- reception -----------------------------------------------------------------------------
+    def recv(self, timeout: float) -> can.Message | None:
+        """One frame from the bus within ``timeout`` s (the owner's receive with
+        ``receive_in_caller``); a failing receive is recorded as on the notifier thread
+        (inputs ``BUS_ERROR``) and gives ``None``."""
+        try:
+            return self.bus.recv(timeout)  # type: ignore[union-attr]
+        except (can.CanError, OSError, ValueError) as exc:
+            self._receive_failed(exc)
+            return None
+
+    def handle_frame(self, msg: can.Message) -> None:
+        """A received frame (the notifier calls this for each; with ``receive_in_caller`` the
+        owner does): :meth:`accept` with its whole data. Never raises."""
+        self.accept(msg, msg.data)
+
+    def accept(self, msg: can.Message, data: bytes | bytearray) -> tuple[str, ...]:
+        """Decode and store the signals of ``msg`` from ``data`` (its signal bytes: the frame's
+        data, or the part a layer left of it); count error frames and unknown ids. The names
+        of the inputs given a value (``()`` for any other frame). Never raises."""
+        stats = self.stats
+        if msg.is_error_frame:
+            stats.count("error_frames")
+            if msg.arbitration_id & CAN_ERR_BUSOFF:
+                stats.count("bus_off")
+                self._bus_fault = Fault(Reason.BUS_OFF, "bus-off")
+            elif msg.arbitration_id & CAN_ERR_RESTARTED:
+                self._bus_fault = None
+            return ()
+        frame = self._rx.get((msg.arbitration_id, msg.is_extended_id))
+        if frame is None:
+            stats.count("unknown_id")
+            return ()
+        now = self.clock()
+        self._bus_fault = None
+        stats.count("frames_rx")
+        n = len(data)
+        latest = self._latest
+        if (n != frame.message.length) if frame.exact_dlc else (n < frame.min_len):
+            stats.count("wrong_dlc")
+            fault = Fault(Reason.WRONG_DLC, f"id 0x{msg.arbitration_id:X}: dlc {n}")
+            for point, _, _, _ in frame.signals:
+                latest[point] = fault
+            return ()
+        if frame.double:  # n >= 8 (checked above): one plain double at byte 0
+            point, _, lo, hi = frame.signals[0]
+            v = _DOUBLE_LE.unpack_from(data)[0]
+            if v < lo or v > hi:
+                stats.count("out_of_range")
+            latest[point] = Raw(v, now)
+            return frame.points
+        try:
+            values = frame.message.decode(bytes(data), decode_choices=False, allow_truncated=True)
+        except Exception as exc:  # cantools raises assorted errors on malformed payloads
+            stats.count("decode_errors")
+            fault = Fault(Reason.DECODE_ERROR, str(exc))
+            for point, _, _, _ in frame.signals:
+                latest[point] = fault
+            return ()
+        for point, sig, lo, hi in frame.signals:
+            v = values.get(sig)
+            if v is None:
+                continue
+            try:
+                v = float(v)
+            except OverflowError:  # cantools decodes integer-scaled signals as Python ints
+                stats.count("decode_errors")
+                latest[point] = Fault(Reason.DECODE_ERROR,
+                                      f"id 0x{msg.arbitration_id:X}: {sig} beyond the float range")
+                continue
+            if v < lo or v > hi:
+                stats.count("out_of_range")
+            latest[point] = Raw(v, now)
+        return frame.points
+
+    def _receive_failed(self, exc: Exception) -> None:
+        self.stats.record_error(Reason.BUS_ERROR, f"{self.name}: receive failed: {exc}")
+        self._bus_fault = Fault(Reason.BUS_ERROR, str(exc))
+        time.sleep(0.01)  # a dead interface must not spin the receiving thread
+
+    @property
+    def latest(self) -> Mapping[str, Raw | Fault]:
+        """The last value (raw, with its reception time) or fault stored per input; an input
+        never received is missing. Read-only."""
+        return self._latest
+
     # ---- hooks -------------------------------------------------------------------------------
     def _read_raw(self, names: Iterable[str], budget: float | None) -> Mapping[str, Raw | Fault]:
-        if self.lockstep is not None:
-            timeout = self._wait_ack()
-            if timeout is not None:
-                return dict.fromkeys(names, timeout)
         fault = self._bus_fault
         if fault is not None:
             self.stats.record_error(fault.reason, f"{self.name}: {fault.detail}")
             return dict.fromkeys(names, fault)
-        if self.lockstep is not None:  # values of this exchange: the plant at this scan's time
-            now = self.clock()
-            latest = self._latest
-            fresh, self._fresh = self._fresh, set()
-            return {n: (Raw(r.value, now) if type(r) is Raw and n in fresh else r)
-                    for n in names if (r := latest.get(n)) is not None}
         return self._latest  # read-only for the base; missing names are NO_DATA
 
-    # ---- lockstep ----------------------------------------------------------------------------
-    def _on_ack(self, data: bytes) -> None:
-        n = self._ls.decode_ack(data)
-        if n is None:
-            self.stats.count("lockstep_bad_ack")
-            return
-        self._ack_received(n)
-
-    def _ack_received(self, n: int) -> None:
-        if self._notifier is None:  # received by the read itself (_receive_until): nobody waits
-            self._ack = n
-            self._ack_count += 1
-            return
-        with self._ack_cv:
-            self._ack = n
-            self._ack_count += 1
-            self._ack_cv.notify_all()
-
-    def _on_trailer(self, n: int, kind: int) -> None:
-        """A version-2 trailer received (listener thread, after its frame's signals are
-        stored): the runtime takes acks; the simulator's node overrides this for ticks."""
-        if kind == self._ls.KIND_ACK:
-            self._ack_received(n)
-        else:
-            self.stats.count("lockstep_bad_ack")
-
-    def _outgoing_trailer(self) -> tuple[int, int] | None:
-        """``(n, kind)`` to embed in the last frame of this write (version 2), or ``None``:
-        the runtime embeds the tick it owes."""
-        return None if self._tick_due is None else (self._tick_due, self._ls.TICK_ADVANCE)
-
-    def _send_tick(self, n: int, kind: int = 0) -> bool:
-        ls = self.lockstep
-        assert ls is not None and self.bus is not None
-        msg = _msg(ls.tick_id, ls.extended, self._ls.encode_tick(n, kind))
+    # ---- transmission --------------------------------------------------------------------------
+    def send_frame(self, arbitration_id: int, is_extended_id: bool, data: bytes, *, what: str = "frame") -> bool:
+        """Send one frame that is not a signal frame (a layer's own) within ``send_timeout``;
+        ``False`` when it fails (recorded ``BUS_ERROR``, ``what`` names it)."""
         try:
-            self.bus.send(msg, timeout=self.send_timeout)
+            self.bus.send(_msg(arbitration_id, is_extended_id, data), timeout=self.send_timeout)  # type: ignore[union-attr]
         except (can.CanError, OSError) as exc:
-            self.stats.record_error(Reason.BUS_ERROR, f"{self.name}: send tick: {exc}")
+            self.stats.record_error(Reason.BUS_ERROR, f"{self.name}: send {what}: {exc}")
             return False
-        self.stats.count("lockstep_ticks")
-        return True
-
-    def _wait_ack(self) -> Fault | None:
-        """Wait for the ack this read needs (:mod:`drivers.lockstep`); a fault on timeout."""
-        ls = self.lockstep
-        assert ls is not None
-        protocol = self._ls
-        if self._tick_due is not None and not self._ticked:
-            self._send_tick(self._tick_due)  # no output written since the last read: tick alone
-        self._ticked = False
-        pump = self._notifier is None
-        expect = self._expect
-        if pump and expect is not None:  # the every-scan case: no condition, no closures
-            prev = protocol.seq_prev(expect)
-            ack = self._ack
-            if ack is None or ack == prev:
-                ack = self._receive_ack(prev, ls.timeout)
-            if ack is not None and ack != prev:
-                if ack != expect:
-                    self.stats.count("lockstep_resyncs")
-                self._expect, self._tick_due = protocol.seq_next(ack), ack
-                return None
-            self._expect = None
-            detail = f"{self.name}: lockstep: no ack {expect} within {ls.timeout} s"
-            self.stats.record_error(Reason.TIMEOUT, detail)
-            return Fault(Reason.TIMEOUT, detail)
-        cv = self._ack_cv
-        with cv:
-            expect = self._expect
-            if expect is None:  # unsynchronised: ask for the current state, take the next ack
-                if pump:
-                    self._receive_until(lambda: False, 0.0)  # frames of the past first
-                seen = self._ack_count
-                self._send_tick(0, protocol.TICK_SYNC)
-
-                def done() -> bool:
-                    return self._ack_count > seen
-            else:
-                prev = protocol.seq_prev(expect)
-
-                def done() -> bool:
-                    return self._ack is not None and self._ack != prev
-            ok = self._receive_until(done, ls.timeout) if pump else cv.wait_for(done, ls.timeout)
-            ack = self._ack
-        if not ok or ack is None:
-            self._expect = None
-            detail = f"{self.name}: lockstep: no ack {'' if expect is None else expect} within {ls.timeout} s"
-            self.stats.record_error(Reason.TIMEOUT, detail)
-            return Fault(Reason.TIMEOUT, detail)
-        if expect is not None and ack != expect:
-            self.stats.count("lockstep_resyncs")
-        self._expect, self._tick_due = protocol.seq_next(ack), ack
-        return None
-
-    def _recv(self, timeout: float) -> can.Message | None:
-        """One ``bus.recv(timeout)`` of a lockstep read; a failing receive goes to the
-        listener's ``on_error`` (inputs ``BUS_ERROR``) and gives ``None``."""
-        try:
-            return self.bus.recv(timeout)  # type: ignore[union-attr]
-        except (can.CanError, OSError, ValueError) as exc:
-            self._rx_listener.on_error(exc)
-            return None
-
-    def _receive_ack(self, prev: int, timeout: float) -> int | None:
-        """:meth:`_receive_until` an ack other than ``prev`` (``self._ack``, or ``None`` /
-        ``prev`` after ``timeout`` s), without a ``done`` closure: the synchronised read."""
-        listener = self._rx_listener
-        monotonic = time.monotonic
-        deadline = monotonic() + timeout
-        while True:
-            remaining = deadline - monotonic()
-            msg = self._recv(max(0.0, remaining))
-            if msg is not None:
-                listener.on_message_received(msg)
-                ack = self._ack
-                if ack is not None and ack != prev:
-                    return ack
-            elif remaining <= 0.0:
-                return self._ack
-
-    def _receive_until(self, done: Callable[[], bool], timeout: float) -> bool:
-        """Lockstep without a notifier: receive and handle frames in the calling (scan) thread
-        until ``done()`` or ``timeout`` s (wall clock; 0: only the frames already queued). One
-        thread hand-off fewer per scan than a notifier thread signalling the read."""
-        listener = self._rx_listener
-        deadline = time.monotonic() + timeout
-        while not done():
-            remaining = deadline - time.monotonic()
-            msg = self._recv(max(0.0, remaining))
-            if msg is not None:
-                listener.on_message_received(msg)
-            elif remaining <= 0.0:
-                return done()
         return True
 
     def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> dict[str, Fault]:
+        return self.write_frames(raws, budget)
+
+    def write_frames(self, raws: Mapping[str, float], budget: float | None = None) -> dict[str, Fault]:
+        """Send the frames of the raw signal values ``raws`` (``{output: raw}``, what
+        :meth:`write_outputs` passes on after scaling); ``{output: Fault}`` of those not sent.
+        The last frame goes through ``last_frame_hook``."""
         slots = self._tx_slot
         for point, raw in raws.items():
             values, sig = slots[point]
@@ -750,18 +616,13 @@ class CanDriver(Driver):
                 if last is not None and last[0] == data and now - last[1] < self.heartbeat:
                     continue
             sends.append((key, frame, data))
-        trailer = self._outgoing_trailer() if self._embed and sends else None
-        self._trailer_sent = False
+        hook = self.last_frame_hook
+        self.last_frame_hooked = False
         bus, stats, tx_last, monotonic = self.bus, self.stats, self._tx_last, time.monotonic
         last_i = len(sends) - 1
         for i, (key, frame, data) in enumerate(sends):
-            if trailer is not None and i == last_i:
-                packer = self._trailer_packers.get(len(data))
-                if packer is None:
-                    packer = self._trailer_packers[len(data)] = self._ls.trailer_packer(len(data))
-                msg = _msg(key[0], key[1], packer[0](data, *trailer), packer[1])
-            else:
-                msg = _msg(key[0], key[1], data)
+            hooked = hook(data) if hook is not None and i == last_i else None
+            msg = _msg(key[0], key[1], data) if hooked is None else _msg(key[0], key[1], *hooked)
             t0 = monotonic()
             try:
                 bus.send(msg, timeout=timeout)  # type: ignore[union-attr]
@@ -774,11 +635,8 @@ class CanDriver(Driver):
             stats.record_request(monotonic() - t0)
             stats.count("frames_tx")
             tx_last[key] = (data, now)
-            if trailer is not None and i == last_i:
-                self._trailer_sent = True
-        if self.lockstep is not None and self._tick_due is not None:
-            # version 2: the tick went with the last output frame; otherwise a tick frame
-            self._ticked = self._trailer_sent or self._send_tick(self._tick_due)
+            if hooked is not None:
+                self.last_frame_hooked = True
         return faults
 
     def _salvage(self, key, frame: _Frame, values: dict, raws: Mapping[str, float],

@@ -4,9 +4,12 @@ Lockstep makes a software-in-the-loop (SIL) run deterministic: the simulated pla
 when the runtime says its scan is done, and the runtime's read waits until the plant has moved.
 The exchange travels over the *same* transport as the process values (Modbus TCP registers or
 CAN frames), so a SIL run exercises the field drivers unchanged. This module is the single
-definition both ends import (``drivers.modbus`` / ``drivers.can`` on the runtime side, only
-when a driver is configured with ``lockstep``; :mod:`sim_plant.serve_modbus` /
-:mod:`sim_plant.serve_can` on the simulator side). It uses the standard library only.
+definition both ends import: on the runtime side it is the *layer* that puts a field driver
+in lockstep (:func:`in_lockstep`; ``drivers.modbus`` / ``drivers.can`` import it only when a
+driver is configured with ``lockstep``), on the simulator side :mod:`sim_plant.serve_modbus`
+and :mod:`sim_plant.serve_can` use its messages and :class:`LockstepPlant`. It uses the
+standard library only; it reaches a field driver only through the public hooks the driver
+offers for a layer (see the modules ``drivers.modbus`` and ``drivers.can``).
 
 Messages
 --------
@@ -56,8 +59,12 @@ At start-up it brings the device to ``t_0``, publishes the sensors and ``ack 0``
 (Modbus: before listening; CAN: one broadcast). The plant therefore only moves in whole periods
 and only on a tick: it is paused whenever the runtime is.
 
-The runtime's driver (``drivers.modbus``, ``drivers.can``)
-----------------------------------------------------------
+The runtime's side: a layer around the field driver (:func:`in_lockstep`)
+---------------------------------------------------------------------------
+The driver in lockstep is the field driver's class with a layer mixed in before it
+(:func:`lockstep_class`: :class:`RegisterLockstep` for a driver offering the register hooks
+of ``drivers.modbus``, :class:`FrameLockstep` for the frame hooks of ``drivers.can``); the
+field driver's own code knows nothing of the exchange.
 Per scan ``k``: ``read_inputs`` waits for the ack it expects, returns the sensor values stamped
 with the scan's clock time (they are the plant at exactly ``t_k``), then ``write_outputs`` sends
 the outputs and ``tick n``. State: ``expect`` (the ack awaited, or *unsynchronised*) and the tick
@@ -95,9 +102,13 @@ from __future__ import annotations
 
 import math
 import struct
+import threading
+import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
+
+from drivers.base import Fault, Raw, Reason
 
 __all__ = [
     "SEQ_MOD",
@@ -106,13 +117,22 @@ __all__ = [
     "KIND_ACK",
     "TRAILER_SIZE",
     "TRAILER_VERSION",
+    "LOCKSTEP_ACK",
+    "LOCKSTEP_TICK",
     "CanLockstep",
+    "FrameLockstep",
+    "LockstepLayer",
     "LockstepPlant",
     "ModbusLockstep",
+    "RegisterLockstep",
+    "TrailerPackers",
     "append_trailer",
+    "check_fd",
     "decode_ack",
     "fd_length",
     "decode_tick",
+    "in_lockstep",
+    "lockstep_class",
     "encode_ack",
     "encode_tick",
     "seq_next",
@@ -359,6 +379,350 @@ def split_trailer(data: bytes | bytearray, length: int) -> tuple[bytes | bytearr
     if kind not in (TICK_ADVANCE, TICK_SYNC, KIND_ACK):
         return data, None
     return data[:length], (n, kind)
+
+
+# --------------------------------------------------------------------------- runtime side
+#: pseudo points of the register exchange in the field driver's request plans (no point's name)
+LOCKSTEP_TICK, LOCKSTEP_ACK = "<lockstep tick>", "<lockstep ack>"
+
+
+class TrailerPackers:
+    """``packers(data, n, kind) -> (data + trailer, is_fd)``: :func:`trailer_packer` made once
+    per signal length, on first use (the last frame of a write, at either end)."""
+
+    def __init__(self) -> None:
+        self._by_length: dict[int, tuple[Callable[[bytes | bytearray, int, int], bytes], bool]] = {}
+
+    def __call__(self, data: bytes | bytearray, n: int, kind: int) -> tuple[bytes, bool]:
+        packer = self._by_length.get(len(data))
+        if packer is None:
+            packer = self._by_length[len(data)] = trailer_packer(len(data))
+        return packer[0](data, n, kind), packer[1]
+
+
+def check_fd(driver: Any) -> None:
+    """Protocol version 2 on a CAN driver whose bus does not carry CAN FD: ``ValueError``
+    naming the first frame that needs FD with its trailer."""
+    if driver.fd_capable:
+        return
+    for key, length in (*driver.received_frames.items(), *driver.sent_frames.items()):
+        if length + TRAILER_SIZE > 8:
+            raise ValueError(
+                f"{driver.name}: lockstep embed: frame 0x{key[0]:X} ({length} bytes) "
+                f"needs CAN FD with its {TRAILER_SIZE}-byte trailer: set bus_options: {{fd: true}}")
+
+
+class LockstepLayer:
+    """What both transports share: the exchange's state and its bookkeeping.
+
+    Mixed in before a field driver class (:func:`lockstep_class`); the constructor takes
+    ``lockstep`` (the driver's ``lockstep`` mapping, checked by :attr:`CONFIG`) and passes every
+    other keyword to the field driver. State: ``_expect`` (the ack awaited; ``None``:
+    unsynchronised), ``_tick_due`` (the tick owed for the state last read), ``_ticked``
+    (whether it was sent since that read). ``HOOKS``: the public names the field driver class
+    must offer."""
+
+    HOOKS: ClassVar[tuple[str, ...]] = ()
+    CONFIG: ClassVar[Any]
+
+    def __init__(self, *args: Any, lockstep: Mapping[str, Any], **kw: Any) -> None:
+        super().__init__(*args, **kw)  # type: ignore[call-arg]
+        try:
+            ls = self.CONFIG.from_config(lockstep)
+        except ValueError as exc:
+            raise ValueError(f"{self.name}: {exc}") from None
+        #: the lockstep configuration (:class:`ModbusLockstep` or :class:`CanLockstep`)
+        self.lockstep = ls
+        self._expect: int | None = None
+        self._tick_due: int | None = None
+        self._ticked = False
+        self._attach(ls)
+
+    def _attach(self, ls: Any) -> None:
+        """Fit the exchange onto the field driver (config checks, plans, hooks)."""
+        raise NotImplementedError
+
+    def _open(self) -> None:
+        self._expect, self._tick_due, self._ticked = None, None, False
+        super()._open()  # type: ignore[misc]
+
+    def _synchronised(self, ack: int) -> None:
+        """Take ``ack``, the state just read (a resync when it is not the ack awaited): owe
+        its tick, await the next."""
+        expect = self._expect
+        if expect is not None and ack != expect:
+            self.stats.count("lockstep_resyncs")
+        self._expect, self._tick_due = seq_next(ack), ack
+
+    def _timed_out(self, names: Iterable[str], detail: str) -> dict[str, Fault]:
+        """No ack in time: every input ``BAD``/``TIMEOUT``, and unsynchronised."""
+        self._expect = None
+        self.stats.record_error(Reason.TIMEOUT, detail)
+        return dict.fromkeys(names, Fault(Reason.TIMEOUT, detail))
+
+
+class RegisterLockstep(LockstepLayer):
+    """Lockstep in registers (the hooks of ``drivers.modbus``): the ack (uint32 in
+    ``ack_register``, ``+1``) is read in the first request of every read, which is repeated
+    every ``poll`` s while the ack is the previous state; the tick (uint32 in
+    ``tick_register``, ``+1``, holding) is written after the outputs, in their request when
+    contiguous. :attr:`ack_address` and :attr:`tick_address` are where the simulator serves
+    them."""
+
+    HOOKS = ("plan_exchange", "read_groups", "read_plan", "input_addresses", "output_addresses")
+    CONFIG = ModbusLockstep
+
+    def _attach(self, ls: ModbusLockstep) -> None:
+        from drivers.modbus import ModbusPointAddress
+        from drivers.scaling import RegisterFormat
+
+        u32 = RegisterFormat("uint32")
+        self.ack_address = ModbusPointAddress(self.device_id, ls.ack_table, ls.ack_register, u32)
+        self.tick_address = ModbusPointAddress(self.device_id, "holding", ls.tick_register, u32)
+        for what, a, points in (("ack_register", self.ack_address, self.input_addresses),
+                                ("tick_register", self.tick_address, self.output_addresses)):
+            mine = set(range(a.address, a.end))
+            for n, p in points.items():
+                if (p.device_id, p.table) == (a.device_id, a.table) and mine & set(range(p.address, p.end)):
+                    raise ValueError(f"lockstep: {what} {a.address} overlaps point {n!r}")
+        self.plan_exchange({LOCKSTEP_ACK: self.ack_address}, {LOCKSTEP_TICK: self.tick_address})
+        plan = self.read_plan
+        self._ack_request, self._other_requests = plan[:1], plan[1:]
+
+    def _read_raw(self, names: Iterable[str], budget: float | None) -> dict[str, Raw | Fault]:
+        ls = self.lockstep
+        t_end = time.monotonic() + ls.timeout
+        if self._tick_due is not None and not self._ticked:
+            self._write_raw({}, ls.timeout)  # no output written since the last read: tick alone
+        self._ticked = False
+        while True:
+            out = self.read_groups(self._ack_request, t_end)
+            ack = out.pop(LOCKSTEP_ACK)
+            if type(ack) is Fault:  # the link: expect kept, a restarted simulator is a resync
+                return dict.fromkeys(names, ack)
+            a = int(ack.value)
+            expect = self._expect
+            if expect is None or a != seq_prev(expect):  # the ack awaited, or a resync
+                break
+            if time.monotonic() + ls.poll >= t_end:
+                return self._timed_out(names, f"{self.name}: lockstep: no ack {expect} within {ls.timeout} s (at {a})")
+            self.stats.count("lockstep_polls")
+            time.sleep(ls.poll)
+        self._synchronised(a)
+        if self._other_requests:
+            out.update(self.read_groups(self._other_requests, t_end))
+        return out
+
+    def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> dict[str, Fault]:
+        n = self._tick_due
+        if n is None:
+            return super()._write_raw(raws, budget)
+        faults = super()._write_raw({**raws, LOCKSTEP_TICK: float(n)}, budget)
+        self._ticked = faults.pop(LOCKSTEP_TICK, None) is None
+        return faults
+
+
+class FrameLockstep(LockstepLayer):
+    """Lockstep in CAN frames (the hooks of ``drivers.can``): the tick goes after the output
+    frames (version 1: a ``tick_id`` frame; version 2: a trailer of the last output frame), the
+    read waits for the ack (an ``ack_id`` frame or a trailer of a sensor frame) receiving the
+    frames itself in the scan thread (``receive_in_caller``: no notifier, one thread hand-off
+    fewer per scan; a driver given listeners keeps its notifier and the read waits on a
+    condition variable it signals). The values returned are those of that ack: the inputs
+    whose frames came with this exchange are stamped with the read's clock time, the others
+    keep their reception time (and age into ``STALE`` as in field use)."""
+
+    HOOKS = ("send_frame", "recv", "handle_frame", "accept", "received_frames", "sent_frames", "fd_capable")
+    CONFIG = CanLockstep
+
+    def _attach(self, ls: CanLockstep) -> None:
+        frames = {**self.received_frames, **self.sent_frames}
+        for what, fid in (("tick_id", ls.tick_id), ("ack_id", ls.ack_id)):
+            if (fid, ls.extended) in frames:
+                raise ValueError(f"{self.name}: lockstep {what} 0x{fid:X} is also a signal frame")
+        self._embed = ls.embed
+        if ls.embed:
+            check_fd(self)
+            self.last_frame_hook = self._tick_trailer
+        self._ack_key = (ls.ack_id, ls.extended)
+        self._rx_lengths = self.received_frames  # version 2: where a trailer starts
+        self._packers = TrailerPackers()
+        self.receive_in_caller = True
+        # the latest ack and the acks counted (under _ack_cv when a notifier receives)
+        self._ack_cv = threading.Condition()
+        self._ack: int | None = None
+        self._ack_count = 0
+        self._fresh: set[str] = set()  # inputs received since the last read
+
+    def _open(self) -> None:
+        with self._ack_cv:
+            self._ack, self._ack_count = None, 0
+        self._fresh.clear()
+        super()._open()
+
+    # ---- reception (scan thread, or the notifier's) -------------------------------------------
+    def handle_frame(self, msg: Any) -> None:
+        """The ack (frame or trailer) for the exchange; the signals to the field driver."""
+        if not msg.is_error_frame:
+            key = (msg.arbitration_id, msg.is_extended_id)
+            if key == self._ack_key:
+                n = decode_ack(msg.data)
+                if n is None:
+                    self.stats.count("lockstep_bad_ack")
+                else:
+                    self._ack_received(n)
+                return
+            if self._embed:
+                length = self._rx_lengths.get(key)
+                if length is not None:
+                    data, trailer = split_trailer(msg.data, length)
+                    self._fresh.update(self.accept(msg, data))
+                    if trailer is not None:
+                        if trailer[1] == KIND_ACK:
+                            self._ack_received(trailer[0])
+                        else:
+                            self.stats.count("lockstep_bad_ack")
+                    return
+        self._fresh.update(self.accept(msg, msg.data))
+
+    def _ack_received(self, n: int) -> None:
+        if not self.has_notifier:  # received by the read itself: nobody waits
+            self._ack = n
+            self._ack_count += 1
+            return
+        with self._ack_cv:
+            self._ack = n
+            self._ack_count += 1
+            self._ack_cv.notify_all()
+
+    def _receive_ack(self, prev: int, timeout: float) -> int | None:
+        """Receive frames until an ack other than ``prev`` (returned; ``None`` or ``prev`` after
+        ``timeout`` s): the synchronised read, without a ``done`` closure."""
+        recv, handle = self.recv, self.handle_frame
+        monotonic = time.monotonic
+        deadline = monotonic() + timeout
+        while True:
+            remaining = deadline - monotonic()
+            msg = recv(max(0.0, remaining))
+            if msg is not None:
+                handle(msg)
+                ack = self._ack
+                if ack is not None and ack != prev:
+                    return ack
+            elif remaining <= 0.0:
+                return self._ack
+
+    def _receive_until(self, done: Callable[[], bool], timeout: float) -> bool:
+        """Receive frames until ``done()`` or ``timeout`` s (wall clock; 0: only the frames
+        already queued)."""
+        deadline = time.monotonic() + timeout
+        while not done():
+            remaining = deadline - time.monotonic()
+            msg = self.recv(max(0.0, remaining))
+            if msg is not None:
+                self.handle_frame(msg)
+            elif remaining <= 0.0:
+                return done()
+        return True
+
+    def _wait_ack(self, names: Iterable[str]) -> dict[str, Fault] | None:
+        """Wait for the ack this read needs; the faults of every input on timeout."""
+        ls = self.lockstep
+        if self._tick_due is not None and not self._ticked:
+            self._send_tick(self._tick_due)  # no output written since the last read: tick alone
+        self._ticked = False
+        pump = not self.has_notifier
+        expect = self._expect
+        if pump and expect is not None:  # the every-scan case: no condition, no closures
+            prev = seq_prev(expect)
+            ack = self._ack
+            if ack is None or ack == prev:
+                ack = self._receive_ack(prev, ls.timeout)
+            if ack is not None and ack != prev:
+                self._synchronised(ack)
+                return None
+            return self._timed_out(names, f"{self.name}: lockstep: no ack {expect} within {ls.timeout} s")
+        cv = self._ack_cv
+        with cv:
+            expect = self._expect
+            if expect is None:  # unsynchronised: ask for the current state, take the next ack
+                if pump:
+                    self._receive_until(lambda: False, 0.0)  # frames of the past first
+                seen = self._ack_count
+                self._send_tick(0, TICK_SYNC)
+
+                def done() -> bool:
+                    return self._ack_count > seen
+            else:
+                prev = seq_prev(expect)
+
+                def done() -> bool:
+                    return self._ack is not None and self._ack != prev
+            ok = self._receive_until(done, ls.timeout) if pump else cv.wait_for(done, ls.timeout)
+            ack = self._ack
+        if not ok or ack is None:
+            awaited = "" if expect is None else expect
+            return self._timed_out(names, f"{self.name}: lockstep: no ack {awaited} within {ls.timeout} s")
+        self._synchronised(ack)
+        return None
+
+    def _read_raw(self, names: Iterable[str], budget: float | None) -> Mapping[str, Raw | Fault]:
+        faults = self._wait_ack(names)
+        if faults is not None:
+            return faults
+        raws = super()._read_raw(names, budget)
+        now = self.clock()  # the values of this exchange are the plant at this scan's time
+        fresh, self._fresh = self._fresh, set()
+        return {n: (Raw(r.value, now) if type(r) is Raw and n in fresh else r)
+                for n in names if (r := raws.get(n)) is not None}
+
+    # ---- transmission ------------------------------------------------------------------------
+    def _send_tick(self, n: int, kind: int = TICK_ADVANCE) -> bool:
+        ls = self.lockstep
+        if not self.send_frame(ls.tick_id, ls.extended, encode_tick(n, kind), what="tick"):
+            return False
+        self.stats.count("lockstep_ticks")
+        return True
+
+    def _tick_trailer(self, data: bytes) -> tuple[bytes, bool] | None:
+        """``last_frame_hook`` (version 2): the tick owed as the trailer of the last frame."""
+        n = self._tick_due
+        return None if n is None else self._packers(data, n, TICK_ADVANCE)
+
+    def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> dict[str, Fault]:
+        faults = super()._write_raw(raws, budget)
+        n = self._tick_due
+        if n is not None:  # version 2: the tick went with the last output frame, or a tick frame
+            self._ticked = self.last_frame_hooked or self._send_tick(n)
+        return faults
+
+
+_LAYERS: tuple[type[LockstepLayer], ...] = (RegisterLockstep, FrameLockstep)
+_CLASSES: dict[type, type] = {}
+
+
+def lockstep_class(field_class: type) -> type:
+    """The class of ``field_class`` drivers in lockstep: the layer whose hooks it offers
+    (:attr:`LockstepLayer.HOOKS`) mixed in before it; made once per class. ``ValueError`` for a
+    class that offers no layer's hooks."""
+    if issubclass(field_class, LockstepLayer):
+        return field_class
+    cls = _CLASSES.get(field_class)
+    if cls is None:
+        layer = next((layer for layer in _LAYERS if all(hasattr(field_class, h) for h in layer.HOOKS)), None)
+        if layer is None:
+            raise ValueError(f"driver class {field_class.__name__} offers no lockstep hooks "
+                             f"(those of {', '.join(layer.__name__ for layer in _LAYERS)})")
+        cls = _CLASSES[field_class] = type(
+            f"Lockstep{field_class.__name__}", (layer, field_class),
+            {"__module__": __name__, "__doc__": f"{field_class.__name__} in lockstep ({layer.__name__})."})
+    return cls
+
+
+def in_lockstep(field_class: type, *, lockstep: Mapping[str, Any], **config: Any) -> Any:
+    """A driver of ``field_class`` built from ``config`` (its constructor's keywords), in
+    lockstep with a simulated plant; ``lockstep``: the driver's ``lockstep`` mapping."""
+    return lockstep_class(field_class)(lockstep=lockstep, **config)
 
 
 # ------------------------------------------------------------------------- simulator side

@@ -53,15 +53,13 @@ output beyond its register's encoding  OUT_OF_RANGE / CLAMPED, the encoding's li
 (identity scaling; int, float32)       sent (a bounded scaling must fit: config error)
 =====================================  =========================================
 
-Lockstep (software in the loop)
--------------------------------
-With ``lockstep={tick_register, ack_register, period, ...}`` (off by default) the driver takes
-part in the tick exchange of :mod:`drivers.lockstep` with a simulated plant: the ack register
-(uint32, two registers) is read with the inputs, in the first request of the read (merged with
-the sensor registers when contiguous), and the read waits, bounded by the lockstep ``timeout``,
-until the simulator publishes the expected ack; the tick register (uint32, holding) is written
-after the outputs, in the same function-16 request when contiguous. A read that times out is
-``BAD``/``TIMEOUT`` for every input. ``float64`` registers carry values without rounding.
+Hooks for a layer on top (public)
+---------------------------------
+A protocol layered over the points (the lockstep exchange of :mod:`drivers.lockstep`) adds
+registers of its own with :meth:`~_ModbusDriver.plan_exchange` (read in the first request of
+every read, written after the outputs, each merged with contiguous points), reads the planned
+requests with :meth:`~_ModbusDriver.read_groups` (``read_plan`` lists them in order) and
+writes its registers as pseudo points through ``_write_raw``.
 """
 
 from __future__ import annotations
@@ -73,7 +71,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from pymodbus.client import ModbusSerialClient, ModbusTcpClient
 from pymodbus.exceptions import ConnectionException, ModbusException, ModbusIOException
@@ -97,9 +95,6 @@ from drivers.scaling import (
     scaling_from_config,
 )
 
-if TYPE_CHECKING:
-    from drivers.lockstep import ModbusLockstep
-
 __all__ = [
     "ModbusPointAddress",
     "ModbusRtuDriver",
@@ -114,9 +109,6 @@ log = logging.getLogger(__name__)
 MAX_READ_REGISTERS = 125  # Modbus application protocol v1.1b3, function 03/04
 MAX_WRITE_REGISTERS = 123  # function 16
 TABLES = {"holding": 3, "input": 4}  # table -> read function code
-#: pseudo points of the lockstep exchange in the request plans (not driver points)
-LOCKSTEP_TICK, LOCKSTEP_ACK = "<lockstep tick>", "<lockstep ack>"
-_U32 = RegisterFormat("uint32")
 
 
 @dataclass(frozen=True)
@@ -256,7 +248,6 @@ class _ModbusDriver(Driver):
         backoff_max: float = 10.0,
         max_registers: int = MAX_READ_REGISTERS,
         max_gap: int = 0,
-        lockstep: Mapping[str, Any] | None = None,
         name: str = "",
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
@@ -270,19 +261,12 @@ class _ModbusDriver(Driver):
         in_points, self._in_addr = self._parse_points(inputs, output=False)
         out_points, self._out_addr = self._parse_points(outputs, output=True)
         super().__init__(in_points, out_points, name=name, clock=clock)
-        self._lockstep: ModbusLockstep | None = None
-        read_addr, self._write_addr = self._in_addr, self._out_addr
-        if lockstep is not None:
-            read_addr, self._write_addr = self._lockstep_plan(lockstep)
-        self._read_groups = plan_reads(read_addr, max_registers, max_gap)
-        self._write_blocks = self._tick_last(plan_writes(self._write_addr))
-        if self._lockstep is not None:  # the ack's request first: the read waits on it
-            self._read_groups.sort(key=lambda g: all(n != LOCKSTEP_ACK for n, _, _ in g.points))
+        self._max_registers, self._max_gap = max_registers, max_gap
+        self._exchange_writes: frozenset[str] = frozenset()  # written last (plan_exchange)
+        self._write_addr = self._out_addr
+        self._read_groups = plan_reads(self._in_addr, max_registers, max_gap)
+        self._write_blocks = plan_writes(self._write_addr)
         self._block_of = {n: b for b in self._write_blocks for n, _, _ in b.points}
-        # lockstep state: the ack awaited (None: unsynchronised), the tick owed, sent yet?
-        self._expect: int | None = None
-        self._tick_due: int | None = None
-        self._ticked = False
         # link management: the scan thread owns _client; the connector fills _pending
         self._client: Any = None
         self._pending: Any = None
@@ -340,31 +324,34 @@ class _ModbusDriver(Driver):
             addr[name] = ModbusPointAddress(dev, table, reg, fmt)
         return points, addr
 
-    def _lockstep_plan(self, cfg: Mapping[str, Any]):
-        from drivers.lockstep import ModbusLockstep  # stdlib-only protocol definition
+    def plan_exchange(self, read: Mapping[str, ModbusPointAddress], write: Mapping[str, ModbusPointAddress]) -> None:
+        """Add the registers of a layer's exchange to the request plans, as pseudo points
+        (names no point uses): ``read`` in the first request(s) of every read (merged with
+        contiguous inputs), ``write`` after every output (in their request when contiguous).
+        They must not overlap a point (the layer checks: it knows its config keys)."""
+        self._write_addr = {**self._out_addr, **write}
+        self._exchange_writes = frozenset(write)
+        self._read_groups = plan_reads({**self._in_addr, **read}, self._max_registers, self._max_gap)
+        self._read_groups.sort(key=lambda g: all(n not in read for n, _, _ in g.points))
+        self._write_blocks = self._exchange_last(plan_writes(self._write_addr))
+        self._block_of = {n: b for b in self._write_blocks for n, _, _ in b.points}
 
-        try:
-            ls = ModbusLockstep.from_config(cfg)
-        except ValueError as exc:
-            raise ValueError(f"{self.name or 'modbus'}: {exc}") from None
-        ack = ModbusPointAddress(self.device_id, ls.ack_table, ls.ack_register, _U32)
-        tick = ModbusPointAddress(self.device_id, "holding", ls.tick_register, _U32)
-        for what, a, table in (("ack_register", ack, self._in_addr), ("tick_register", tick, self._out_addr)):
-            mine = set(range(a.address, a.end))
-            for n, p in table.items():
-                if (p.device_id, p.table) == (a.device_id, a.table) and mine & set(range(p.address, p.end)):
-                    raise ValueError(f"lockstep: {what} {a.address} overlaps point {n!r}")
-        self._lockstep = ls
-        return {**self._in_addr, LOCKSTEP_ACK: ack}, {**self._out_addr, LOCKSTEP_TICK: tick}
-
-    @staticmethod
-    def _tick_last(blocks: list[_Group]) -> list[_Group]:
-        """Write order: the tick's block after every output block (it says "outputs written")."""
-        return sorted(blocks, key=lambda b: any(n == LOCKSTEP_TICK for n, _, _ in b.points))
+    def _exchange_last(self, blocks: list[_Group]) -> list[_Group]:
+        """Write order: a block with exchange registers after every output block (a lockstep
+        tick says "outputs written")."""
+        last = self._exchange_writes
+        return sorted(blocks, key=lambda b: any(n in last for n, _, _ in b.points)) if last else blocks
 
     @classmethod
     def from_config(cls, **config: Any) -> _ModbusDriver:
-        """Build from config keys (the constructor's keyword arguments)."""
+        """Build from config keys (the constructor's keyword arguments); a ``lockstep``
+        mapping gives the driver in lockstep with a simulated plant
+        (:func:`drivers.lockstep.in_lockstep`)."""
+        if config.get("lockstep") is not None:
+            from drivers.lockstep import in_lockstep
+
+            return in_lockstep(cls, **config)
+        config.pop("lockstep", None)
         return cls(**config)
 
     @property
@@ -382,9 +369,9 @@ class _ModbusDriver(Driver):
         return dict(self._out_addr)
 
     @property
-    def lockstep(self) -> ModbusLockstep | None:
-        """The lockstep configuration (``None``: field use, no tick exchange)."""
-        return self._lockstep
+    def read_plan(self) -> list[_Group]:
+        """The read requests of one read, in order (a copy)."""
+        return list(self._read_groups)
 
     # ---- link --------------------------------------------------------------------------------
     def _new_client(self) -> Any:
@@ -428,7 +415,6 @@ class _ModbusDriver(Driver):
                 backoff = min(backoff * 2.0, self.backoff_max)
 
     def _open(self) -> None:
-        self._expect, self._tick_due, self._ticked = None, None, False
         self._stop.clear()
         self._pending = self._connect_once()
         if self._pending is None:
@@ -520,12 +506,14 @@ class _ModbusDriver(Driver):
 
     # ---- hooks -------------------------------------------------------------------------------
     def _read_raw(self, names: Iterable[str], budget: float | None) -> dict[str, Raw | Fault]:
+        return self.read_groups(self._read_groups, None if budget is None else time.monotonic() + budget)
+
+    def read_groups(self, groups: Iterable[_Group], t_end: float | None) -> dict[str, Raw | Fault]:
+        """One read of the requests ``groups`` (of :attr:`read_plan`) by ``t_end``
+        (``time.monotonic()`` s, ``None``: the request timeout only): ``{point: Raw | Fault}``."""
         self._drop_fault = None
-        if self._lockstep is not None:
-            return self._read_lockstep()
-        t_end = None if budget is None else time.monotonic() + budget
         out: dict[str, Raw | Fault] = {}
-        for g in self._read_groups:
+        for g in groups:
             self._read_group(g, t_end, out)
         return out
 
@@ -557,50 +545,10 @@ class _ModbusDriver(Driver):
                 self.stats.record_error(Reason.DECODE_ERROR, f"{self.name}: {n}: {exc}")
                 out[n] = Fault(Reason.DECODE_ERROR, str(exc))
 
-    def _read_lockstep(self) -> dict[str, Raw | Fault]:
-        """Wait for the expected ack, then read the inputs (protocol: :mod:`drivers.lockstep`)."""
-        from drivers.lockstep import seq_next, seq_prev
-
-        ls = self._lockstep
-        assert ls is not None
-        t_end = time.monotonic() + ls.timeout
-        if self._tick_due is not None and not self._ticked:
-            self._write_raw({}, ls.timeout)  # no output written since the last read: tick alone
-            self._drop_fault = None
-        self._ticked = False
-        first, rest = self._read_groups[0], self._read_groups[1:]
-        while True:
-            out: dict[str, Raw | Fault] = {}
-            self._read_group(first, t_end, out)
-            ack = out.pop(LOCKSTEP_ACK)
-            if type(ack) is Fault:
-                return dict.fromkeys(self._in_addr, ack)
-            a = int(ack.value)
-            expect = self._expect
-            if expect is None or a == expect:
-                break
-            if a != seq_prev(expect):  # the simulator restarted, or someone else drove it
-                self.stats.count("lockstep_resyncs")
-                break
-            if time.monotonic() + ls.poll >= t_end:
-                self._expect = None  # unsynchronised: the next read takes the state as it is
-                detail = f"{self.name}: lockstep: no ack {expect} within {ls.timeout} s (at {a})"
-                self.stats.record_error(Reason.TIMEOUT, detail)
-                return dict.fromkeys(self._in_addr, Fault(Reason.TIMEOUT, detail))
-            self.stats.count("lockstep_polls")
-            time.sleep(ls.poll)
-        self._expect, self._tick_due = seq_next(a), a
-        for g in rest:
-            self._read_group(g, t_end, out)
-        return out
-
     def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> dict[str, Fault]:
         t_end = None if budget is None else time.monotonic() + budget
         faults: dict[str, Fault] = {}
         self._drop_fault = None
-        tick = self._lockstep is not None and self._tick_due is not None
-        if tick:  # after the outputs, in their request when contiguous
-            raws = {**raws, LOCKSTEP_TICK: float(self._tick_due)}  # type: ignore[arg-type]
         blocks = self._write_plan(raws)
         for b in blocks:
             client = self._take_client()
@@ -618,8 +566,6 @@ class _ModbusDriver(Driver):
             )
             if fault is not None:
                 faults.update(dict.fromkeys((n for n, _, _ in b.points), fault))
-        if tick:
-            self._ticked = faults.pop(LOCKSTEP_TICK, None) is None
         return faults
 
     def _write_plan(self, raws: Mapping[str, float]) -> Sequence[_Group]:
@@ -627,8 +573,8 @@ class _ModbusDriver(Driver):
         contiguous runs of the points present."""
         touched = {id(self._block_of[n]): self._block_of[n] for n in raws if n in self._block_of}
         if all(all(n in raws for n, _, _ in b.points) for b in touched.values()):
-            return self._tick_last(list(touched.values()))
-        return self._tick_last(plan_writes({n: self._write_addr[n] for n in raws if n in self._write_addr}))
+            return self._exchange_last(list(touched.values()))
+        return self._exchange_last(plan_writes({n: self._write_addr[n] for n in raws if n in self._write_addr}))
 
 
 class ModbusTcpDriver(_ModbusDriver):
@@ -797,6 +743,11 @@ class ModbusRtuDriver(_ModbusDriver):
                 raise ValueError(
                     f"device_id must be in [1, 247] on a serial line (0 is broadcast, 248..255 reserved), got {dev}"
                 )
+        self._check_wire_time()
+        self._silent: dict[int, Fault] = {}  # device -> fault: no answer earlier in this call
+        self._timed_out = False
+
+    def _check_wire_time(self) -> None:
         longest = self.max_wire_time
         if self.timeout < longest:
             raise ValueError(
@@ -804,8 +755,10 @@ class ModbusRtuDriver(_ModbusDriver):
                 f"its reply take on the wire at {self.serial_options['baudrate']} bit/s; raise timeout "
                 f"or lower max_registers"
             )
-        self._silent: dict[int, Fault] = {}  # device -> fault: no answer earlier in this call
-        self._timed_out = False
+
+    def plan_exchange(self, read: Mapping[str, ModbusPointAddress], write: Mapping[str, ModbusPointAddress]) -> None:
+        super().plan_exchange(read, write)
+        self._check_wire_time()
 
     @property
     def max_wire_time(self) -> float:
@@ -830,9 +783,9 @@ class ModbusRtuDriver(_ModbusDriver):
             framer=FramerType.RTU, timeout=self.timeout, retries=0, **self.serial_options,
         )  # fmt: skip
 
-    def _read_raw(self, names: Iterable[str], budget: float | None) -> dict[str, Raw | Fault]:
+    def read_groups(self, groups: Iterable[_Group], t_end: float | None) -> dict[str, Raw | Fault]:
         self._silent = {}
-        return super()._read_raw(names, budget)
+        return super().read_groups(groups, t_end)
 
     def _read_group(self, g: _Group, t_end: float | None, out: dict[str, Raw | Fault]) -> None:
         silent = self._silent.get(g.device_id)

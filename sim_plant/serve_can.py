@@ -4,14 +4,18 @@ The node is the runtime's CAN driver configuration seen from the other end: the 
 outputs are frames this node *receives* (actuators), its inputs frames this node *sends*
 (sensors). Both ends encode and decode through :class:`drivers.can.CanDriver` built from the same
 signal layout (:func:`mirror_config`: inputs and outputs swapped, scaling and staleness removed,
-cyclic transmission), so ids, bit positions, byte orders and factors agree by construction.
+cyclic transmission), so ids, bit positions, byte orders and factors agree by construction;
+the node uses the driver's public hooks for a layer (``receive_in_caller``, ``recv``,
+``accept``, ``send_frame``, ``last_frame_hook``), the same ones the runtime's lockstep layer
+uses.
 Values are raw: the DBC/inline physical value of the signal, before the runtime's ``scaling``.
 
 Modes
 -----
 * **lockstep** (the driver config has ``lockstep``; protocol in :mod:`drivers.lockstep`): the
   node receives on a thread of its own (no python-can ``Notifier``) and handles the ticks
-  there, after it has decoded the frame that carries them: ``tick n`` of the current state advances the plant with the actuator values received
+  there, after it has decoded the frame that carries them: ``tick n`` of the current state
+  advances the plant with the actuator values received
   so far, then the node sends every sensor frame and the ack (protocol version 1: an ack frame
   after the sensor frames; version 2, ``embed: true``: a trailer in the last sensor frame); any
   other tick (a duplicate, a sync request) republishes the current state without advancing. At
@@ -53,13 +57,21 @@ import time
 from collections.abc import Mapping
 from typing import Any
 
-import can
-
 from drivers.base import Raw
+from drivers.can import CanDriver
+from drivers.lockstep import (
+    KIND_ACK,
+    TICK_ADVANCE,
+    CanLockstep,
+    LockstepPlant,
+    TrailerPackers,
+    check_fd,
+    decode_tick,
+    encode_ack,
+    split_trailer,
+)
+from drivers.quality import Reason
 from drivers.scaling import IDENTITY
-from drivers.can import CanDriver, _msg
-from drivers import lockstep as _ls
-from drivers.lockstep import KIND_ACK, TICK_ADVANCE, CanLockstep, LockstepPlant, decode_tick, encode_ack
 
 __all__ = ["CanPlantNode", "mirror_config"]
 
@@ -82,77 +94,6 @@ def mirror_config(driver_config: Mapping[str, Any]) -> dict[str, Any]:
     cfg["outputs"] = [strip(p) for p in driver_config.get("inputs", ())]
     cfg["tx_mode"] = "cyclic"
     return cfg
-
-
-class _NodeDriver(CanDriver):
-    """The node's frames: a :class:`CanDriver` on the mirrored layout which, in lockstep
-    version 2, embeds the ack it is given in its last sensor frame and hands the ticks found
-    in the actuator frames to the node."""
-
-    def __init__(self, node: CanPlantNode, embed: bool, **cfg: Any) -> None:
-        super().__init__(name="sim-plant", **cfg)
-        self._node = node
-        self.ack_out: int | None = None  # the ack to embed in the next write (version 2)
-        if embed:
-            self._ls, self._embed = _ls, True
-            self._check_fd()
-
-    def _outgoing_trailer(self) -> tuple[int, int] | None:
-        return None if self.ack_out is None else (self.ack_out, KIND_ACK)
-
-    def send_sensors(self, values: Mapping[str, float]) -> None:
-        """Send the sensor frames for ``values`` (raw, float): :meth:`write_outputs` without
-        the samples it returns (the node has no use for them). Values that all go to
-        ``IDENTITY`` points and are finite floats (the mirrored layout of unbounded signals)
-        go straight to :meth:`_write_raw`, which is what :meth:`write_outputs` does with them;
-        anything else (a bounded signal to clamp, NaN, an unknown name) through
-        :meth:`write_outputs`."""
-        if not values or not self._is_open:
-            self.write_outputs(values)
-            return
-        outputs = self.outputs
-        for name, v in values.items():
-            p = outputs.get(name)
-            if p is None or p.scaling is not IDENTITY or type(v) is not float or v - v != 0.0:
-                self.write_outputs(values)
-                return
-        try:
-            self._write_raw(values, None)
-        except Exception as exc:  # as write_outputs: counted, never raised
-            reason, detail = self._classify(exc)
-            self.stats.record_error(reason, f"{self.name}: {detail}")
-
-    def _on_trailer(self, n: int, kind: int) -> None:
-        if kind == KIND_ACK:  # another simulator on the bus? not ours to take
-            self.stats.count("lockstep_foreign_ack")
-            return
-        try:
-            self._node._on_tick(n, kind)
-        except Exception:  # the notifier must survive a failing device
-            log.exception("sim-plant CAN: tick handling failed")
-
-
-class _TickListener(can.Listener):
-    """Version-1 tick frames (and every sync request) on the node's receive thread."""
-
-    def __init__(self, node: CanPlantNode) -> None:
-        self.node = node
-
-    def on_message_received(self, msg: can.Message) -> None:
-        ls = self.node.lockstep
-        if ls is None or msg.is_error_frame or msg.arbitration_id != ls.tick_id or msg.is_extended_id != ls.extended:
-            return
-        decoded = decode_tick(bytes(msg.data))
-        if decoded is None:
-            self.node.bad_ticks += 1
-            return
-        try:
-            self.node._on_tick(*decoded)
-        except Exception:  # the notifier must survive a failing device
-            log.exception("sim-plant CAN: tick handling failed")
-
-    def on_error(self, exc: Exception) -> None:
-        log.warning("sim-plant CAN: receive failed: %s", exc)
 
 
 class CanPlantNode:
@@ -187,15 +128,22 @@ class CanPlantNode:
             cfg["bus_options"] = dict(bus_options)
         ls = driver_config.get("lockstep")
         self.lockstep = CanLockstep.from_config(ls) if ls is not None else None
-        self.node = _NodeDriver(self, self.lockstep is not None and self.lockstep.embed, **cfg)
+        #: the node's frames: a CAN driver on the mirrored layout
+        self.node = CanDriver(name="sim-plant", **cfg)
         self.device = device
         self.sensors = list(self.node.outputs)
         self.plant = (LockstepPlant(device, self.lockstep.period, self.sensors)
                       if self.lockstep is not None else None)
-        self._tick_listener = _TickListener(self) if self.lockstep is not None else None
         # lockstep: the node receives in a loop of its own (_receive), not through a python-can
         # Notifier (one layer and a lock fewer per frame); real time keeps the notifier
-        self.node._self_receive = self.lockstep is not None
+        self.node.receive_in_caller = self.lockstep is not None
+        self._ack_out: int | None = None  # version 2: the ack to embed in the next publish
+        self._rx_lengths: dict[tuple[int, bool], int] = {}  # version 2: where a trailer starts
+        if self.lockstep is not None and self.lockstep.embed:
+            check_fd(self.node)
+            self._rx_lengths = self.node.received_frames
+            self._packers = TrailerPackers()
+            self.node.last_frame_hook = self._ack_trailer
         self._rx_thread: threading.Thread | None = None
         self.realtime_step = float(realtime_step)
         self._faults = getattr(device, "transport_faults", None)
@@ -253,7 +201,7 @@ class CanPlantNode:
     def _actuators(self) -> dict[str, float]:
         """The actuator values received (raw; signals never received, faulty or not finite are
         left out, so the device keeps its values for them)."""
-        latest = self.node._latest
+        latest = self.node.latest
         return {n: r.value for n in self.node.inputs
                 if type(r := latest.get(n)) is Raw and r.value - r.value == 0.0}
 
@@ -310,21 +258,41 @@ class CanPlantNode:
         while len(history) > lag + 1:
             history.popleft()
         node = self.node
-        node.ack_out = self.plant.state if ls.embed else None
-        node._trailer_sent = False
+        self._ack_out = self.plant.state if ls.embed else None
+        sent = False
         if silent:
             self.suppressed += 1
         elif len(history) == lag + 1:  # state n - lag exists: its frames arrive now
             self.delayed += lag > 0
-            node.send_sensors(history[0])
-        node.ack_out = None
-        if not node._trailer_sent:
-            msg = _msg(ls.ack_id, ls.extended, encode_ack(self.plant.state))
-            try:
-                node.bus.send(msg, timeout=node.send_timeout)  # type: ignore[union-attr]
-                self.ack_frames += 1
-            except (can.CanError, OSError) as exc:
-                log.warning("sim-plant CAN: send ack: %s", exc)
+            self._send_sensors(history[0])
+            sent = node.last_frame_hooked
+        self._ack_out = None
+        if not sent and node.send_frame(ls.ack_id, ls.extended, encode_ack(self.plant.state), what="ack"):
+            self.ack_frames += 1
+
+    def _ack_trailer(self, data: bytes) -> tuple[bytes, bool] | None:
+        """The node's ``last_frame_hook`` (version 2): the ack of the publish as the trailer of
+        its last sensor frame."""
+        n = self._ack_out
+        return None if n is None else self._packers(data, n, KIND_ACK)
+
+    def _send_sensors(self, values: Mapping[str, float]) -> None:
+        """Send the sensor frames for ``values`` (raw, float): finite floats of ``IDENTITY``
+        points (the mirrored layout of unbounded signals) go straight to
+        :meth:`CanDriver.write_frames`, which is where :meth:`CanDriver.write_outputs` would
+        pass them; anything else (a bounded signal to clamp, NaN, an unknown name) through
+        :meth:`CanDriver.write_outputs`."""
+        node = self.node
+        outputs = node.outputs
+        for name, v in values.items():
+            p = outputs.get(name)
+            if p is None or p.scaling is not IDENTITY or type(v) is not float or v - v != 0.0:
+                node.write_outputs(values)
+                return
+        try:
+            node.write_frames(values)
+        except Exception as exc:  # as write_outputs: counted, never raised
+            node.stats.record_error(Reason.DRIVER_ERROR, f"{node.name}: {type(exc).__name__}: {exc}")
 
     def _on_tick(self, m: int, kind: int) -> None:
         """``tick m`` (or a sync request) received, on the receive thread."""
@@ -335,24 +303,42 @@ class CanPlantNode:
             self._publish()  # the new state, or the current one again (duplicate, sync request)
 
     def _receive(self) -> None:
-        """Lockstep: receive the frames (the node driver decodes actuators and version-2
-        ticks, then :class:`_TickListener` takes version-1 ticks), as a Notifier would call
-        the two listeners, until :meth:`stop`."""
-        bus, rx, ticks = self.node.bus, self.node._rx_listener, self._tick_listener
-        assert bus is not None and rx is not None and ticks is not None
-        stop = self._stop
+        """Lockstep: receive the frames until :meth:`stop`; the node driver decodes the
+        actuators (:meth:`CanDriver.accept`), then the tick they carry (version 2) or a tick
+        frame (version 1, and every sync request) is handled."""
+        ls = self.lockstep
+        assert ls is not None
+        node, tick_key, lengths, stop = self.node, (ls.tick_id, ls.extended), self._rx_lengths, self._stop
         while not stop.is_set():
-            try:
-                msg = bus.recv(0.1)
-            except Exception as exc:  # a failing or closed interface: counted, and no spin
-                if stop.is_set():
-                    return
-                ticks.on_error(exc)
-                rx.on_error(exc)
+            msg = node.recv(0.1)  # a failing interface: counted by the driver, and no spin
+            if msg is None:
                 continue
-            if msg is not None:
-                rx.on_message_received(msg)
-                ticks.on_message_received(msg)
+            key = (msg.arbitration_id, msg.is_extended_id)
+            if key == tick_key and not msg.is_error_frame:
+                decoded = decode_tick(bytes(msg.data))
+                if decoded is None:
+                    self.bad_ticks += 1
+                else:
+                    self._handle_tick(*decoded)
+                continue
+            length = lengths.get(key)
+            if length is None or msg.is_error_frame:
+                node.accept(msg, msg.data)
+                continue
+            data, trailer = split_trailer(msg.data, length)
+            node.accept(msg, data)
+            if trailer is None:
+                continue
+            if trailer[1] == KIND_ACK:  # another simulator on the bus? not ours to take
+                node.stats.count("lockstep_foreign_ack")
+            else:
+                self._handle_tick(*trailer)
+
+    def _handle_tick(self, n: int, kind: int) -> None:
+        try:
+            self._on_tick(n, kind)
+        except Exception:  # the receive thread must survive a failing device
+            log.exception("sim-plant CAN: tick handling failed")
 
     def _realtime(self) -> None:
         step = self.realtime_step

@@ -63,9 +63,9 @@ from sim_plant.faults import Fault
 from pymodbus.server import ModbusTcpServer
 from pymodbus.simulator import DataType, SimData, SimDevice
 
-from drivers.modbus import LOCKSTEP_ACK, LOCKSTEP_TICK, ModbusPointAddress, ModbusTcpDriver
+from drivers.lockstep import LOCKSTEP_ACK, LOCKSTEP_TICK, LockstepPlant, in_lockstep
+from drivers.modbus import ModbusPointAddress, ModbusTcpDriver
 from drivers.scaling import RegisterFormat
-from drivers.lockstep import LockstepPlant
 
 __all__ = ["ModbusPlantServer", "parse_driver_config"]
 
@@ -75,8 +75,11 @@ _U32 = RegisterFormat("uint32")
 
 def parse_driver_config(config: Mapping[str, Any]) -> ModbusTcpDriver:
     """The runtime's Modbus driver built (not opened) from its config mapping: the register map
-    both ends share. ``kind``, ``host`` and ``port`` are irrelevant to the map."""
-    cfg = {k: v for k, v in config.items() if k not in ("kind", "host", "port")}
+    both ends share (with ``lockstep``, the driver in lockstep: its ``ack_address`` and
+    ``tick_address``). ``kind``, ``host`` and ``port`` are irrelevant to the map."""
+    cfg = {k: v for k, v in config.items() if k not in ("kind", "host", "port", "lockstep")}
+    if config.get("lockstep") is not None:
+        return in_lockstep(ModbusTcpDriver, lockstep=config["lockstep"], host="127.0.0.1", port=502, **cfg)
     return ModbusTcpDriver(host="127.0.0.1", port=502, **cfg)
 
 
@@ -101,16 +104,14 @@ class ModbusPlantServer:
         self.realtime_step = float(realtime_step)
         self.sensors: dict[str, ModbusPointAddress] = drv.input_addresses
         self.actuators: dict[str, ModbusPointAddress] = drv.output_addresses
-        self.lockstep = drv.lockstep
+        self.lockstep = getattr(drv, "lockstep", None)
         self.plant = (LockstepPlant(device, self.lockstep.period, self.sensors)
                       if self.lockstep is not None else None)
         self.ack: ModbusPointAddress | None = None
         self.tick: ModbusPointAddress | None = None
         every = {**self.sensors, **self.actuators}
         if self.lockstep is not None:
-            dev = drv.device_id
-            self.ack = ModbusPointAddress(dev, self.lockstep.ack_table, self.lockstep.ack_register, _U32)
-            self.tick = ModbusPointAddress(dev, "holding", self.lockstep.tick_register, _U32)
+            self.ack, self.tick = drv.ack_address, drv.tick_address
             every.update({LOCKSTEP_ACK: self.ack, LOCKSTEP_TICK: self.tick})
         self._regs = _register_sets(every)
         self.server: ModbusTcpServer | None = None

@@ -53,7 +53,11 @@ def test_driver_schemas_name_the_constructor_keywords(schema, kind):
     for c in reversed(cls.__mro__):
         if "__init__" in c.__dict__ and issubclass(c, Driver) and c is not Driver:
             params.update(inspect.signature(c.__dict__["__init__"]).parameters)
-    accepted = set(params) - {"self", "kw", "name", "clock"}
+    if "lockstep" in schema.model_fields:  # the keyword of the lockstep layer around the driver
+        from drivers.lockstep import LockstepLayer, lockstep_class
+        assert issubclass(lockstep_class(cls), cls)
+        params.update(inspect.signature(LockstepLayer.__init__).parameters)
+    accepted = set(params) - {"self", "args", "kw", "name", "clock"}
     assert set(schema.model_fields) - {"kind"} <= accepted
     if kind == "canopen":          # every key of the driver is configurable, with its default
         assert set(schema.model_fields) - {"kind"} == accepted

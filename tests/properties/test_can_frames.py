@@ -103,7 +103,7 @@ def deliver(d: CanDriver, channel: str, msgs: list[can.Message]) -> None:
         peer.shutdown()
     n = 0
     while (m := d.bus.recv(0.0)) is not None:
-        d._rx_listener.on_message_received(m)
+        d.handle_frame(m)
         n += 1
     assert n == len(msgs)
 
@@ -155,7 +155,7 @@ def make(**kw) -> CanDriver | None:
     except ValueError as exc:
         assert str(exc)
         return None
-    d._self_receive = True       # as the simulator's CAN node: no notifier thread
+    d.receive_in_caller = True       # as the simulator's CAN node: no notifier thread
     return d
 
 

@@ -198,7 +198,7 @@ def self_receiving_can_driver(channel: str, **kw) -> CanDriver:
     """A CAN driver on a virtual bus that takes its frames in the calling thread (as the
     simulator's node does): :func:`feed` hands them to its listener."""
     d = CanDriver(interface="virtual", channel=channel, clock=FakeClock(), **kw)
-    d._self_receive = True
+    d.receive_in_caller = True
     return d
 
 
@@ -208,7 +208,7 @@ def feed(d: CanDriver, channel: str, *msgs: can.Message) -> None:
         peer.send(m)
     peer.shutdown()
     while (m := d.bus.recv(0.0)) is not None:
-        d._rx_listener.on_message_received(m)
+        d.handle_frame(m)
 
 
 def test_can_integer_signal_beyond_the_float_range_is_bad_not_an_exception():

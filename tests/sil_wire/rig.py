@@ -22,6 +22,7 @@ from typing import Any
 
 from drivers.base import Driver
 from drivers.can import CanDriver
+from drivers.lockstep import in_lockstep
 from runtime.block import LawSpec, LoopBlock, LoopConfig
 from runtime.clock import Clock, VirtualClock
 from runtime.models import FOPTD
@@ -116,16 +117,27 @@ def runtime(make_driver: Callable[[Callable[[], float]], Driver], law: LawSpec =
     return SilRun(ex, block, driver, trend)
 
 
-def modbus_runtime(port: int, io: Mapping[str, Any] | None = None, **kw: Any) -> SilRun:
+def field_driver(cls: type[Driver], config: Mapping[str, Any], **kw: Any) -> Driver:
+    """A ``cls`` driver from ``config`` (a driver section without ``kind``) and ``kw``, in
+    lockstep when the section has ``lockstep`` (what the driver registry builds)."""
+    cfg = {**config, **kw}
+    ls = cfg.pop("lockstep", None)
+    return cls(**cfg) if ls is None else in_lockstep(cls, lockstep=ls, **cfg)
+
+
+def modbus_driver(port: int, io: Mapping[str, Any] | None = None, **kw: Any) -> Driver:
+    """The Modbus TCP driver of ``io`` (default :func:`modbus_io`) on 127.0.0.1:``port``."""
     from drivers.modbus import ModbusTcpDriver  # pymodbus: not needed by the CAN runs
 
-    cfg = dict(io or modbus_io())
-    return runtime(lambda clock: ModbusTcpDriver(host="127.0.0.1", port=port, clock=clock,
-                                                 backoff_min=0.05, backoff_max=0.2, **cfg), **kw)
+    return field_driver(ModbusTcpDriver, io or modbus_io(), host="127.0.0.1", port=port, **kw)
+
+
+def modbus_runtime(port: int, io: Mapping[str, Any] | None = None, **kw: Any) -> SilRun:
+    return runtime(lambda clock: modbus_driver(port, io, clock=clock, backoff_min=0.05, backoff_max=0.2), **kw)
 
 
 def can_runtime(io: Mapping[str, Any], **kw: Any) -> SilRun:
-    return runtime(lambda clock: CanDriver(clock=clock, **io), **kw)
+    return runtime(lambda clock: field_driver(CanDriver, io, clock=clock), **kw)
 
 
 def sim_runtime(device: Any, **kw: Any) -> SilRun:

@@ -65,30 +65,29 @@ def test_fast_decode_gives_cantools_values():
     d = _driver(min=-10.0, max=10.0)
     d.open()
     try:
-        listener = d._rx_listener
         frame = d._rx[(0x101, False)]
         for i, v in enumerate(_values()):
             data = struct.pack("<d", v) + (b"\x55" * (i % 3))  # longer frames: the signal bytes count
             want = frame.message.decode(data, decode_choices=False, allow_truncated=True)["y"]
             before = d.stats.counters.get("out_of_range", 0)
-            listener.on_message_received(can.Message(arbitration_id=0x101, is_extended_id=False, data=data))
-            got = d._latest["y"].value
+            d.handle_frame(can.Message(arbitration_id=0x101, is_extended_id=False, data=data))
+            got = d.latest["y"].value
             assert struct.pack("<d", got) == struct.pack("<d", want), v
             out = not (-10.0 <= want <= 10.0) and not math.isnan(want)
             assert d.stats.counters.get("out_of_range", 0) - before == out, v
-        listener.on_message_received(can.Message(arbitration_id=0x101, is_extended_id=False, data=bytes(7)))
-        assert d._latest["y"].reason is Reason.WRONG_DLC
+        d.handle_frame(can.Message(arbitration_id=0x101, is_extended_id=False, data=bytes(7)))
+        assert d.latest["y"].reason is Reason.WRONG_DLC
     finally:
         d.close()
 
 
 def test_an_out_of_range_write_is_invalid_value_as_with_cantools():
     d = _driver(min=-1.0, max=1.0)
-    faults = d._write_raw({"u": 5.0}, None) if d.bus else None
+    faults = d.write_frames({"u": 5.0}) if d.bus else None
     assert faults is None  # not open: nothing sent
     d.open()
     try:
-        faults = d._write_raw({"u": 5.0}, None)
+        faults = d.write_frames({"u": 5.0})
         assert faults["u"].reason is Reason.INVALID_VALUE
     finally:
         d.close()

@@ -16,7 +16,8 @@ from sim_plant.device import Channel, PlantDevice
 from sim_plant.plants import PAPER_PLANTS
 from sim_plant.serve_can import CanPlantNode, mirror_config
 from tests.sil import rig
-from tests.sil_wire.rig import PERIOD, assert_same_trend, can_io, can_runtime
+from drivers.lockstep import encode_tick
+from tests.sil_wire.rig import PERIOD, assert_same_trend, can_io, can_runtime, field_driver
 
 LOADS = [[100.0, 0.1]]
 _channels = itertools.count()
@@ -62,7 +63,7 @@ def test_a_second_runtime_resyncs_on_the_plant_as_it_is(io, node):
     """The plant does not reset when the controller restarts: a new runtime takes the
     simulator's current state (sync request), then drives it on."""
     n = node()
-    first = CanDriver(clock=lambda: 0.0, **io).open()
+    first = field_driver(CanDriver, io, clock=lambda: 0.0).open()
     for _ in range(10):
         first.read_inputs()
         first.write_outputs({"u": 1.0})
@@ -70,7 +71,7 @@ def test_a_second_runtime_resyncs_on_the_plant_as_it_is(io, node):
     first.close()
     assert n.plant.state == 10
 
-    second = CanDriver(clock=lambda: 0.0, **io).open()
+    second = field_driver(CanDriver, io, clock=lambda: 0.0).open()
     try:
         s = second.read_inputs()["y"]
         assert s.good
@@ -87,7 +88,7 @@ def test_a_second_runtime_resyncs_on_the_plant_as_it_is(io, node):
 
 def test_no_simulator_is_bad_timeout_within_the_lockstep_timeout(io):
     cfg = {**io, "lockstep": {**io["lockstep"], "timeout": 0.2}}
-    d = CanDriver(clock=lambda: 0.0, **cfg).open()
+    d = field_driver(CanDriver, cfg, clock=lambda: 0.0).open()
     try:
         s = d.read_inputs()["y"]
         assert (s.quality, s.reason) == (Quality.BAD, Reason.TIMEOUT)
@@ -98,11 +99,11 @@ def test_no_simulator_is_bad_timeout_within_the_lockstep_timeout(io):
 
 def test_duplicate_ticks_do_not_advance_the_plant(io, node):
     n = node()
-    d = CanDriver(clock=lambda: 0.0, **io).open()
+    d = field_driver(CanDriver, io, clock=lambda: 0.0).open()
     try:
         d.read_inputs()
         d.write_outputs({"u": 1.0})  # tick 0
-        d._send_tick(0)  # the same tick again (a retransmission)
+        d.send_frame(0x7F0, False, encode_tick(0))  # the same tick again (a retransmission)
         assert d.read_inputs()["y"].good
         d.write_outputs({"u": 1.0})
         assert d.read_inputs()["y"].good
@@ -114,7 +115,7 @@ def test_duplicate_ticks_do_not_advance_the_plant(io, node):
 def test_an_input_only_driver_ticks_from_its_read(io, node):
     n = node()
     cfg = {k: v for k, v in io.items() if k != "outputs"}
-    d = CanDriver(clock=lambda: 0.0, **cfg).open()
+    d = field_driver(CanDriver, cfg, clock=lambda: 0.0).open()
     try:
         for _ in range(5):
             assert d.read_inputs()["y"].good
@@ -134,7 +135,7 @@ def test_mirror_config_swaps_directions_and_drops_runtime_concerns(io):
 def test_lockstep_ids_may_not_be_signal_frames(io):
     bad = {**io, "lockstep": {**io["lockstep"], "ack_id": 0x101}}
     with pytest.raises(ValueError, match="ack_id 0x101 is also a signal frame"):
-        CanDriver(**bad)
+        field_driver(CanDriver, bad)
 
 
 def test_version_2_moves_two_frames_per_scan(io, node):
@@ -168,11 +169,11 @@ def test_a_lockstep_driver_with_a_listener_keeps_the_notifier(io, node):
         def on_message_received(self, msg):
             seen.append(msg.arbitration_id)
 
-    d = CanDriver(clock=lambda: 0.0, **io)
+    d = field_driver(CanDriver, io, clock=lambda: 0.0)
     d.add_listener(Spy())
     d.open()
     try:
-        assert d._notifier is not None
+        assert d.has_notifier
         ys = []
         for _ in range(60):
             s = d.read_inputs()["y"]

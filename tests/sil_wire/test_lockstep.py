@@ -9,7 +9,6 @@ import struct
 
 import pytest
 
-from drivers.modbus import ModbusTcpDriver
 from drivers.scaling import RegisterFormat
 from sim_plant.cli import StepLoads, build_device, load_spec
 from sim_plant.device import Channel, PlantDevice
@@ -30,7 +29,7 @@ from drivers.lockstep import (
 )
 from sim_plant.plants import PAPER_PLANTS
 from sim_plant.serve_modbus import ModbusPlantServer
-from tests.sil_wire.rig import PERIOD, modbus_io
+from tests.sil_wire.rig import PERIOD, modbus_driver, modbus_io
 
 
 # ------------------------------------------------------------------------------ messages
@@ -82,13 +81,13 @@ def test_can_lockstep_config_errors():
 def test_modbus_driver_rejects_lockstep_registers_on_points():
     io = modbus_io()
     with pytest.raises(ValueError, match="ack_register 2 overlaps point 'y'"):
-        ModbusTcpDriver(host="127.0.0.1", **{**io, "lockstep": {**io["lockstep"], "ack_register": 2}})
+        modbus_driver(502, {**io, "lockstep": {**io["lockstep"], "ack_register": 2}})
     with pytest.raises(ValueError, match="tick_register 103 overlaps point 'u'"):
-        ModbusTcpDriver(host="127.0.0.1", **{**io, "lockstep": {**io["lockstep"], "tick_register": 103}})
+        modbus_driver(502, {**io, "lockstep": {**io["lockstep"], "tick_register": 103}})
 
 
 def test_modbus_driver_plans_one_read_and_one_write_per_scan():
-    d = ModbusTcpDriver(host="127.0.0.1", **modbus_io())
+    d = modbus_driver(502)
     assert d.read_requests_per_scan == 1 and len(d._write_blocks) == 1
     assert [n for n, _, _ in d._write_blocks[0].points][-1] == "<lockstep tick>"
 
@@ -141,7 +140,7 @@ def server():
 def test_modbus_input_only_driver_ticks_from_its_read(server):
     io = {k: v for k, v in modbus_io().items() if k != "outputs"}
     s = server(io)
-    d = ModbusTcpDriver(host="127.0.0.1", port=s.port, clock=lambda: 0.0, **io).open()
+    d = modbus_driver(s.port, io, clock=lambda: 0.0).open()
     try:
         for _ in range(4):
             assert d.read_inputs()["y"].good
@@ -153,14 +152,14 @@ def test_modbus_input_only_driver_ticks_from_its_read(server):
 def test_modbus_second_runtime_resyncs_and_ticks_are_idempotent(server):
     io = modbus_io()
     s = server(io)
-    d = ModbusTcpDriver(host="127.0.0.1", port=s.port, clock=lambda: 0.0, **io).open()
+    d = modbus_driver(s.port, io, clock=lambda: 0.0).open()
     for _ in range(3):
         d.read_inputs()
         d.write_outputs({"u": 1.0})
     d.write_outputs({"u": 1.0})  # tick 2 again: ignored
     d.close()
     assert (s.plant.state, s.plant.ignored) == (3, 1)
-    d2 = ModbusTcpDriver(host="127.0.0.1", port=s.port, clock=lambda: 0.0, **io).open()
+    d2 = modbus_driver(s.port, io, clock=lambda: 0.0).open()
     try:
         assert d2.read_inputs()["y"].good  # unsynchronised: takes state 3 as it is
         d2.write_outputs({"u": 1.0})
@@ -268,17 +267,17 @@ def test_can_lockstep_embed_config():
 
 def test_embed_on_socketcan_needs_fd_for_8_byte_frames():
     from drivers.can import CanDriver
-    from tests.sil_wire.rig import can_io
+    from tests.sil_wire.rig import can_io, field_driver
 
     classic = can_io("socketcan", "vcan0")
     classic["lockstep"]["embed"] = True
     with pytest.raises(ValueError, match=r"frame 0x101 \(8 bytes\) needs CAN FD.*fd: true"):
-        CanDriver(**classic)
-    CanDriver(**can_io("socketcan", "vcan0", embed=True))  # bus_options fd: true: accepted
+        field_driver(CanDriver, classic)
+    field_driver(CanDriver, can_io("socketcan", "vcan0", embed=True))  # bus_options fd: true: accepted
     # a 2-byte signal frame plus the trailer fits a classic frame: no FD needed
     small = {**classic, "inputs": [{"name": "y", "id": 0x101, "start": 0, "length": 16}],
              "outputs": [{"name": "u", "id": 0x201, "start": 0, "length": 16}]}
-    CanDriver(**small)
+    field_driver(CanDriver, small)
 
 
 def test_spec_scenario_is_resolved_next_to_the_spec_and_checked(tmp_path):
