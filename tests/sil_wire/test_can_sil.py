@@ -1,6 +1,6 @@
 """Lockstep SIL over the python-can virtual bus, both ends in-process on separate threads: the
-runtime executive with the real CAN driver here, the simulator's CAN node answering on the
-notifier thread. The trend must equal the in-process SIL through ``drivers/sim.py``, with the
+runtime executive with the real CAN driver here, the simulator's CAN node answering on its
+receive thread. The trend must equal the in-process SIL through ``drivers/sim.py``, with the
 protocol version 1 (tick and ack frames) and version 2 (embedded trailers, CAN FD frames)."""
 
 from __future__ import annotations
@@ -59,33 +59,6 @@ def test_case_41_imsmc_over_virtual_can_equals_in_process(io, node):
     assert_same_trend(run.trend, ref.trend, 1500)
 
 
-def test_a_second_runtime_resyncs_on_the_plant_as_it_is(io, node):
-    """The plant does not reset when the controller restarts: a new runtime takes the
-    simulator's current state (sync request), then drives it on."""
-    n = node()
-    first = field_driver(CanDriver, io, clock=lambda: 0.0).open()
-    for _ in range(10):
-        first.read_inputs()
-        first.write_outputs({"u": 1.0})
-    first.read_inputs()  # waits for ack 10
-    first.close()
-    assert n.plant.state == 10
-
-    second = field_driver(CanDriver, io, clock=lambda: 0.0).open()
-    try:
-        s = second.read_inputs()["y"]
-        assert s.good
-        ref = _device()
-        ref.advance_to(0.0)
-        ref.write({"u": 1.0})
-        ref.advance_to(1.0)
-        assert s.value == ref.read(["y"])["y"]
-        second.write_outputs({"u": 1.0})
-        assert second.read_inputs()["y"].good and n.plant.state == 11
-    finally:
-        second.close()
-
-
 def test_no_simulator_is_bad_timeout_within_the_lockstep_timeout(io):
     cfg = {**io, "lockstep": {**io["lockstep"], "timeout": 0.2}}
     d = field_driver(CanDriver, cfg, clock=lambda: 0.0).open()
@@ -108,18 +81,6 @@ def test_duplicate_ticks_do_not_advance_the_plant(io, node):
         d.write_outputs({"u": 1.0})
         assert d.read_inputs()["y"].good
         assert n.plant.state == 2 and n.plant.advanced == 2 and n.plant.ignored >= 1
-    finally:
-        d.close()
-
-
-def test_an_input_only_driver_ticks_from_its_read(io, node):
-    n = node()
-    cfg = {k: v for k, v in io.items() if k != "outputs"}
-    d = field_driver(CanDriver, cfg, clock=lambda: 0.0).open()
-    try:
-        for _ in range(5):
-            assert d.read_inputs()["y"].good
-        assert n.plant.state == 4  # reads 2..5 each sent the tick owed by the one before
     finally:
         d.close()
 

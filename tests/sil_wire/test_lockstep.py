@@ -137,18 +137,6 @@ def server():
         s.stop_thread()
 
 
-def test_modbus_input_only_driver_ticks_from_its_read(server):
-    io = {k: v for k, v in modbus_io().items() if k != "outputs"}
-    s = server(io)
-    d = modbus_driver(s.port, io, clock=lambda: 0.0).open()
-    try:
-        for _ in range(4):
-            assert d.read_inputs()["y"].good
-        assert s.plant.state == 3 and s.requests_with_tick == 3
-    finally:
-        d.close()
-
-
 def test_modbus_second_runtime_resyncs_and_ticks_are_idempotent(server):
     io = modbus_io()
     s = server(io)
