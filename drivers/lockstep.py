@@ -64,7 +64,9 @@ The runtime's side: a layer around the field driver (:func:`in_lockstep`)
 The driver in lockstep is the field driver's class with a layer mixed in before it
 (:func:`lockstep_class`: :class:`RegisterLockstep` for a driver offering the register hooks
 of ``drivers.modbus``, :class:`FrameLockstep` for the frame hooks of ``drivers.can``); the
-field driver's own code knows nothing of the exchange.
+field driver's own code knows nothing of the exchange; the drivers' ``from_config`` hands a
+``lockstep`` key to :func:`in_lockstep`.
+
 Per scan ``k``: ``read_inputs`` waits for the ack it expects, returns the sensor values stamped
 with the scan's clock time (they are the plant at exactly ``t_k``), then ``write_outputs`` sends
 the outputs and ``tick n``. State: ``expect`` (the ack awaited, or *unsynchronised*) and the tick
