@@ -582,9 +582,6 @@ class CanDriver(Driver):
             return False
         return True
 
-    def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> dict[str, Fault]:
-        return self.write_frames(raws, budget)
-
     def write_frames(self, raws: Mapping[str, float], budget: float | None = None) -> dict[str, Fault]:
         """Send the frames of the raw signal values ``raws`` (``{output: raw}``, what
         :meth:`write_outputs` passes on after scaling); ``{output: Fault}`` of those not sent.
@@ -638,6 +635,8 @@ class CanDriver(Driver):
             if hooked is not None:
                 self.last_frame_hooked = True
         return faults
+
+    _write_raw = write_frames  # the base's hook is the raw write
 
     def _salvage(self, key, frame: _Frame, values: dict, raws: Mapping[str, float],
                  faults: dict[str, Fault]) -> bytes | None:

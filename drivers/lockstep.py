@@ -110,7 +110,7 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol
 
-from drivers.base import Fault, Raw, Reason
+from drivers.base import ConfigKeyError, Fault, Raw, Reason
 
 __all__ = [
     "SEQ_MOD",
@@ -127,7 +127,6 @@ __all__ = [
     "LockstepPlant",
     "ModbusLockstep",
     "RegisterLockstep",
-    "TrailerPackers",
     "append_trailer",
     "check_fd",
     "decode_ack",
@@ -142,6 +141,7 @@ __all__ = [
     "sim_time",
     "split_trailer",
     "trailer_packer",
+    "trailer_packers",
 ]
 
 #: sequence numbers are uint32 and wrap
@@ -388,29 +388,22 @@ def split_trailer(data: bytes | bytearray, length: int) -> tuple[bytes | bytearr
 LOCKSTEP_TICK, LOCKSTEP_ACK = "<lockstep tick>", "<lockstep ack>"
 
 
-class TrailerPackers:
-    """``packers(data, n, kind) -> (data + trailer, is_fd)``: :func:`trailer_packer` made once
-    per signal length, on first use (the last frame of a write, at either end)."""
-
-    def __init__(self) -> None:
-        self._by_length: dict[int, tuple[Callable[[bytes | bytearray, int, int], bytes], bool]] = {}
-
-    def __call__(self, data: bytes | bytearray, n: int, kind: int) -> tuple[bytes, bool]:
-        packer = self._by_length.get(len(data))
-        if packer is None:
-            packer = self._by_length[len(data)] = trailer_packer(len(data))
-        return packer[0](data, n, kind), packer[1]
+def trailer_packers(lengths: Iterable[int]) -> dict[int, tuple[Callable[[bytes | bytearray, int, int], bytes], bool]]:
+    """``{length: trailer_packer(length)}`` for the signal lengths of the frames an end sends
+    (the last frame of its writes carries the trailer), made once."""
+    return {n: trailer_packer(n) for n in set(lengths)}
 
 
 def check_fd(driver: Any) -> None:
-    """Protocol version 2 on a CAN driver whose bus does not carry CAN FD: ``ValueError``
-    naming the first frame that needs FD with its trailer."""
+    """Protocol version 2 on a CAN driver whose bus does not carry CAN FD: a
+    :class:`~drivers.base.ConfigKeyError` at ``lockstep.embed`` naming the first frame that
+    needs FD with its trailer."""
     if driver.fd_capable:
         return
     for key, length in (*driver.received_frames.items(), *driver.sent_frames.items()):
         if length + TRAILER_SIZE > 8:
-            raise ValueError(
-                f"{driver.name}: lockstep embed: frame 0x{key[0]:X} ({length} bytes) "
+            raise ConfigKeyError(
+                ("lockstep", "embed"), f"{driver.name}: lockstep embed: frame 0x{key[0]:X} ({length} bytes) "
                 f"needs CAN FD with its {TRAILER_SIZE}-byte trailer: set bus_options: {{fd: true}}")
 
 
@@ -431,8 +424,8 @@ class LockstepLayer:
         super().__init__(*args, **kw)  # type: ignore[call-arg]
         try:
             ls = self.CONFIG.from_config(lockstep)
-        except ValueError as exc:
-            raise ValueError(f"{self.name}: {exc}") from None
+        except ValueError as exc:  # placed within the driver's section
+            raise ConfigKeyError(("lockstep", *getattr(exc, "path", ())), f"{self.name}: {exc}") from None
         #: the lockstep configuration (:class:`ModbusLockstep` or :class:`CanLockstep`)
         self.lockstep = ls
         self._expect: int | None = None
@@ -486,7 +479,7 @@ class RegisterLockstep(LockstepLayer):
             mine = set(range(a.address, a.end))
             for n, p in points.items():
                 if (p.device_id, p.table) == (a.device_id, a.table) and mine & set(range(p.address, p.end)):
-                    raise ValueError(f"lockstep: {what} {a.address} overlaps point {n!r}")
+                    raise ConfigKeyError(("lockstep", what), f"lockstep: {what} {a.address} overlaps point {n!r}")
         self.plan_exchange({LOCKSTEP_ACK: self.ack_address}, {LOCKSTEP_TICK: self.tick_address})
         plan = self.read_plan
         self._ack_request, self._other_requests = plan[:1], plan[1:]
@@ -541,15 +534,16 @@ class FrameLockstep(LockstepLayer):
         frames = {**self.received_frames, **self.sent_frames}
         for what, fid in (("tick_id", ls.tick_id), ("ack_id", ls.ack_id)):
             if (fid, ls.extended) in frames:
-                raise ValueError(f"{self.name}: lockstep {what} 0x{fid:X} is also a signal frame")
+                raise ConfigKeyError(("lockstep", what), f"{self.name}: lockstep {what} 0x{fid:X} is also a signal frame")
         self._embed = ls.embed
         if ls.embed:
             check_fd(self)
             self.last_frame_hook = self._tick_trailer
         self._ack_key = (ls.ack_id, ls.extended)
         self._rx_lengths = self.received_frames  # version 2: where a trailer starts
-        self._packers = TrailerPackers()
+        self._packers = trailer_packers(self.sent_frames.values())
         self.receive_in_caller = True
+        self._pump = True  # the read receives the frames itself (no notifier): set by open
         # the latest ack and the acks counted (under _ack_cv when a notifier receives)
         self._ack_cv = threading.Condition()
         self._ack: int | None = None
@@ -561,6 +555,7 @@ class FrameLockstep(LockstepLayer):
             self._ack, self._ack_count = None, 0
         self._fresh.clear()
         super()._open()
+        self._pump = not self.has_notifier
 
     # ---- reception (scan thread, or the notifier's) -------------------------------------------
     def handle_frame(self, msg: Any) -> None:
@@ -588,7 +583,7 @@ class FrameLockstep(LockstepLayer):
         self._fresh.update(self.accept(msg, msg.data))
 
     def _ack_received(self, n: int) -> None:
-        if not self.has_notifier:  # received by the read itself: nobody waits
+        if self._pump:  # received by the read itself: nobody waits
             self._ack = n
             self._ack_count += 1
             return
@@ -633,7 +628,7 @@ class FrameLockstep(LockstepLayer):
         if self._tick_due is not None and not self._ticked:
             self._send_tick(self._tick_due)  # no output written since the last read: tick alone
         self._ticked = False
-        pump = not self.has_notifier
+        pump = self._pump
         expect = self._expect
         if pump and expect is not None:  # the every-scan case: no condition, no closures
             prev = seq_prev(expect)
@@ -689,7 +684,10 @@ class FrameLockstep(LockstepLayer):
     def _tick_trailer(self, data: bytes) -> tuple[bytes, bool] | None:
         """``last_frame_hook`` (version 2): the tick owed as the trailer of the last frame."""
         n = self._tick_due
-        return None if n is None else self._packers(data, n, TICK_ADVANCE)
+        if n is None:
+            return None
+        pack, is_fd = self._packers[len(data)]
+        return pack(data, n, TICK_ADVANCE), is_fd
 
     def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> dict[str, Fault]:
         faults = super()._write_raw(raws, budget)

@@ -64,11 +64,11 @@ from drivers.lockstep import (
     TICK_ADVANCE,
     CanLockstep,
     LockstepPlant,
-    TrailerPackers,
     check_fd,
     decode_tick,
     encode_ack,
     split_trailer,
+    trailer_packers,
 )
 from drivers.quality import Reason
 from drivers.scaling import IDENTITY
@@ -142,7 +142,7 @@ class CanPlantNode:
         if self.lockstep is not None and self.lockstep.embed:
             check_fd(self.node)
             self._rx_lengths = self.node.received_frames
-            self._packers = TrailerPackers()
+            self._packers = trailer_packers(self.node.sent_frames.values())
             self.node.last_frame_hook = self._ack_trailer
         self._rx_thread: threading.Thread | None = None
         self.realtime_step = float(realtime_step)
@@ -274,7 +274,10 @@ class CanPlantNode:
         """The node's ``last_frame_hook`` (version 2): the ack of the publish as the trailer of
         its last sensor frame."""
         n = self._ack_out
-        return None if n is None else self._packers(data, n, KIND_ACK)
+        if n is None:
+            return None
+        pack, is_fd = self._packers[len(data)]
+        return pack(data, n, KIND_ACK), is_fd
 
     def _send_sensors(self, values: Mapping[str, float]) -> None:
         """Send the sensor frames for ``values`` (raw, float): finite floats of ``IDENTITY``

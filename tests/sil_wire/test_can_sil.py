@@ -95,8 +95,9 @@ def test_mirror_config_swaps_directions_and_drops_runtime_concerns(io):
 
 def test_lockstep_ids_may_not_be_signal_frames(io):
     bad = {**io, "lockstep": {**io["lockstep"], "ack_id": 0x101}}
-    with pytest.raises(ValueError, match="ack_id 0x101 is also a signal frame"):
+    with pytest.raises(ValueError, match="ack_id 0x101 is also a signal frame") as e:
         field_driver(CanDriver, bad)
+    assert e.value.path == ("lockstep", "ack_id")
 
 
 def test_version_2_moves_two_frames_per_scan(io, node):

@@ -80,10 +80,15 @@ def test_can_lockstep_config_errors():
 
 def test_modbus_driver_rejects_lockstep_registers_on_points():
     io = modbus_io()
-    with pytest.raises(ValueError, match="ack_register 2 overlaps point 'y'"):
+    with pytest.raises(ValueError, match="ack_register 2 overlaps point 'y'") as e:
         modbus_driver(502, {**io, "lockstep": {**io["lockstep"], "ack_register": 2}})
-    with pytest.raises(ValueError, match="tick_register 103 overlaps point 'u'"):
+    assert e.value.path == ("lockstep", "ack_register")  # placed within the driver's section
+    with pytest.raises(ValueError, match="tick_register 103 overlaps point 'u'") as e:
         modbus_driver(502, {**io, "lockstep": {**io["lockstep"], "tick_register": 103}})
+    assert e.value.path == ("lockstep", "tick_register")
+    with pytest.raises(ValueError, match="'period' is required") as e:
+        modbus_driver(502, {**io, "lockstep": {"tick_register": 104, "ack_register": 4}})
+    assert e.value.path[0] == "lockstep"
 
 
 def test_modbus_driver_plans_one_read_and_one_write_per_scan():
@@ -259,8 +264,9 @@ def test_embed_on_socketcan_needs_fd_for_8_byte_frames():
 
     classic = can_io("socketcan", "vcan0")
     classic["lockstep"]["embed"] = True
-    with pytest.raises(ValueError, match=r"frame 0x101 \(8 bytes\) needs CAN FD.*fd: true"):
+    with pytest.raises(ValueError, match=r"frame 0x101 \(8 bytes\) needs CAN FD.*fd: true") as e:
         field_driver(CanDriver, classic)
+    assert e.value.path == ("lockstep", "embed")
     field_driver(CanDriver, can_io("socketcan", "vcan0", embed=True))  # bus_options fd: true: accepted
     # a 2-byte signal frame plus the trailer fits a classic frame: no FD needed
     small = {**classic, "inputs": [{"name": "y", "id": 0x101, "start": 0, "length": 16}],
