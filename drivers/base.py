@@ -48,6 +48,7 @@ sent.
 
 from __future__ import annotations
 
+import importlib
 import math
 import threading
 import time
@@ -55,7 +56,8 @@ from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from pathlib import Path
+from typing import Any, ClassVar, NamedTuple
 
 from drivers.quality import Quality, Reason
 from drivers.scaling import IDENTITY, Scaling
@@ -65,7 +67,11 @@ __all__ = [
     "AnalogInput",
     "AnalogOutput",
     "ConfigKeyError",
+    "ConfigKeyErrors",
     "Driver",
+    "DriverContext",
+    "SchemaRef",
+    "points_without_nulls",
     "DriverError",
     "DriverInitializationError",
     "DriverOperationError",
@@ -119,7 +125,40 @@ class ConfigKeyError(DriverInitializationError, ValueError):
 
     def within(self, *prefix) -> "ConfigKeyError":
         """The same error with ``prefix`` put before its path (a nested part's error)."""
-        return type(self)(tuple(prefix) + self.path, self.message)
+        return ConfigKeyError(tuple(prefix) + self.path, self.message)
+
+    @property
+    def errors(self) -> tuple[ConfigKeyError, ...]:
+        """Every error this one stands for (itself; several for :class:`ConfigKeyErrors`)."""
+        return (self,)
+
+    @staticmethod
+    def raise_all(errors: Iterable[ConfigKeyError]) -> None:
+        """Raise the errors found together: nothing for none, the error itself for one,
+        :class:`ConfigKeyErrors` for several."""
+        errors = [e for err in errors for e in err.errors]
+        if len(errors) == 1:
+            raise errors[0]
+        if errors:
+            raise ConfigKeyErrors(errors)
+
+
+class ConfigKeyErrors(ConfigKeyError):
+    """Several :class:`ConfigKeyError` found together (each at its own path), so a validator
+    reports all of them at once; ``path`` and ``message`` are the first one's."""
+
+    def __init__(self, errors: Iterable[ConfigKeyError]) -> None:
+        self._errors = tuple(errors)
+        first = self._errors[0]
+        super().__init__(first.path, first.message)
+        self.args = ("; ".join(e.message for e in self._errors),)
+
+    @property
+    def errors(self) -> tuple[ConfigKeyError, ...]:
+        return self._errors
+
+    def within(self, *prefix) -> ConfigKeyErrors:
+        return ConfigKeyErrors(e.within(*prefix) for e in self._errors)
 
 
 class DriverOperationError(DriverError):
@@ -130,6 +169,66 @@ class DriverTimeoutError(DriverOperationError, TimeoutError):
     """A transfer did not complete within its timeout or the scan budget."""
 
     reason = Reason.TIMEOUT
+
+
+def _relative_to_cwd(path: tuple, value: str) -> Path:
+    return Path(value)
+
+
+@dataclass(frozen=True)
+class DriverContext:
+    """What a driver's :meth:`Driver.from_config` may know beyond its own section.
+
+    scan_period: s, the base scan period of the configuration (a lockstep driver's
+        ``lockstep.period`` must equal it).
+    resolver: ``(path_within_section, value) -> Path``; the configuration passes one that
+        resolves a file name relative to the file holding it (an included device map); the
+        default resolves relative to the working directory.
+    """
+
+    scan_period: float
+    resolver: Callable[[tuple, str], Path] = _relative_to_cwd
+
+    def resolve(self, path: tuple, value: str) -> Path:
+        """The file named ``value`` at ``path`` (keys within the section, ``("dbc",)``)."""
+        p = Path(value)
+        return p if p.is_absolute() else self.resolver(tuple(path), value)
+
+    def existing_file(self, key: str, value: str, what: str) -> str:
+        """The file named ``value`` at the section's ``key``, resolved; :class:`ConfigKeyError`
+        there when it does not exist (``what``: ``"DBC"``, how the message names it)."""
+        f = self.resolve((key,), value)
+        if not f.is_file():
+            raise ConfigKeyError((key,), f"{what} file {str(f)!r} does not exist")
+        return str(f)
+
+
+class SchemaRef:
+    """A :attr:`Driver.config_schema` named ``"module:Class"``, imported when first read: a
+    driver module stays importable without pydantic's import time (a simulator serving the
+    driver's encodings never validates a configuration)."""
+
+    def __init__(self, target: str) -> None:
+        self.target = target
+        self._schema: type | None = None
+
+    def __get__(self, obj: object, owner: type) -> type:
+        if self._schema is None:
+            module, _, name = self.target.partition(":")
+            self._schema = getattr(importlib.import_module(module), name)
+        return self._schema
+
+
+def points_without_nulls(section: Mapping[str, Any]) -> dict[str, Any]:
+    """A copy of ``section`` whose ``inputs``/``outputs`` mappings lack their ``null`` keys (in
+    a point ``null`` means "the default", which the constructors express by the key's
+    absence)."""
+    out = dict(section)
+    for key in ("inputs", "outputs"):
+        if isinstance(out.get(key), list):
+            out[key] = [{k: v for k, v in p.items() if v is not None} if isinstance(p, Mapping)
+                        else p for p in out[key]]
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -300,6 +399,21 @@ class Driver(ABC):
 
     #: the registry kind, set by subclasses
     kind: str = ""
+
+    #: the pydantic model of this kind's config section (without ``kind``, extra keys
+    #: forbidden), defined beside the driver (directly or as a :class:`SchemaRef`);
+    #: ``None``: the section is passed to :meth:`from_config` unchecked (a plug-in's
+    #: constructor is then its only check)
+    config_schema: ClassVar[type | None] = None
+
+    @classmethod
+    def from_config(cls, section: Mapping[str, Any], *, name: str, clock: Callable[[], float],
+                    context: DriverContext) -> Driver:
+        """Build (never open) a driver from its config ``section`` (plain data as validated
+        by :attr:`config_schema`, without ``kind``). A refused value raises
+        :class:`ConfigKeyError` with its path within ``section``. The default passes the
+        section's keys to the constructor."""
+        return cls(**section, name=name, clock=clock)
 
     def __init__(
         self,

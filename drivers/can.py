@@ -87,11 +87,15 @@ from cantools.database.conversion import BaseConversion
 from drivers.base import (
     AnalogInput,
     AnalogOutput,
+    ConfigKeyError,
     Driver,
+    DriverContext,
     DriverInitializationError,
     Fault,
     Raw,
     Reason,
+    SchemaRef,
+    points_without_nulls,
 )
 from drivers.scaling import IDENTITY, Identity, scaling_from_config
 
@@ -298,6 +302,7 @@ class CanDriver(Driver):
     """
 
     kind = "can"
+    config_schema = SchemaRef("drivers.can_config:CanDriverSchema")
 
     def __init__(
         self,
@@ -317,10 +322,10 @@ class CanDriver(Driver):
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if tx_mode not in ("cyclic", "on_change"):
-            raise ValueError(f"tx_mode must be 'cyclic' or 'on_change', got {tx_mode!r}")
+            raise ConfigKeyError(("tx_mode",), f"tx_mode must be 'cyclic' or 'on_change', got {tx_mode!r}")
         for key, v in (("heartbeat", heartbeat), ("send_timeout", send_timeout)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{key} must be a finite number > 0 (s), got {v!r}")
+                raise ConfigKeyError((key,), f"{key} must be a finite number > 0 (s), got {v!r}")
         self.bus_config: dict[str, Any] = {"interface": interface, "channel": channel, **(bus_options or {})}
         if bitrate is not None:
             self.bus_config["bitrate"] = int(bitrate)
@@ -330,7 +335,7 @@ class CanDriver(Driver):
             try:
                 self.db = cantools.database.load_file(str(dbc), strict=True)
             except Exception as exc:
-                raise DriverInitializationError(f"cannot load DBC {dbc}: {exc}") from exc
+                raise ConfigKeyError(("dbc",), f"cannot load DBC {dbc}: {exc}") from exc
         self._rx: dict[tuple[int, bool], _Frame] = {}
         self._tx: dict[tuple[int, bool], _Frame] = {}
         in_points = self._parse(inputs, self._rx, output=False)
@@ -377,11 +382,12 @@ class CanDriver(Driver):
 
             try:
                 ls = CanLockstep.from_config(lockstep)
-            except ValueError as exc:
-                raise ValueError(f"{self.name}: {exc}") from None
+            except ConfigKeyError as exc:
+                raise ConfigKeyError(("lockstep",) + exc.path, f"{self.name}: {exc}") from None
             for what, fid in (("tick_id", ls.tick_id), ("ack_id", ls.ack_id)):
                 if (fid, ls.extended) in self._rx or (fid, ls.extended) in self._tx:
-                    raise ValueError(f"{self.name}: lockstep {what} 0x{fid:X} is also a signal frame")
+                    raise ConfigKeyError(("lockstep", what),
+                                         f"{self.name}: lockstep {what} 0x{fid:X} is also a signal frame")
             self.lockstep = ls
             self._ack_key = (ls.ack_id, ls.extended)
             self._embed = ls.embed
@@ -392,30 +398,33 @@ class CanDriver(Driver):
     def _parse(self, cfgs: Iterable[Mapping[str, Any]], frames: dict, output: bool) -> list[Any]:
         if not hasattr(self, "_initial"):
             self._initial: dict[tuple[tuple[int, bool], str], float] = {}
-        inline: dict[tuple[int, bool], list[tuple[str, DbcSignal, Mapping[str, Any]]]] = {}
+        # inline frame -> its signals: (point, signal, point config, path of the point)
+        inline: dict[tuple[int, bool], list[tuple[str, DbcSignal, Mapping[str, Any], tuple]]] = {}
         points: list[Any] = []
-        for cfg in cfgs:
+        section = "outputs" if output else "inputs"
+        for i, cfg in enumerate(cfgs):
+            at = (section, i)
             if not isinstance(cfg, Mapping) or not cfg.get("name"):
-                raise ValueError(f"a CAN point must be a mapping with a 'name', got {cfg!r}")
+                raise ConfigKeyError(at, f"a CAN point must be a mapping with a 'name', got {cfg!r}")
             name = cfg["name"]
             where = f"CAN point {name!r}"
             from_dbc = self.db is not None and "id" not in cfg
             allowed = (_DBC_KEYS if from_dbc else _INLINE_KEYS) - ({"max_age"} if output else {"safe_value"})
             unknown = set(cfg) - allowed
             if unknown:
-                raise ValueError(f"{where}: unknown keys {sorted(unknown)}")
+                raise ConfigKeyError(at + (sorted(unknown)[0],), f"{where}: unknown keys {sorted(unknown)}")
             if from_dbc:
-                msg, sig = self._dbc_signal(cfg, where)
+                msg, sig = self._dbc_signal(cfg, where, at)
                 key = (msg.frame_id, msg.is_extended_frame)
                 frame = frames.get(key)
                 if frame is None:
                     frame = frames[key] = _Frame(msg, True, msg.length, [], _plain_double(msg))
                 elif frame.message is not msg:
-                    raise ValueError(f"{where}: frame 0x{key[0]:X} mixes DBC and inline signals")
+                    raise ConfigKeyError(at, f"{where}: frame 0x{key[0]:X} mixes DBC and inline signals")
                 initial = sig.conversion.raw_to_scaled(sig.raw_initial) if sig.raw_initial is not None else 0.0
             else:
-                sig, key, initial = self._inline_signal(cfg, where)
-                inline.setdefault(key, []).append((name, sig, cfg))
+                sig, key, initial = self._inline_signal(cfg, where, at)
+                inline.setdefault(key, []).append((name, sig, cfg, at))
             lo = -math.inf if sig.minimum is None else float(sig.minimum)
             hi = math.inf if sig.maximum is None else float(sig.maximum)
             if from_dbc:
@@ -425,82 +434,88 @@ class CanDriver(Driver):
                 scaling = (scaling_from_config(cfg["scaling"]) if cfg.get("scaling")
                            else IDENTITY if lo == -math.inf and hi == math.inf else Identity(lo, hi))
             except ValueError as exc:
-                raise ValueError(f"{where}: {exc}") from None
+                raise ConfigKeyError(at + ("scaling",), f"{where}: {exc}") from None
             if output:
                 points.append(AnalogOutput(name, scaling, cfg.get("unit", ""), cfg.get("safe_value")))
             else:
                 points.append(AnalogInput(name, scaling, cfg.get("unit", ""), cfg.get("max_age")))
         for key, items in inline.items():
+            last = items[-1][3]  # a frame's error is placed at its last point (the one that broke it)
             if key in frames:
-                raise ValueError(f"frame 0x{key[0]:X} mixes DBC and inline signals")
-            dlcs = {int(c["dlc"]) for _, _, c in items if "dlc" in c}
+                raise ConfigKeyError(items[0][3] + ("id",), f"frame 0x{key[0]:X} mixes DBC and inline signals")
+            with_dlc = [(int(c["dlc"]), at) for _, _, c, at in items if "dlc" in c]
+            dlcs = {d for d, _ in with_dlc}
             if len(dlcs) > 1:
-                raise ValueError(f"frame 0x{key[0]:X}: conflicting dlc {sorted(dlcs)}")
-            need = max(_bytes_needed(s) for _, s, _ in items)
+                raise ConfigKeyError(with_dlc[-1][1] + ("dlc",), f"frame 0x{key[0]:X}: conflicting dlc {sorted(dlcs)}")
+            need = max(_bytes_needed(s) for _, s, _, _ in items)
             dlc = dlcs.pop() if dlcs else None
             if dlc is not None and not need <= dlc <= 8:
-                raise ValueError(f"frame 0x{key[0]:X}: dlc {dlc} but the signals need {need} bytes")
-            sigs = [s for _, s, _ in items]
+                raise ConfigKeyError(with_dlc[0][1] + ("dlc",),
+                                     f"frame 0x{key[0]:X}: dlc {dlc} but the signals need {need} bytes")
+            sigs = [s for _, s, _, _ in items]
             names = [s.name for s in sigs]
             if len(set(names)) != len(names):
-                raise ValueError(f"frame 0x{key[0]:X}: a signal is used twice")
+                raise ConfigKeyError(last, f"frame 0x{key[0]:X}: a signal is used twice")
             try:
                 msg = DbcMessage(key[0], f"inline_{key[0]:X}", dlc or need, sigs,
                                  is_extended_frame=key[1], strict=True)  # fmt: skip
             except Exception as exc:  # overlapping signals
-                raise ValueError(f"frame 0x{key[0]:X}: {exc}") from None
+                raise ConfigKeyError(last, f"frame 0x{key[0]:X}: {exc}") from None
             frames[key] = _Frame(msg, dlc is not None, need, [
                 (p, s.name, -math.inf if s.minimum is None else s.minimum, math.inf if s.maximum is None else s.maximum)
-                for p, s, _ in items], _plain_double(msg))  # fmt: skip
+                for p, s, _, _ in items], _plain_double(msg))  # fmt: skip
         return points
 
-    def _dbc_signal(self, cfg: Mapping[str, Any], where: str) -> tuple[DbcMessage, DbcSignal]:
+    def _dbc_signal(self, cfg: Mapping[str, Any], where: str, at: tuple) -> tuple[DbcMessage, DbcSignal]:
         sig_name = cfg.get("signal")
         if not sig_name:
-            raise ValueError(f"{where}: 'signal' (DBC signal name) or inline 'id' is required")
+            raise ConfigKeyError(at, f"{where}: 'signal' (DBC signal name) or inline 'id' is required")
         assert self.db is not None
         if "message" in cfg:
             try:
                 m = cfg["message"]
                 msgs = [self.db.get_message_by_frame_id(m) if isinstance(m, int) else self.db.get_message_by_name(m)]
             except KeyError:
-                raise ValueError(f"{where}: no message {cfg['message']!r} in the DBC") from None
+                raise ConfigKeyError(at + ("message",), f"{where}: no message {cfg['message']!r} in the DBC") from None
         else:
             msgs = [m for m in self.db.messages if any(s.name == sig_name for s in m.signals)]
         found = [(m, s) for m in msgs for s in m.signals if s.name == sig_name]
         if not found:
-            raise ValueError(f"{where}: no signal {sig_name!r} in the DBC")
+            raise ConfigKeyError(at + ("signal",), f"{where}: no signal {sig_name!r} in the DBC")
         if len(found) > 1:
-            raise ValueError(f"{where}: signal {sig_name!r} is in several messages; give 'message'")
+            raise ConfigKeyError(at + ("signal",), f"{where}: signal {sig_name!r} is in several messages; give 'message'")
         msg, sig = found[0]
         if sig.is_multiplexer or sig.multiplexer_ids:
-            raise ValueError(f"{where}: multiplexed signals are not supported")
+            raise ConfigKeyError(at + ("signal",), f"{where}: multiplexed signals are not supported")
         return msg, sig
 
-    def _inline_signal(self, cfg: Mapping[str, Any], where: str) -> tuple[DbcSignal, tuple[int, bool], float]:
+    def _inline_signal(self, cfg: Mapping[str, Any], where: str,
+                       at: tuple) -> tuple[DbcSignal, tuple[int, bool], float]:  # fmt: skip
         try:
             fid = int(cfg["id"])
             start, length = int(cfg["start"]), int(cfg["length"])
         except KeyError as exc:
-            raise ValueError(f"{where}: inline signals need {exc.args[0]!r}") from None
+            raise ConfigKeyError(at, f"{where}: inline signals need {exc.args[0]!r}") from None
         except (TypeError, ValueError):
-            raise ValueError(f"{where}: id, start and length must be integers") from None
+            raise ConfigKeyError(at, f"{where}: id, start and length must be integers") from None
         ext = bool(cfg.get("extended", False))
         if not 0 <= fid <= (0x1FFFFFFF if ext else 0x7FF):
-            raise ValueError(f"{where}: id 0x{fid:X} out of range for {'29' if ext else '11'}-bit ids")
+            raise ConfigKeyError(at + ("id",), f"{where}: id 0x{fid:X} out of range for {'29' if ext else '11'}-bit ids")
         if not (1 <= length <= 64 and 0 <= start <= 63):
-            raise ValueError(f"{where}: start must be 0..63 and length 1..64")
+            raise ConfigKeyError(at + ("start" if not 0 <= start <= 63 else "length",),
+                                 f"{where}: start must be 0..63 and length 1..64")
         order = _BYTE_ORDERS.get(cfg.get("byte_order", "little_endian"))
         if order is None:
-            raise ValueError(f"{where}: byte_order must be one of {sorted(_BYTE_ORDERS)}")
+            raise ConfigKeyError(at + ("byte_order",), f"{where}: byte_order must be one of {sorted(_BYTE_ORDERS)}")
         scale, offset = float(cfg.get("scale", 1.0)), float(cfg.get("offset", 0.0))
         if scale == 0 or not (math.isfinite(scale) and math.isfinite(offset)):
-            raise ValueError(f"{where}: scale must be finite and non-zero, offset finite")
+            raise ConfigKeyError(at + ("scale" if scale == 0 or not math.isfinite(scale) else "offset",),
+                                 f"{where}: scale must be finite and non-zero, offset finite")
         is_float = cfg.get("float", False)
         if not isinstance(is_float, bool):
-            raise ValueError(f"{where}: float must be true or false, got {is_float!r}")
+            raise ConfigKeyError(at + ("float",), f"{where}: float must be true or false, got {is_float!r}")
         if is_float and length not in (32, 64):
-            raise ValueError(f"{where}: a float signal has length 32 or 64, got {length}")
+            raise ConfigKeyError(at + ("length",), f"{where}: a float signal has length 32 or 64, got {length}")
         sig = DbcSignal(
             cfg.get("signal", cfg["name"]),
             start,
@@ -513,7 +528,7 @@ class CanDriver(Driver):
             unit=cfg.get("unit"),
         )
         if _bytes_needed(sig) > 8:
-            raise ValueError(f"{where}: signal does not fit in 8 bytes")
+            raise ConfigKeyError(at + ("start",), f"{where}: signal does not fit in 8 bytes")
         return sig, (fid, ext), float(cfg.get("initial", 0.0))
 
     def _check_fd(self) -> None:
@@ -525,13 +540,26 @@ class CanDriver(Driver):
             return
         for key, f in (*self._rx.items(), *self._tx.items()):
             if f.message.length + TRAILER_SIZE > 8:
-                raise ValueError(
+                raise ConfigKeyError(("lockstep", "embed"),
                     f"{self.name}: lockstep embed: frame 0x{key[0]:X} ({f.message.length} bytes) "
                     f"needs CAN FD with its {TRAILER_SIZE}-byte trailer: set bus_options: {{fd: true}}")
 
     @classmethod
-    def from_config(cls, **config: Any) -> CanDriver:
-        return cls(**config)
+    def from_config(cls, section: Mapping[str, Any], *, name: str, clock: Callable[[], float],
+                    context: DriverContext) -> CanDriver:
+        """Build from a section valid under :attr:`config_schema` (the constructor's keyword
+        arguments; ``null`` in a point means the default): the ``lockstep`` section checked
+        against ``context.scan_period``, the ``dbc`` file resolved by ``context`` and
+        required to exist."""
+        kw = points_without_nulls(section)
+        if kw.get("lockstep") is not None:
+            from drivers.lockstep import lockstep_errors  # stdlib-only protocol definition
+
+            ConfigKeyError.raise_all(e.within("lockstep") for e in lockstep_errors(
+                kw["lockstep"], context.scan_period, can_ids=True))
+        if kw.get("dbc"):
+            kw["dbc"] = context.existing_file("dbc", kw["dbc"], "DBC")
+        return cls(**kw, name=name, clock=clock)
 
     # ---- lifecycle ---------------------------------------------------------------------------
     def _open(self) -> None:

@@ -95,11 +95,15 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from drivers.base import (
     AnalogInput,
     AnalogOutput,
+    ConfigKeyError,
     Driver,
+    DriverContext,
     DriverInitializationError,
     Fault,
     Raw,
     Reason,
+    SchemaRef,
+    points_without_nulls,
 )
 from drivers.scaling import Identity, Linear, RegisterFormat, scaling_from_config
 
@@ -232,13 +236,16 @@ class _Pdo:
         return 2 * len(self.channels)
 
 
-def _check(name: str, v: Any, lo: float, hi: float, *, integer: bool = False, none: bool = False) -> Any:
+def _check(name: str, v: Any, lo: float, hi: float, *, integer: bool = False, none: bool = False,
+           path: tuple | None = None) -> Any:
+    """``v`` if a number in ``[lo, hi]`` (or ``None`` with ``none``); :class:`ConfigKeyError`
+    at ``path`` (default ``(name,)``) otherwise."""
     if v is None and none:
         return None
     ok = isinstance(v, int) if integer else isinstance(v, (int, float))
     if isinstance(v, bool) or not ok or not math.isfinite(v) or not lo <= v <= hi:
         kind = "an integer" if integer else "a number"
-        raise ValueError(f"{name} must be {kind} in [{lo}, {hi}], got {v!r}")
+        raise ConfigKeyError((name,) if path is None else path, f"{name} must be {kind} in [{lo}, {hi}], got {v!r}")
     return v
 
 
@@ -261,6 +268,7 @@ class CanopenDriver(Driver):
     """
 
     kind = "canopen"
+    config_schema = SchemaRef("drivers.canopen_config:CanopenDriverSchema")
 
     def __init__(
         self,
@@ -293,7 +301,7 @@ class CanopenDriver(Driver):
     ) -> None:
         self.node_id = _check("node_id", node_id, 1, 127, integer=True)
         if tx_mode not in ("cyclic", "on_change"):
-            raise ValueError(f"tx_mode must be 'cyclic' or 'on_change', got {tx_mode!r}")
+            raise ConfigKeyError(("tx_mode",), f"tx_mode must be 'cyclic' or 'on_change', got {tx_mode!r}")
         self.tx_mode = tx_mode
         self.transmission_type = _check("transmission_type", transmission_type, 0, 255, integer=True)
         self.event_timer = _check("event_timer", event_timer, 0, 65.535, none=True)
@@ -301,7 +309,7 @@ class CanopenDriver(Driver):
         self.heartbeat_timeout = _check("heartbeat_timeout", heartbeat_timeout, 1e-6, math.inf, none=True)
         if self.heartbeat_timeout is not None and self.heartbeat_time is not None and \
                 self.heartbeat_timeout <= self.heartbeat_time:  # fmt: skip
-            raise ValueError(f"heartbeat_timeout ({heartbeat_timeout} s) must exceed heartbeat_time "
+            raise ConfigKeyError(("heartbeat_timeout",), f"heartbeat_timeout ({heartbeat_timeout} s) must exceed heartbeat_time "
                              f"({heartbeat_time} s), or every heartbeat period would be a loss")  # fmt: skip
         for key, v in (("sdo_timeout", sdo_timeout), ("restart_backoff", restart_backoff),
                        ("tx_period", tx_period), ("send_timeout", send_timeout)):  # fmt: skip
@@ -314,6 +322,8 @@ class CanopenDriver(Driver):
         if bitrate is not None:
             self.bus_config["bitrate"] = int(bitrate)
 
+        #: point name -> its path in the config section (``("inputs", 2)``), for errors
+        self._point_path: dict[str, tuple] = {}
         in_points, in_ch = self._points(inputs, output=False)
         out_points, out_ch = self._points(outputs, output=True)
         self._rx = self._layout(tpdos, in_ch, "tpdos", 0x180)
@@ -326,7 +336,7 @@ class CanopenDriver(Driver):
             try:
                 self.od = canopen.import_od(str(eds), self.node_id)
             except Exception as exc:
-                raise DriverInitializationError(f"cannot load EDS/DCF {eds}: {exc}") from exc
+                raise ConfigKeyError(("eds",), f"cannot load EDS/DCF {eds}: {exc}") from exc
             self._check_od(str(eds), n_tpdo, n_rpdo, bool(in_ch), bool(out_ch))
         else:
             self.od = cia401_object_dictionary(self.node_id, n_in, n_out, max(n_tpdo, 1), max(n_rpdo, 1))
@@ -353,29 +363,33 @@ class CanopenDriver(Driver):
         points: list[Any] = []
         channels: dict[int, str] = {}
         allowed = _OUTPUT_KEYS if output else _INPUT_KEYS
-        for cfg in cfgs:
+        section = "outputs" if output else "inputs"
+        for i, cfg in enumerate(cfgs):
+            at = (section, i)
             if not isinstance(cfg, Mapping) or not cfg.get("name"):
-                raise ValueError(f"a CANopen point must be a mapping with a 'name', got {cfg!r}")
+                raise ConfigKeyError(at, f"a CANopen point must be a mapping with a 'name', got {cfg!r}")
             name = cfg["name"]
             where = f"CANopen point {name!r}"
             unknown = set(cfg) - allowed
             if unknown:
-                raise ValueError(f"{where}: unknown keys {sorted(unknown)}")
-            ch = _check(f"{where}: channel", cfg.get("channel"), 1, 254, integer=True)
+                raise ConfigKeyError(at + (sorted(unknown)[0],), f"{where}: unknown keys {sorted(unknown)}")
+            ch = _check(f"{where}: channel", cfg.get("channel"), 1, 254, integer=True, path=at + ("channel",))
             if ch in channels:
-                raise ValueError(f"{where}: channel {ch} already used by {channels[ch]!r}")
+                raise ConfigKeyError(at + ("channel",), f"{where}: channel {ch} already used by {channels[ch]!r}")
             channels[ch] = name
+            self._point_path[name] = at
             try:
                 scaling = scaling_from_config(cfg["scaling"]) if cfg.get("scaling") else _INT16_SPAN
             except ValueError as exc:
-                raise ValueError(f"{where}: {exc}") from None
+                raise ConfigKeyError(at + ("scaling",), f"{where}: {exc}") from None
             if output:
                 if isinstance(scaling, Linear):
                     lo, hi = scaling.raw_limits  # type: ignore[misc]
                     if scaling.clamp:
                         lo, hi = max(lo, scaling.raw_min), min(hi, scaling.raw_max)
                     if lo < -32768.5 or hi > 32767.5:
-                        raise ValueError(f"{where}: scaling raw limits [{lo}, {hi}] do not fit INTEGER16")
+                        raise ConfigKeyError(at + ("scaling",),
+                                             f"{where}: scaling raw limits [{lo}, {hi}] do not fit INTEGER16")
                 points.append(AnalogOutput(name, scaling, cfg.get("unit", ""), cfg.get("safe_value")))
             else:
                 points.append(AnalogInput(name, scaling, cfg.get("unit", ""), cfg.get("max_age")))
@@ -384,12 +398,14 @@ class CanopenDriver(Driver):
     def _layout(self, cfgs: Iterable[Mapping[str, Any]] | None, channels: dict[int, str],
                 key: str, cob_base: int) -> dict[int, _Pdo]:  # fmt: skip
         pdos: dict[int, _Pdo] = {}  # by number
+        at: dict[int, tuple] = {}  # PDO number -> its path in the config section (explicit layout)
         if cfgs is None:
             for ch in sorted(channels):
                 number, pos = default_layout(ch)
                 if number > 4:
-                    raise ValueError(f"{key}: channel {ch} is beyond the CiA 401 default mapping "
-                                     f"(channels 1..12); describe the PDOs in {key!r}")  # fmt: skip
+                    raise ConfigKeyError(self._point_path[channels[ch]] + ("channel",),
+                                         f"{key}: channel {ch} is beyond the CiA 401 default mapping "
+                                         f"(channels 1..12); describe the PDOs in {key!r}")  # fmt: skip
                 pdo = pdos.get(number)
                 if pdo is None:
                     cob = _predefined_cob_id(cob_base, number, self.node_id)
@@ -401,40 +417,57 @@ class CanopenDriver(Driver):
                     pdo.channels.append(ch)
         else:
             for i, cfg in enumerate(cfgs):
-                where = f"{key}[{i}]"
+                where, here = f"{key}[{i}]", (key, i)
                 if not isinstance(cfg, Mapping):
-                    raise ValueError(f"{where}: must be a mapping with 'number' and 'channels'")
+                    raise ConfigKeyError(here, f"{where}: must be a mapping with 'number' and 'channels'")
                 unknown = set(cfg) - _PDO_KEYS
                 if unknown:
-                    raise ValueError(f"{where}: unknown keys {sorted(unknown)}")
-                number = _check(f"{where}: number", cfg.get("number"), 1, 512, integer=True)
+                    raise ConfigKeyError(here + (sorted(unknown)[0],), f"{where}: unknown keys {sorted(unknown)}")
+                number = _check(f"{where}: number", cfg.get("number"), 1, 512, integer=True, path=here + ("number",))
                 if number in pdos:
-                    raise ValueError(f"{where}: PDO {number} given twice")
+                    raise ConfigKeyError(here + ("number",), f"{where}: PDO {number} given twice")
                 cob = cfg.get("cob_id", _predefined_cob_id(cob_base, number, self.node_id))
                 if cob is None:
-                    raise ValueError(f"{where}: PDO {number} has no predefined COB-ID; give 'cob_id'")
-                cob = _check(f"{where}: cob_id", cob, 1, 0x7FF, integer=True)
+                    raise ConfigKeyError(here, f"{where}: PDO {number} has no predefined COB-ID; give 'cob_id'")
+                cob = _check(f"{where}: cob_id", cob, 1, 0x7FF, integer=True, path=here + ("cob_id",))
                 chans = cfg.get("channels")
                 if not isinstance(chans, (list, tuple)) or not 1 <= len(chans) <= 4:
-                    raise ValueError(f"{where}: 'channels' must list 1 to 4 channels (2 bytes each)")
-                for c in chans:
-                    _check(f"{where}: channel", c, 1, 254, integer=True)
+                    raise ConfigKeyError(here + ("channels",),
+                                         f"{where}: 'channels' must list 1 to 4 channels (2 bytes each)")
+                for j, c in enumerate(chans):
+                    _check(f"{where}: channel", c, 1, 254, integer=True, path=here + ("channels", j))
                 pdos[number] = _Pdo(number, cob, list(chans))
-        cobs = [p.cob_id for p in pdos.values()]
-        if len(set(cobs)) != len(cobs):
-            raise ValueError(f"{key}: two PDOs share a COB-ID")
+                at[number] = here
+        cobs: dict[int, int] = {}
+        for pdo in pdos.values():
+            if pdo.cob_id in cobs:
+                raise ConfigKeyError(at.get(pdo.number, (key,)) + ("cob_id",), f"{key}: two PDOs share a COB-ID")
+            cobs[pdo.cob_id] = pdo.number
         placed: dict[int, int] = {}
         for pdo in pdos.values():
             for pos, ch in enumerate(pdo.channels):
                 if ch in placed:
-                    raise ValueError(f"{key}: channel {ch} mapped in PDO {placed[ch]} and PDO {pdo.number}")
+                    raise ConfigKeyError(at.get(pdo.number, (key,)) + ("channels", pos),
+                                         f"{key}: channel {ch} mapped in PDO {placed[ch]} and PDO {pdo.number}")
                 placed[ch] = pdo.number
                 if ch in channels:
                     pdo.points.append((pos, channels[ch]))
         missing = sorted(set(channels) - set(placed))
         if missing:
-            raise ValueError(f"{key}: channels {missing} are configured as points but mapped in no PDO")
+            raise ConfigKeyError((key,), f"{key}: channels {missing} are configured as points but mapped in no PDO")
         return {p.cob_id: p for p in pdos.values()}
+
+    @classmethod
+    def from_config(cls, section: Mapping[str, Any], *, name: str, clock: Callable[[], float],
+                    context: DriverContext) -> CanopenDriver:
+        """Build from a section valid under :attr:`config_schema` (the constructor's keyword
+        arguments: an explicit ``null`` of ``event_timer``, ``heartbeat_time``,
+        ``heartbeat_timeout`` or ``expect_profile`` is passed on, ``null`` in a point means
+        the default); the ``eds`` file resolved by ``context`` and required to exist."""
+        kw = points_without_nulls(section)
+        if kw.get("eds"):
+            kw["eds"] = context.existing_file("eds", kw["eds"], "EDS/DCF")
+        return cls(**kw, name=name, clock=clock)
 
     def _check_od(self, eds: str, n_tpdo: int, n_rpdo: int, has_in: bool, has_out: bool) -> None:
         need = [(AI_INDEX, has_in), (AO_INDEX, has_out)]
@@ -445,7 +478,7 @@ class CanopenDriver(Driver):
             need += [(RPDO_MAP + n - 1, True) for n in (p.number for p in self._tx.values())]
         missing = [f"0x{i:04X}" for i, needed in need if needed and i not in self.od]
         if missing:
-            raise DriverInitializationError(f"EDS/DCF {eds} lacks objects {', '.join(missing)}")
+            raise ConfigKeyError(("eds",), f"EDS/DCF {eds} lacks objects {', '.join(missing)}")
 
     def _safe_raw(self, pdo: _Pdo, pos: int) -> int:
         name = next((n for p, n in pdo.points if p == pos), None)

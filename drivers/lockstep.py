@@ -6,7 +6,9 @@ The exchange travels over the *same* transport as the process values (Modbus TCP
 CAN frames), so a SIL run exercises the field drivers unchanged. This module is the single
 definition both ends import (``drivers.modbus`` / ``drivers.can`` on the runtime side, only
 when a driver is configured with ``lockstep``; :mod:`sim_plant.serve_modbus` /
-:mod:`sim_plant.serve_can` on the simulator side). It uses the standard library only.
+:mod:`sim_plant.serve_can` on the simulator side). It uses the standard library only (and
+:mod:`drivers.base` for its configuration errors); the pydantic schema of the ``lockstep``
+section is :mod:`drivers.lockstep_config`.
 
 Messages
 --------
@@ -99,6 +101,8 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from drivers.base import ConfigKeyError
+
 __all__ = [
     "SEQ_MOD",
     "TICK_ADVANCE",
@@ -113,6 +117,7 @@ __all__ = [
     "decode_ack",
     "fd_length",
     "decode_tick",
+    "lockstep_errors",
     "encode_ack",
     "encode_tick",
     "seq_next",
@@ -166,24 +171,28 @@ def _number(where: str, cfg: Mapping[str, Any], key: str, default: Any = None, *
             hi: float = math.inf, integer: bool = False) -> Any:
     v = cfg.get(key, default)
     if v is None:
-        raise ValueError(f"{where}: {key!r} is required")
+        raise ConfigKeyError((key,), f"{where}: {key!r} is required")
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ValueError(f"{where}: {key} must be a number, got {v!r}")
+        raise ConfigKeyError((key,), f"{where}: {key} must be a number, got {v!r}")
     if integer and v != int(v):
-        raise ValueError(f"{where}: {key} must be an integer, got {v!r}")
+        raise ConfigKeyError((key,), f"{where}: {key} must be an integer, got {v!r}")
     if not (math.isfinite(v) and lo <= v <= hi):
-        raise ValueError(f"{where}: {key} must be in [{lo}, {hi}], got {v!r}")
+        raise ConfigKeyError((key,), f"{where}: {key} must be in [{lo}, {hi}], got {v!r}")
     return int(v) if integer else float(v)
 
 
 def _check_mapping(cfg: Any, known: frozenset[str]) -> str:
-    """``"lockstep"`` (the prefix of error messages) once ``cfg`` is a mapping of known keys."""
+    """``"lockstep"`` (the prefix of error messages) once ``cfg`` is a mapping of known keys.
+
+    Errors of the configs are :class:`~drivers.base.ConfigKeyError` at the key within the
+    lockstep mapping (a driver puts ``("lockstep",)`` before it)."""
     where = "lockstep"
     if not isinstance(cfg, Mapping):
-        raise ValueError(f"{where} must be a mapping, got {cfg!r}")
+        raise ConfigKeyError((), f"{where} must be a mapping, got {cfg!r}")
     extra = set(cfg) - known
     if extra:
-        raise ValueError(f"{where}: unknown keys {sorted(extra)}; known: {sorted(known)}")
+        raise ConfigKeyError((sorted(extra)[0],),
+                             f"{where}: unknown keys {sorted(extra)}; known: {sorted(known)}")
     return where
 
 
@@ -216,7 +225,8 @@ class ModbusLockstep:
         where = _check_mapping(cfg, cls.KEYS)
         table = cfg.get("ack_table", "input")
         if table not in ("input", "holding"):
-            raise ValueError(f"{where}: ack_table must be 'input' or 'holding', got {table!r}")
+            raise ConfigKeyError(("ack_table",),
+                                 f"{where}: ack_table must be 'input' or 'holding', got {table!r}")
         return cls(
             tick_register=_number(where, cfg, "tick_register", lo=0, hi=65534, integer=True),
             ack_register=_number(where, cfg, "ack_register", lo=0, hi=65534, integer=True),
@@ -257,15 +267,15 @@ class CanLockstep:
         where = _check_mapping(cfg, cls.KEYS)
         ext = cfg.get("extended", False)
         if not isinstance(ext, bool):
-            raise ValueError(f"{where}: extended must be true or false, got {ext!r}")
+            raise ConfigKeyError(("extended",), f"{where}: extended must be true or false, got {ext!r}")
         top = 0x1FFFFFFF if ext else 0x7FF
         tick = _number(where, cfg, "tick_id", lo=0, hi=top, integer=True)
         ack = _number(where, cfg, "ack_id", lo=0, hi=top, integer=True)
         if tick == ack:
-            raise ValueError(f"{where}: tick_id and ack_id must differ (both 0x{tick:X})")
+            raise ConfigKeyError(("ack_id",), f"{where}: tick_id and ack_id must differ (both 0x{tick:X})")
         embed = cfg.get("embed", False)
         if not isinstance(embed, bool):
-            raise ValueError(f"{where}: embed must be true or false, got {embed!r}")
+            raise ConfigKeyError(("embed",), f"{where}: embed must be true or false, got {embed!r}")
         return cls(tick, ack, _positive(where, cfg, "period"), ext,
                    _positive(where, cfg, "timeout", 2.0, hi=3600.0), embed)
 
@@ -283,10 +293,34 @@ def _positive(where: str, cfg: Mapping[str, Any], key: str, default: Any = None,
               hi: float = math.inf) -> float:
     v = _number(where, cfg, key, default, lo=0.0, hi=hi)
     if v <= 0:
-        raise ValueError(f"{where}: {key} must be > 0 (s), got {v!r}")
+        raise ConfigKeyError((key,), f"{where}: {key} must be > 0 (s), got {v!r}")
     if key == "period" and period_ns(v) <= 0:
-        raise ValueError(f"{where}: period {v!r} s is below 1 ns")
+        raise ConfigKeyError((key,), f"{where}: period {v!r} s is below 1 ns")
     return v
+
+
+def lockstep_errors(cfg: Mapping[str, Any], scan_period: float, *,
+                    can_ids: bool) -> list[ConfigKeyError]:
+    """Every problem of a schema-valid ``lockstep`` mapping, at its key within it: CAN ids
+    (``can_ids``) fit 11 bits unless ``extended`` and differ; ``period`` equals the scan
+    period (one tick advances the simulated plant by one scan)."""
+    errors = []
+    if can_ids:
+        top = 0x1FFFFFFF if cfg.get("extended", False) else 0x7FF
+        for key in ("tick_id", "ack_id"):
+            v = cfg[key]
+            if v > top:
+                errors.append(ConfigKeyError((key,), f"must be <= 0x7FF for an 11-bit id (got "
+                                                     f"0x{v:X}); set extended: true for 29-bit ids"))
+        if not errors and cfg["tick_id"] == cfg["ack_id"]:
+            errors.append(ConfigKeyError(("ack_id",), "must differ from tick_id (both "
+                                                      f"0x{cfg['ack_id']:X})"))
+    period = cfg["period"]
+    if round(period * 1e9) != round(scan_period * 1e9):
+        errors.append(ConfigKeyError(("period",), f"must equal scan.period {scan_period:g} s (a "
+                                                  "tick advances the simulated plant by one scan; "
+                                                  f"got {period:g} s)"))
+    return errors
 
 
 # ------------------------------------------------------------------------------ CAN frames

@@ -82,11 +82,15 @@ from pymodbus.framer import FramerType
 from drivers.base import (
     AnalogInput,
     AnalogOutput,
+    ConfigKeyError,
     Driver,
+    DriverContext,
     DriverInitializationError,
     Fault,
     Raw,
     Reason,
+    SchemaRef,
+    points_without_nulls,
 )
 from drivers.scaling import (
     DecodeError,
@@ -199,15 +203,19 @@ class _BoundedTcpClient(ModbusTcpClient):
         return super().recv(size)
 
 
-def _check_number(name: str, value: Any, lo: float, hi: float = math.inf, integer: bool = False) -> Any:
+def _check_number(name: str, value: Any, lo: float, hi: float = math.inf, integer: bool = False,
+                  path: tuple | None = None) -> Any:
+    """``value`` as a number in ``[lo, hi]``; :class:`ConfigKeyError` at ``path`` (default
+    ``(name,)``) otherwise."""
+    where = (name,) if path is None else path
     try:
         v = int(value) if integer else float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
+        raise ConfigKeyError(where, f"{name} must be a number, got {value!r}") from None
     if integer and v != value:
-        raise ValueError(f"{name} must be an integer, got {value!r}")
+        raise ConfigKeyError(where, f"{name} must be an integer, got {value!r}")
     if not (lo <= v <= hi):
-        raise ValueError(f"{name} must be in [{lo}, {hi}], got {value!r}")
+        raise ConfigKeyError(where, f"{name} must be in [{lo}, {hi}], got {value!r}")
     return v
 
 
@@ -267,6 +275,8 @@ class _ModbusDriver(Driver):
         self.backoff_max = _check_number("backoff_max", backoff_max, self.backoff_min, 3600.0)
         max_registers = _check_number("max_registers", max_registers, 1, MAX_READ_REGISTERS, integer=True)
         max_gap = _check_number("max_gap", max_gap, 0, MAX_READ_REGISTERS, integer=True)
+        #: point name -> its path in the config section (``("inputs", 2)``), for errors
+        self._point_path: dict[str, tuple] = {}
         in_points, self._in_addr = self._parse_points(inputs, output=False)
         out_points, self._out_addr = self._parse_points(outputs, output=True)
         super().__init__(in_points, out_points, name=name, clock=clock)
@@ -298,9 +308,11 @@ class _ModbusDriver(Driver):
         points: list[Any] = []
         addr: dict[str, ModbusPointAddress] = {}
         used: dict[tuple[int, int], str] = {}
-        for cfg in cfgs:
+        section = "outputs" if output else "inputs"
+        for i, cfg in enumerate(cfgs):
+            at = (section, i)
             if not isinstance(cfg, Mapping):
-                raise ValueError(f"a Modbus point must be a mapping, got {cfg!r}")
+                raise ConfigKeyError(at, f"a Modbus point must be a mapping, got {cfg!r}")
             name = cfg.get("name")
             where = f"point {name!r}"
             unknown = set(cfg) - _POINT_KEYS - ({"max_age"} if not output else set())
@@ -309,35 +321,45 @@ class _ModbusDriver(Driver):
             if not output and "safe_value" in cfg:
                 unknown.add("safe_value")
             if unknown:
-                raise ValueError(f"{where}: unknown keys {sorted(unknown)}")
+                raise ConfigKeyError(at + (sorted(unknown)[0],), f"{where}: unknown keys {sorted(unknown)}")
             if "register" not in cfg and "address" not in cfg:
-                raise ValueError(f"{where}: 'register' (0-based address) is required")
-            reg = _check_number(f"{where}: register", cfg.get("register", cfg.get("address")), 0, 65535, integer=True)
+                raise ConfigKeyError(at, f"{where}: 'register' (0-based address) is required")
+            reg_at = at + ("register" if "register" in cfg else "address",)
+            reg = _check_number(f"{where}: register", cfg.get("register", cfg.get("address")), 0, 65535,
+                                integer=True, path=reg_at)  # fmt: skip
             table = cfg.get("table", "holding" if output else "input")
             if table not in TABLES or (output and table != "holding"):
                 allowed = ["holding"] if output else sorted(TABLES)
-                raise ValueError(f"{where}: table must be one of {allowed}, got {table!r}")
+                raise ConfigKeyError(at + ("table",), f"{where}: table must be one of {allowed}, got {table!r}")
             try:
                 fmt = RegisterFormat(
                     cfg.get("encoding", "uint16"), cfg.get("word_order", "big"), cfg.get("byte_order", "big")
                 )
+            except ValueError as exc:
+                raise ConfigKeyError(at, f"{where}: {exc}") from None
+            try:
                 scaling = scaling_from_config(cfg.get("scaling"))
             except ValueError as exc:
-                raise ValueError(f"{where}: {exc}") from None
+                raise ConfigKeyError(at + ("scaling",), f"{where}: {exc}") from None
             if reg + fmt.registers > 65536:
-                raise ValueError(f"{where}: register {reg} + {fmt.registers} exceeds 65535")
-            dev = _check_number(f"{where}: device_id", cfg.get("device_id", self.device_id), 0, 255, integer=True)
+                raise ConfigKeyError(reg_at, f"{where}: register {reg} + {fmt.registers} exceeds 65535")
+            dev = _check_number(f"{where}: device_id", cfg.get("device_id", self.device_id), 0, 255,
+                                integer=True, path=at + ("device_id",))  # fmt: skip
             if output:
-                scaling = _fit_output(where, fmt, scaling)
+                try:
+                    scaling = _fit_output(where, fmt, scaling)
+                except ValueError as exc:
+                    raise ConfigKeyError(at + ("scaling",), str(exc)) from None
                 for r in range(reg, reg + fmt.registers):
-                    if (dev, r) in used:
-                        raise ValueError(f"{where}: register {r} already used by {used[(dev, r)]!r}")
+                    if (dev, r) in used:  # at the point: its span of registers overlaps
+                        raise ConfigKeyError(at, f"{where}: register {r} already used by {used[(dev, r)]!r}")
                     used[(dev, r)] = name
                 point: Any = AnalogOutput(name, scaling, cfg.get("unit", ""), cfg.get("safe_value"))
             else:
                 point = AnalogInput(name, scaling, cfg.get("unit", ""), cfg.get("max_age"))
             points.append(point)
             addr[name] = ModbusPointAddress(dev, table, reg, fmt)
+            self._point_path[name] = at
         return points, addr
 
     def _lockstep_plan(self, cfg: Mapping[str, Any]):
@@ -345,15 +367,15 @@ class _ModbusDriver(Driver):
 
         try:
             ls = ModbusLockstep.from_config(cfg)
-        except ValueError as exc:
-            raise ValueError(f"{self.name or 'modbus'}: {exc}") from None
+        except ConfigKeyError as exc:
+            raise ConfigKeyError(("lockstep",) + exc.path, f"{self.name or 'modbus'}: {exc}") from None
         ack = ModbusPointAddress(self.device_id, ls.ack_table, ls.ack_register, _U32)
         tick = ModbusPointAddress(self.device_id, "holding", ls.tick_register, _U32)
         for what, a, table in (("ack_register", ack, self._in_addr), ("tick_register", tick, self._out_addr)):
             mine = set(range(a.address, a.end))
             for n, p in table.items():
                 if (p.device_id, p.table) == (a.device_id, a.table) and mine & set(range(p.address, p.end)):
-                    raise ValueError(f"lockstep: {what} {a.address} overlaps point {n!r}")
+                    raise ConfigKeyError(("lockstep", what), f"lockstep: {what} {a.address} overlaps point {n!r}")
         self._lockstep = ls
         return {**self._in_addr, LOCKSTEP_ACK: ack}, {**self._out_addr, LOCKSTEP_TICK: tick}
 
@@ -363,9 +385,18 @@ class _ModbusDriver(Driver):
         return sorted(blocks, key=lambda b: any(n == LOCKSTEP_TICK for n, _, _ in b.points))
 
     @classmethod
-    def from_config(cls, **config: Any) -> _ModbusDriver:
-        """Build from config keys (the constructor's keyword arguments)."""
-        return cls(**config)
+    def from_config(cls, section: Mapping[str, Any], *, name: str, clock: Callable[[], float],
+                    context: DriverContext) -> _ModbusDriver:
+        """Build from a section valid under :attr:`config_schema` (the constructor's keyword
+        arguments; ``null`` in a point means the default); the ``lockstep`` section is checked
+        against ``context.scan_period`` (:func:`~drivers.lockstep.lockstep_errors`)."""
+        kw = points_without_nulls(section)
+        if kw.get("lockstep") is not None:
+            from drivers.lockstep import lockstep_errors  # stdlib-only protocol definition
+
+            ConfigKeyError.raise_all(e.within("lockstep") for e in lockstep_errors(
+                kw["lockstep"], context.scan_period, can_ids=False))
+        return cls(**kw, name=name, clock=clock)
 
     @property
     def read_requests_per_scan(self) -> int:
@@ -640,11 +671,12 @@ class ModbusTcpDriver(_ModbusDriver):
     """
 
     kind = "modbus_tcp"
+    config_schema = SchemaRef("drivers.modbus_config:ModbusTcpSchema")
     framer = FramerType.SOCKET
 
     def __init__(self, host: str, port: int = 502, **kw: Any) -> None:
         if not isinstance(host, str) or not host:
-            raise ValueError(f"host must be a non-empty string, got {host!r}")
+            raise ConfigKeyError(("host",), f"host must be a non-empty string, got {host!r}")
         self.host = host
         self.port = _check_number("port", port, 1, 65535, integer=True)
         kw.setdefault("name", f"{self.kind}:{host}:{self.port}")
@@ -766,6 +798,7 @@ class ModbusRtuDriver(_ModbusDriver):
     """
 
     kind = "modbus_rtu"
+    config_schema = SchemaRef("drivers.modbus_config:ModbusRtuSchema")
 
     def __init__(
         self,
@@ -778,9 +811,9 @@ class ModbusRtuDriver(_ModbusDriver):
         **kw: Any,
     ) -> None:
         if not isinstance(port, str) or not port:
-            raise ValueError(f"port must be a non-empty string (a serial device path), got {port!r}")
+            raise ConfigKeyError(("port",), f"port must be a non-empty string (a serial device path), got {port!r}")
         if parity not in ("N", "E", "O"):
-            raise ValueError(f"parity must be 'N', 'E' or 'O', got {parity!r}")
+            raise ConfigKeyError(("parity",), f"parity must be 'N', 'E' or 'O', got {parity!r}")
         self.port = port
         self.serial_options = {
             "baudrate": _check_number("baudrate", baudrate, 50, 10_000_000, integer=True),
@@ -794,12 +827,15 @@ class ModbusRtuDriver(_ModbusDriver):
         ids = {self.device_id, *(a.device_id for a in (*self._in_addr.values(), *self._out_addr.values()))}
         for dev in sorted(ids):
             if not 1 <= dev <= 247:
-                raise ValueError(
+                addr = {**self._in_addr, **self._out_addr}
+                where = next((p + ("device_id",) for n, p in self._point_path.items()
+                              if addr[n].device_id == dev != self.device_id), ("device_id",))
+                raise ConfigKeyError(where,
                     f"device_id must be in [1, 247] on a serial line (0 is broadcast, 248..255 reserved), got {dev}"
-                )
+                )  # fmt: skip
         longest = self.max_wire_time
         if self.timeout < longest:
-            raise ValueError(
+            raise ConfigKeyError(("timeout",),
                 f"timeout {self.timeout} s is shorter than the {longest:.4f} s the largest request and "
                 f"its reply take on the wire at {self.serial_options['baudrate']} bit/s; raise timeout "
                 f"or lower max_registers"

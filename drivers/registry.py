@@ -8,18 +8,27 @@ register through the entry-point group ``smc_runtime.drivers``::
     [project.entry-points."smc_runtime.drivers"]
     mydevice = "mypackage.driver:MyDriver"
 
+Every kind is configured the same way (``docs/drivers.md``): the class's ``config_schema``
+validates its section, ``from_config`` builds the driver from the validated section and a
+:class:`~drivers.base.DriverContext`. A plug-in without a ``config_schema`` gets its section
+unchecked (its constructor is its only check).
+
+>>> import time
+>>> from drivers.base import DriverContext
 >>> from drivers.registry import create_driver
->>> d = create_driver("modbus_tcp", host="127.0.0.1", port=5020, device_id=1,
-...                   inputs=[{"name": "level", "register": 0}])
+>>> d = create_driver("modbus_tcp", {"host": "127.0.0.1", "port": 5020,
+...                                  "inputs": [{"name": "level", "register": 0}]},
+...                   name="plc", clock=time.monotonic, context=DriverContext(0.1))
 """
 
 from __future__ import annotations
 
 import importlib
+from collections.abc import Callable, Mapping
 from importlib.metadata import entry_points
 from typing import Any
 
-from drivers.base import Driver, DriverInitializationError
+from drivers.base import Driver, DriverContext, DriverInitializationError
 
 __all__ = ["DRIVERS", "ENTRY_POINT_GROUP", "create_driver", "driver_class", "known_kinds"]
 
@@ -68,9 +77,10 @@ def driver_class(kind: str) -> type[Driver]:
     return found
 
 
-def create_driver(kind: str, **config: Any) -> Driver:
-    """Build (not open) the driver ``kind`` from its config keys; see each driver's
-    ``from_config`` (or constructor) for the keys it accepts."""
-    cls = driver_class(kind)
-    factory = getattr(cls, "from_config", None)
-    return factory(**config) if factory is not None else cls(**config)
+def create_driver(kind: str, section: Mapping[str, Any], *, name: str,
+                  clock: Callable[[], float], context: DriverContext) -> Driver:
+    """Build (not open) the driver ``kind`` from its config ``section`` (without ``kind``, as
+    validated by the class's ``config_schema``): :meth:`Driver.from_config`. A refused value
+    raises :class:`~drivers.base.ConfigKeyError` with its path within ``section``."""
+    return driver_class(kind).from_config(dict(section), name=name, clock=clock,
+                                          context=context)

@@ -190,16 +190,16 @@ def _loop_config(spec) -> LoopConfig:
     )
 
 
-def _points(kwargs: dict, safe: dict[str, float]) -> dict:
-    """Copy of a driver's keywords with loops' safe outputs as the points' safe values."""
-    out = dict(kwargs)
+def _points(section: dict, safe: dict[str, float]) -> dict:
+    """Copy of a driver's section with loops' safe outputs as the points' safe values."""
+    out = dict(section)
     outs = []
-    for p in kwargs.get("outputs", []):
+    for p in section.get("outputs", []):
         p = dict(p)
         if p.get("safe_value") is None and p.get("name") in safe:
             p["safe_value"] = safe[p["name"]]
         outs.append(p)
-    if "outputs" in kwargs:
+    if "outputs" in section:
         out["outputs"] = outs
     return out
 
@@ -240,7 +240,7 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
     loads: dict[str, _LoadHandle] = {}
     sensors: dict[str, str] = {}
     for name, spec in config.drivers.items():
-        kwargs = _points(spec.kwargs, safe)
+        kwargs = _points(spec.section, safe)
         if spec.kind == "sim":
             dev = PlantDevice([Channel(ch["plant"], ch["u"], ch["y"], ch["u0"], ch["y0"],
                                        actuator=ch["actuator"], sensor=ch["sensor"])
@@ -256,7 +256,8 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
                     for p in kwargs["outputs"]]
             drivers[name] = SimDriver(dev, ins, outs, name=name, clock=drv_clock)
         else:
-            drivers[name] = create_driver(spec.kind, name=name, clock=drv_clock, **kwargs)
+            drivers[name] = create_driver(spec.kind, kwargs, name=name, clock=drv_clock,
+                                          context=config.driver_context(name))
 
     blocks: dict[str, LoopBlock] = {}
     bindings = []

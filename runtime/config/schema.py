@@ -7,34 +7,32 @@ units of the PV point for set points and PV alarms, of the OP point for outputs.
 
 Sections whose content depends on a ``kind`` (drivers, sim plants) are typed ``Any`` here and
 validated by :mod:`runtime.config.validate` against the model of their kind, so an error
-points at the key inside the driver instead of at a union of every driver type.
+points at the key inside the driver instead of at a union of every driver type. A field
+driver's model lives beside the driver (``Driver.config_schema``: :mod:`drivers.modbus_config`,
+:mod:`drivers.can_config`, :mod:`drivers.canopen_config`); the blocks they share with these
+sections (strict base model, numbers, names, points) are :mod:`drivers.point_config`.
 
 ``docs/configuration.md`` documents every key; keep the two in step.
 """
 
 from __future__ import annotations
 
-import re
-import warnings
 from typing import Annotated, Any, Literal
 
-from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field
+from pydantic import AfterValidator, Field
+
+from drivers.point_config import (
+    NAME_RE, InputMixin, Name, Num, OutputMixin, PointSchema, Seconds,
+)
+from drivers.point_config import ConfigModel as _Model
 
 __all__ = [
-    "AlarmsSchema", "CanDriverSchema", "CanLockstepSchema", "CanopenDriverSchema",
-    "CanopenPdoSchema", "ModbusLockstepSchema", "ConfigSchema", "LoopSchema", "ModelSchema",
-    "ModbusRtuSchema", "ModbusTcpSchema", "NAME_RE", "PlantLagsSchema", "PlantNamedSchema",
-    "PlantTFSchema", "RealtimeSchema", "RetainSchema", "ScalingSchema", "ScanSchema",
-    "SimChannelSchema", "SimDriverSchema", "SimSchema", "TaskSchema", "TrendSchema", "DRIVER_SCHEMAS",
+    "AlarmsSchema", "ConfigSchema", "LoopSchema", "ModelSchema", "NAME_RE", "PlantLagsSchema",
+    "PlantNamedSchema", "PlantTFSchema", "RealtimeSchema", "RetainSchema", "ScanSchema",
+    "SimChannelSchema", "SimDriverSchema", "SimSchema", "TaskSchema", "TrendSchema",
     "ControlSocketSchema", "InterfacesSchema", "ModbusViewSchema", "OpcUaSchema", "SystemdSchema",
 ]
 
-NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_.\-]*$")
-"""Names of drivers, points, loops and tasks: a letter or ``_``, then letters, digits, ``_.-``
-(no spaces, commas or quotes: they appear in trend files and log lines)."""
-
-Num = Annotated[float, Field(allow_inf_nan=False)]
-Seconds = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 
 
@@ -45,39 +43,6 @@ def _nonzero(v: float) -> float:
 
 
 NonZero = Annotated[float, Field(allow_inf_nan=False), AfterValidator(_nonzero)]
-
-
-def _name(v: Any) -> Any:
-    if isinstance(v, str) and not NAME_RE.match(v):
-        raise ValueError("must start with a letter or '_' and hold only letters, digits and "
-                         f"'_', '.', '-' (got {v!r})")
-    return v
-
-
-Name = Annotated[str, BeforeValidator(_name)]
-
-_NAMED_RANGES = {"0-27648": (0.0, 27648.0), "0-32767": (0.0, 32767.0),
-                 "0-65535": (0.0, 65535.0)}
-
-
-def _named_range(v: Any) -> Any:
-    if isinstance(v, str):
-        if v in _NAMED_RANGES:
-            return list(_NAMED_RANGES[v])
-        raise ValueError(f"must be [min, max] or one of {', '.join(_NAMED_RANGES)} (got {v!r})")
-    return v
-
-
-def _int_to_str(v: Any) -> Any:
-    return str(v) if isinstance(v, int) and not isinstance(v, bool) else v
-
-
-Pair = Annotated[list[Num], Field(min_length=2, max_length=2)]
-"""``[low, high]``: a list of two numbers."""
-
-
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
 
 
 # ---------------------------------------------------------------------------------- scan
@@ -108,217 +73,17 @@ class ScanSchema(_Model):
     tasks: dict[Name, TaskSchema] = Field(default_factory=lambda: {"main": TaskSchema()})
 
 
-# ------------------------------------------------------------------------------- points
-class ScalingSchema(_Model):
-    """Raw <-> engineering units (:func:`drivers.scaling.scaling_from_config`)."""
-
-    type: Literal["identity", "linear", "4-20mA", "milliamp", "s7"] = "linear"
-    raw: Annotated[Pair, BeforeValidator(_named_range)] | None = None
-    eu: Pair | None = None
-    clamp: bool | None = None
-    valid: Pair | None = None
-    fault: Pair | None = None
-    raw_limits: Pair | None = None
-    namur: bool | None = None
-
-
-class _Point(_Model):
-    name: Name
-    unit: str = ""
-    scaling: ScalingSchema | None = None
-
-
-class _InputMixin(_Model):
-    max_age: Seconds | None = None
-
-
-class _OutputMixin(_Model):
-    safe_value: Num | None = None
-
-
-class SimInput(_Point, _InputMixin):
-    pass
-
-
-class SimOutput(_Point, _OutputMixin):
-    pass
-
-
-with warnings.catch_warnings():   # 'register' is a fine field name; pydantic warns
-    warnings.simplefilter("ignore")
-
-    class _ModbusPoint(_Point):
-        register: Annotated[int, Field(ge=0, le=65535)]
-        encoding: Literal["int16", "uint16", "int32", "uint32", "float32",
-                          "float64"] = "uint16"
-        word_order: Literal["big", "little"] = "big"
-        byte_order: Literal["big", "little"] = "big"
-        device_id: Annotated[int, Field(ge=0, le=255)] | None = None
-
-
-class ModbusInput(_ModbusPoint, _InputMixin):
-    table: Literal["input", "holding"] = "input"
-
-
-class ModbusOutput(_ModbusPoint, _OutputMixin):
-    table: Literal["holding"] = "holding"
-
-
-class _CanPoint(_Point):
-    # DBC signal
-    signal: str | None = None
-    message: str | int | None = None
-    # inline signal
-    id: Annotated[int, Field(ge=0, le=0x1FFFFFFF)] | None = None
-    extended: bool | None = None
-    start: Annotated[int, Field(ge=0, le=63)] | None = None
-    length: Annotated[int, Field(ge=1, le=64)] | None = None
-    byte_order: Literal["little_endian", "big_endian", "intel", "motorola", "little",
-                        "big"] | None = None
-    signed: bool | None = None
-    scale: Num | None = None
-    offset: Num | None = None
-    min: Num | None = None
-    max: Num | None = None
-    dlc: Annotated[int, Field(ge=0, le=8)] | None = None
-    initial: Num | None = None
-    # ``float: true``: an IEEE 754 signal (length 32 or 64, checked by the driver); the
-    # attribute is ``is_float`` because ``float`` would shadow the type in the class body
-    is_float: bool | None = Field(default=None, alias="float")
-
-
-class CanInput(_CanPoint, _InputMixin):
-    pass
-
-
-class CanOutput(_CanPoint, _OutputMixin):
-    pass
-
-
 # ------------------------------------------------------------------------------ drivers
 class _Driver(_Model):
     kind: str
 
 
-class ModbusLockstepSchema(_Model):
-    """``lockstep`` of a Modbus driver: the tick exchange with the SIL simulator
-    (:class:`drivers.lockstep.ModbusLockstep`, whose ``KEYS`` these fields are). Registers
-    are 0-based; each of the tick and the ack takes two registers (uint32)."""
-
-    tick_register: Annotated[int, Field(ge=0, le=65534)]
-    ack_register: Annotated[int, Field(ge=0, le=65534)]
-    ack_table: Literal["input", "holding"] = "input"
-    period: Seconds
-    timeout: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 2.0
-    poll: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.0002
+class SimInput(PointSchema, InputMixin):
+    pass
 
 
-class CanLockstepSchema(_Model):
-    """``lockstep`` of a CAN driver (:class:`drivers.lockstep.CanLockstep`, whose ``KEYS``
-    these fields are). Ids are 11-bit unless ``extended`` (checked with the position by the
-    validator, as ``tick_id != ack_id``)."""
-
-    tick_id: Annotated[int, Field(ge=0, le=0x1FFFFFFF)]
-    ack_id: Annotated[int, Field(ge=0, le=0x1FFFFFFF)]
-    extended: bool = False
-    period: Seconds
-    timeout: Annotated[float, Field(gt=0, le=3600, allow_inf_nan=False)] = 2.0
-    embed: bool = False
-
-
-class _ModbusCommon(_Driver):
-    device_id: Annotated[int, Field(ge=0, le=255)] = 1
-    timeout: Seconds = 0.1
-    connect_timeout: Seconds = 1.0
-    backoff_min: Seconds = 0.1
-    backoff_max: Seconds = 10.0
-    max_registers: Annotated[int, Field(ge=1, le=125)] = 125
-    max_gap: Annotated[int, Field(ge=0, le=125)] = 0
-    lockstep: ModbusLockstepSchema | None = None
-    inputs: list[ModbusInput] = []
-    outputs: list[ModbusOutput] = []
-
-
-class ModbusTcpSchema(_ModbusCommon):
-    """``modbus_tcp`` and ``modbus_rtu_tcp`` (RTU frames through a TCP gateway)."""
-
-    host: str
-    port: Annotated[int, Field(ge=1, le=65535)] = 502
-
-
-class ModbusRtuSchema(_ModbusCommon):
-    port: str
-    baudrate: Annotated[int, Field(ge=50)] = 19200
-    parity: Literal["N", "E", "O"] = "N"
-    stopbits: Literal[1, 2] = 1
-    bytesize: Literal[8] = 8       # Modbus RTU frames are 8 data bits (the driver refuses others)
-
-
-class CanDriverSchema(_Driver):
-    interface: str = "socketcan"
-    channel: Annotated[str, BeforeValidator(_int_to_str)] = "vcan0"
-    bitrate: Annotated[int, Field(gt=0)] | None = None
-    bus_options: dict[str, Any] = {}
-    dbc: str | None = None
-    tx_mode: Literal["cyclic", "on_change"] = "cyclic"
-    heartbeat: Seconds = 1.0
-    send_timeout: Seconds = 0.01
-    lockstep: CanLockstepSchema | None = None
-    inputs: list[CanInput] = []
-    outputs: list[CanOutput] = []
-
-
-class CanopenPdoSchema(_Model):
-    """One PDO of an explicit CANopen layout: ``channels`` in frame order, 2 bytes each;
-    ``cob_id`` defaults to the CiA 301 predefined connection set (PDOs 1-4 only)."""
-
-    number: Annotated[int, Field(ge=1, le=512)]
-    cob_id: Annotated[int, Field(ge=1, le=0x7FF)] | None = None
-    channels: Annotated[list[Annotated[int, Field(ge=1, le=254)]],
-                        Field(min_length=1, max_length=4)]
-
-
-class _CanopenPoint(_Point):
-    channel: Annotated[int, Field(ge=1, le=254)]
-
-
-class CanopenInput(_CanopenPoint, _InputMixin):
-    """An analog input: sub-index ``channel`` of 0x6401 (INTEGER16)."""
-
-
-class CanopenOutput(_CanopenPoint, _OutputMixin):
-    """An analog output: sub-index ``channel`` of 0x6411 (INTEGER16)."""
-
-
-class CanopenDriverSchema(_Driver):
-    """``canopen``: one CiA 401 analog I/O node (:class:`drivers.canopen.CanopenDriver`).
-    ``event_timer``, ``heartbeat_time``, ``heartbeat_timeout`` and ``expect_profile`` may be
-    ``null`` (not written / no supervision / any profile), as the driver allows."""
-
-    interface: str = "socketcan"
-    channel: Annotated[str, BeforeValidator(_int_to_str)] = "vcan0"
-    bitrate: Annotated[int, Field(gt=0)] | None = None
-    bus_options: dict[str, Any] = {}
-    node_id: Annotated[int, Field(ge=1, le=127)]
-    eds: str | None = None
-    tpdos: list[CanopenPdoSchema] | None = None
-    rpdos: list[CanopenPdoSchema] | None = None
-    configure: bool = True
-    transmission_type: Annotated[int, Field(ge=0, le=255)] = 255
-    event_timer: Annotated[float, Field(ge=0, le=65.535, allow_inf_nan=False)] | None = 0.1
-    heartbeat_time: Annotated[float, Field(ge=0.001, le=65.535,
-                                           allow_inf_nan=False)] | None = 0.1
-    heartbeat_timeout: Seconds | None = 0.5
-    check_device: bool = True
-    expect_profile: Annotated[int, Field(ge=0, le=0xFFFF)] | None = 401
-    start_node: bool = True
-    sdo_timeout: Seconds = 0.3
-    restart_backoff: Seconds = 1.0
-    tx_mode: Literal["cyclic", "on_change"] = "cyclic"
-    tx_period: Seconds = 1.0
-    send_timeout: Seconds = 0.01
-    inputs: list[CanopenInput] = []
-    outputs: list[CanopenOutput] = []
+class SimOutput(PointSchema, OutputMixin):
+    pass
 
 
 class PlantNamedSchema(_Model):
@@ -371,16 +136,6 @@ class SimDriverSchema(_Driver):
     channels: Annotated[list[SimChannelSchema], Field(min_length=1)]
     inputs: list[SimInput] | None = None
     outputs: list[SimOutput] | None = None
-
-
-DRIVER_SCHEMAS: dict[str, type[_Driver]] = {
-    "modbus_tcp": ModbusTcpSchema,
-    "modbus_rtu_tcp": ModbusTcpSchema,
-    "modbus_rtu": ModbusRtuSchema,
-    "can": CanDriverSchema,
-    "canopen": CanopenDriverSchema,
-    "sim": SimDriverSchema,
-}
 
 
 # -------------------------------------------------------------------------------- loops

@@ -9,8 +9,11 @@ skipped (they would only repeat the first error).
 
 Checks beyond the schema:
 
-* drivers are constructed (never opened) with their own checks (register overlaps, DBC
-  signals, scaling ranges); their errors are placed at the point they name;
+* drivers, every kind the same way through :mod:`drivers.registry`: the section validated by
+  the kind's own ``config_schema``, then a trial driver built (never opened) by its
+  ``from_config`` with its own checks (register overlaps, DBC signals, scaling ranges, the
+  ``lockstep`` section against ``scan.period``, files that must exist); their errors are
+  placed from the path the driver's :class:`~drivers.base.ConfigKeyError` carries;
 * point names are unique across all drivers (they are the process image's signal names);
 * a task's period is a whole multiple of the base scan period; ``phase < divisor``;
 * each loop: law kind known; the model kind suits the law (``spsmc``/``mm99`` need IFOPTD);
@@ -21,8 +24,6 @@ Checks beyond the schema:
   :func:`runtime.tuning.tune`) accepted by the law's constructor, which is called once at the
   loop's period: its ``ValueError`` is reported at the tuning key it names;
 * ``retain``/``trend``: the directory of the file exists;
-* a driver's ``lockstep``: its ``period`` equals ``scan.period`` (one tick advances the
-  simulated plant by one scan), CAN ids fit 11 bits unless ``extended``, tick and ack differ;
 * sim plants through :mod:`sim_plant.catalog` (unknown parameters at their key), a linear
   plant's dead time at most :data:`MAX_DEAD_TIME_SAMPLES` steps of ``dt``, simulated once at
   the driver's ``dt`` (and, nonlinear plants, from ``u0``);
@@ -36,6 +37,7 @@ import inspect
 import math
 import re
 import sys
+import time
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,10 +45,11 @@ from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
+from drivers.base import DriverContext
 from runtime.config.loader import ConfigError, Document, Issue, Path_, apply_overrides, load_yaml
 from runtime.config.schema import (
-    DRIVER_SCHEMAS, NAME_RE, ConfigSchema, InterfacesSchema, LoopSchema, RetainSchema,
-    ScanSchema, SimDriverSchema, SimSchema, TrendSchema,
+    NAME_RE, ConfigSchema, InterfacesSchema, LoopSchema, RetainSchema, ScanSchema,
+    SimDriverSchema, SimSchema, TrendSchema,
 )
 from runtime.models import ProcessModel
 
@@ -57,12 +60,13 @@ __all__ = ["Config", "DriverSpec", "LoopSpec", "load_config", "validate_document
 # ------------------------------------------------------------------------ results
 @dataclass
 class DriverSpec:
-    """A validated driver: its kind, constructor keywords (without ``name``/``clock``/
-    ``device``) and the names of its points. For ``sim``: the plants of its channels."""
+    """A validated driver: its kind, its section as validated (without ``kind``; what
+    :func:`drivers.registry.create_driver` takes) and the names of its points. For ``sim``:
+    the point keywords and the plants of its channels."""
 
     name: str
     kind: str
-    kwargs: dict
+    section: dict
     inputs: list[str]
     outputs: list[str]
     channels: list[dict] = field(default_factory=list)
@@ -101,8 +105,11 @@ class Config:
 
     def resolve(self, path: Path_, value: str) -> Path:
         """A file name written at ``path``, relative to the directory of the file holding it."""
-        p = Path(value)
-        return p if p.is_absolute() else Path(self.doc.source_file(path)).parent / p
+        return _resolve(self.doc, path, value)
+
+    def driver_context(self, name: str) -> DriverContext:
+        """The :class:`~drivers.base.DriverContext` of driver ``name``."""
+        return _driver_context(self.doc, name, self.period)
 
     def summary(self) -> dict:
         n_in = sum(len(d.inputs) for d in self.drivers.values())
@@ -118,6 +125,31 @@ class Config:
             "scan_period": self.period,
             "files": list(self.doc.files),
         }
+
+
+def _resolve(doc: Document, path: Path_, value: str) -> Path:
+    p = Path(value)
+    return p if p.is_absolute() else Path(doc.source_file(path)).parent / p
+
+
+def _driver_context(doc: Document, name: str, scan_period: float) -> DriverContext:
+    """What driver ``name``'s ``from_config`` may know: the scan period, and file names of its
+    section resolved relative to the file holding them."""
+    return DriverContext(scan_period,
+                         lambda path, value: _resolve(doc, ("drivers", name) + tuple(path), value))
+
+
+def _located(exc: Exception) -> list[tuple[tuple, str]]:
+    """``(path within the section, message)`` of each error a driver's ``from_config``
+    raised: from a :class:`~drivers.base.ConfigKeyError` (or any ``ValueError`` with a tuple
+    ``path``), else the whole section with the exception's text."""
+    errors = getattr(exc, "errors", None)
+    if isinstance(errors, tuple) and errors:
+        return [(tuple(e.path), e.message) for e in errors]
+    path = getattr(exc, "path", None)
+    if isinstance(exc, ValueError) and isinstance(path, tuple):
+        return [(path, str(getattr(exc, "message", None) or exc))]
+    return [((), str(exc))]
 
 
 # --------------------------------------------------------------- pydantic -> issues
@@ -275,12 +307,6 @@ period, a simulated linear plant's at the sim driver's ``dt``. The laws and the 
 hold a dead time as a buffer of one float per sample (:mod:`runtime.models`,
 :mod:`sim_plant.plants`), so a tiny period or a huge dead time would allocate without bound
 (8 MB per buffer at this limit)."""
-
-_NULLABLE = {"canopen": ("event_timer", "heartbeat_time", "heartbeat_timeout",
-                         "expect_profile")}
-"""Driver keys whose explicit ``null`` is passed on (the schema's ``None`` is otherwise
-dropped, leaving the driver's default)."""
-
 
 class _Validator:
     def __init__(self, doc: Document):
@@ -469,90 +495,38 @@ class _Validator:
                     return ("drivers", driver, "channels", i, key)
         return ("drivers", driver)
 
-    def _place_driver_error(self, name: str, body: dict, msg: str) -> Path_:
-        """Where a driver constructor's message belongs: the key it starts with (and the
-        sub-key it names: ``lockstep: tick_register ...``), else the point it names, else
-        the driver."""
-        msg = re.sub(rf"^{re.escape(name)}: ", "", msg)     # "plc: lockstep: ..."
-        for key in body:
-            if re.match(rf"^{re.escape(key)}\b", msg):
-                sub = re.match(rf"^{re.escape(key)}: (\w+)", msg)
-                if sub and isinstance(body[key], dict) and sub.group(1) in body[key]:
-                    return ("drivers", name, key, sub.group(1))
-                return ("drivers", name, key)
-        m = re.search(r"point '([^']+)'", msg)
-        if m:
-            for direction in ("inputs", "outputs"):
-                p = self._point_path(name, body, direction, m.group(1))
-                if len(p) > 2 and p[2] == direction:
-                    return p[:-1]
-        return ("drivers", name)
-
     def driver(self, name: str, kind: str, body: dict, scan: ScanSchema | None):
-        from drivers.registry import create_driver
+        """One driver, the same way for every kind: its section validated by the class's
+        ``config_schema`` (none: passed unchecked), then a trial driver built by
+        :func:`~drivers.registry.create_driver`; its errors placed from their path."""
+        from drivers.registry import create_driver, driver_class
 
         path = ("drivers", name)
-        cls = DRIVER_SCHEMAS.get(kind)
-        if cls is None:        # a plug-in kind: its own constructor is the only check
-            kwargs = {k: v for k, v in body.items() if k != "kind"}
-            s = None
-        else:
-            n0 = len(self.issues)
-            s = validate_model(cls, body, path, self.doc, self.issues)
+        if kind == "sim":
+            s = validate_model(SimDriverSchema, body, path, self.doc, self.issues)
+            return self.sim_driver(name, s, scan) if s is not None else None
+        try:
+            cls = driver_class(kind)
+        except Exception as exc:      # the kind's module cannot be loaded
+            self.err(path + ("kind",), str(exc))
+            return None
+        section = {k: v for k, v in body.items() if k != "kind"}
+        if cls.config_schema is not None:
+            s = validate_model(cls.config_schema, section, path, self.doc, self.issues)
             if s is None:
                 return None
-            kwargs = s.model_dump(exclude_unset=True, exclude={"kind"}, exclude_none=True,
-                                  by_alias=True)
-            # a null that means something to the driver ("not written", "no supervision")
-            for k in _NULLABLE.get(kind, ()):
-                if k in body and body[k] is None:
-                    kwargs[k] = None
-            if len(self.issues) > n0:
-                return None
-        if kind == "sim":
-            return self.sim_driver(name, s, scan)
-        if s is not None and getattr(s, "lockstep", None) is not None:
-            if not self.lockstep(path, kind, s.lockstep, scan):
-                return None
-        for key, what in (("dbc", "DBC"), ("eds", "EDS/DCF")):
-            if kind in ("can", "canopen") and kwargs.get(key):
-                f = Path(kwargs[key])
-                if not f.is_absolute():
-                    f = Path(self.doc.source_file(path + (key,))).parent / f
-                if not f.is_file():
-                    self.err(path + (key,), f"{what} file {str(f)!r} does not exist")
-                    return None
-                kwargs[key] = str(f)
-        try:
-            drv = create_driver(kind, name=name, **kwargs)
-        except Exception as exc:       # the driver's own checks: ValueError, init errors
-            msg = str(exc)
-            self.err(self._place_driver_error(name, body, msg), msg)
+            section = s.model_dump(exclude_unset=True, by_alias=True)
+        if scan is None:      # the driver's checks against the scan period wait for a valid scan
             return None
-        return DriverSpec(name, kind, kwargs, list(drv.inputs), list(drv.outputs),
-                          lockstep=kwargs.get("lockstep"))
-
-    def lockstep(self, path: Path_, kind: str, ls, scan: ScanSchema | None) -> bool:
-        """Cross-field checks of a driver's ``lockstep`` (the keys are the schema's)."""
-        lp = path + ("lockstep",)
-        ok = True
-        if kind == "can":
-            top = 0x1FFFFFFF if ls.extended else 0x7FF
-            for key in ("tick_id", "ack_id"):
-                v = getattr(ls, key)
-                if v > top:
-                    self.err(lp + (key,), f"must be <= 0x7FF for an 11-bit id (got 0x{v:X}); "
-                                          "set extended: true for 29-bit ids")
-                    ok = False
-            if ok and ls.tick_id == ls.ack_id:
-                self.err(lp + ("ack_id",), f"must differ from tick_id (both 0x{ls.ack_id:X})")
-                ok = False
-        if scan is not None and round(ls.period * 1e9) != round(scan.period * 1e9):
-            self.err(lp + ("period",), f"must equal scan.period {scan.period:g} s (a tick "
-                                       "advances the simulated plant by one scan; got "
-                                       f"{ls.period:g} s)")
-            ok = False
-        return ok
+        try:
+            drv = create_driver(kind, section, name=name, clock=time.monotonic,
+                                context=_driver_context(self.doc, name, scan.period))
+        except Exception as exc:       # the driver's own checks: ConfigKeyError, init errors
+            for where, msg in _located(exc):
+                self.err(path + where, msg)
+            return None
+        return DriverSpec(name, kind, section, list(drv.inputs), list(drv.outputs),
+                          lockstep=section.get("lockstep"))
 
     def sim_driver(self, name: str, s: SimDriverSchema, scan: ScanSchema | None):
         path = ("drivers", name)

@@ -60,7 +60,7 @@ def test_example_simulator_spec_serves_a_driver_of_its_config(path):
     cfg = load_config(path.parent / spec["runtime_config"])
     (section,) = [k for k in ("modbus", "can") if spec.get(k)]
     driver = next(n for n, d in cfg.drivers.items() if d.lockstep is not None)
-    assert spec[section]["lockstep"] == cfg.drivers[driver].kwargs["lockstep"]
+    assert spec[section]["lockstep"] == cfg.drivers[driver].section["lockstep"]
     device = build_device(spec["device"], cfg.period)
     assert {c.y for c in device.channels} == set(cfg.drivers[driver].inputs)
 

@@ -13,10 +13,10 @@ import pytest
 
 from runtime.clock import VirtualClock
 from runtime.config import ConfigError, build, load_config
-from runtime.config.schema import (
-    CanDriverSchema, CanLockstepSchema, CanopenDriverSchema, ModbusLockstepSchema,
-    ModbusTcpSchema,
-)
+from drivers.can_config import CanDriverSchema
+from drivers.canopen_config import CanopenDriverSchema
+from drivers.lockstep_config import CanLockstepSchema, ModbusLockstepSchema
+from drivers.modbus_config import ModbusTcpSchema
 from tests.config.cli import run_inprocess
 
 
@@ -92,7 +92,7 @@ loops:
 def test_lockstep_drivers_validate_and_build_on_a_virtual_clock(tmp_path):
     cfg = load_config(write(tmp_path, SIL))
     assert cfg.drivers["plc"].lockstep["ack_register"] == 4
-    assert cfg.drivers["can.bus"].kwargs["inputs"][0]["float"] is True
+    assert cfg.drivers["can.bus"].section["inputs"][0]["float"] is True
     rt = build(cfg)
     assert rt.lockstep == ["plc", "can.bus"]
     assert isinstance(rt.executive.clock, VirtualClock)
@@ -104,12 +104,12 @@ def test_lockstep_errors_name_the_key(tmp_path):
     p = write(tmp_path, SIL.replace("ack_id: 0x7F1", "ack_id: 0x7F0"))
     assert issues(p) == [f"{p}:17:40: drivers.can.bus.lockstep.ack_id: must differ from "
                          "tick_id (both 0x7F0)"]
-    # the driver's own checks once the schema's pass: placed at the point or key they name
+    # the driver's own checks once the schema's pass: placed at the key they refuse
     p = write(tmp_path, SIL.replace("length: 32, float: true", "length: 16, float: true")
               .replace("tick_register: 104", "tick_register: 102"))
     assert issues(p) == [
         f"{p}:10:31: drivers.plc.lockstep.tick_register: lockstep: tick_register 102 overlaps point 'u'",
-        f"{p}:16:15: drivers.can.bus.outputs[0]: CAN point 'u2': a float signal has length 32 "
+        f"{p}:16:55: drivers.can.bus.outputs[0].length: CAN point 'u2': a float signal has length 32 "
         "or 64, got 16",
     ]
 
@@ -118,9 +118,9 @@ def test_set_overrides_apply_before_validation_and_name_the_option(tmp_path, cap
     p = write(tmp_path, SIL)
     cfg = load_config(p, ["drivers.plc.port=6001", "drivers.can.bus.channel=other",
                           "drivers.plc.inputs.0.register=8", "retain.path=r.json"])
-    assert cfg.drivers["plc"].kwargs["port"] == 6001
-    assert cfg.drivers["can.bus"].kwargs["channel"] == "other"     # a name with a dot
-    assert cfg.drivers["plc"].kwargs["inputs"][0]["register"] == 8
+    assert cfg.drivers["plc"].section["port"] == 6001
+    assert cfg.drivers["can.bus"].section["channel"] == "other"     # a name with a dot
+    assert cfg.drivers["plc"].section["inputs"][0]["register"] == 8
     assert cfg.schema.retain.path == "r.json"                     # a section created
     assert issues(p, ["drivers.plc.port=70000", "loops.tic1.op_hihg=1"]) == [
         "--set:1:18: drivers.plc.port: must be <= 65535 (got 70000)",

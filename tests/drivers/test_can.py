@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import itertools
 import math
+import time
 from pathlib import Path
 
 import can
 import pytest
 
-from drivers.base import DriverInitializationError, Quality, Reason
+from drivers.base import DriverContext, DriverInitializationError, Quality, Reason
 from drivers.can import CAN_ERR_BUSOFF, CanDriver
 from drivers.registry import create_driver
 from tests.drivers.helpers import FakeClock, wait_until
@@ -211,8 +212,9 @@ def test_bus_off_is_bad_until_traffic_resumes(channel, peer):
 
 def test_dbc_and_inline_in_one_driver_and_registry(channel, peer):
     d = create_driver(
-        "can", interface="virtual", channel=channel, dbc=str(DBC), clock=FakeClock(),
-        inputs=[{"name": "level", "signal": "Level"}, {"name": "x", "id": 0x10, "start": 0, "length": 8}],
+        "can", {"interface": "virtual", "channel": channel, "dbc": str(DBC),
+                "inputs": [{"name": "level", "signal": "Level"}, {"name": "x", "id": 0x10, "start": 0, "length": 8}]},
+        name="can", clock=FakeClock(), context=DriverContext(0.1),
     )  # fmt: skip
     with d:
         send(peer, 0x10, b"\x07")

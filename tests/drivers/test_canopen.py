@@ -11,12 +11,13 @@ from __future__ import annotations
 import itertools
 import math
 import struct
+import time
 
 import can
 import canopen
 import pytest
 
-from drivers.base import DriverInitializationError, Quality, Reason
+from drivers.base import DriverContext, DriverInitializationError, Quality, Reason
 from drivers.canopen import AI_INDEX, AO_INDEX, CanopenDriver, cia401_object_dictionary
 from drivers.registry import create_driver
 from tests.drivers.helpers import FakeClock, wait_until
@@ -407,8 +408,9 @@ def test_sdo_failures_at_open_are_initialisation_errors(channel, slave):
 
 
 def test_registry_and_closed_driver(channel, slave):
-    d = create_driver("canopen", interface="virtual", channel=channel, node_id=NODE,
-                      inputs=[{"name": "x", "channel": 1}], heartbeat_time=None)  # fmt: skip
+    d = create_driver("canopen", {"interface": "virtual", "channel": channel, "node_id": NODE,
+                                  "inputs": [{"name": "x", "channel": 1}], "heartbeat_time": None},
+                      name="io", clock=time.monotonic, context=DriverContext(0.1))  # fmt: skip
     assert isinstance(d, CanopenDriver)
     assert d.read_inputs()["x"].reason is Reason.NOT_OPEN
     with d:

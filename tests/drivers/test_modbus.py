@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
 from pymodbus.framer import FramerType
 
-from drivers.base import Quality, Reason
+from drivers.base import DriverContext, Quality, Reason
 from drivers.modbus import ModbusPointAddress, ModbusRtuOverTcpDriver, ModbusTcpDriver, plan_reads
 from drivers.registry import create_driver
 from drivers.scaling import RegisterFormat
@@ -304,7 +305,8 @@ def test_rtu_framing_over_tcp():
 
 # --------------------------------------------------------------------------- config
 def test_registry_and_config_errors(server):
-    d = create_driver("modbus_tcp", host="127.0.0.1", port=server.port, inputs=[{"name": "a", "register": 0}])
+    d = create_driver("modbus_tcp", {"host": "127.0.0.1", "port": server.port, "inputs": [{"name": "a", "register": 0}]},
+                      name="plc", clock=time.monotonic, context=DriverContext(0.1))  # fmt: skip
     assert isinstance(d, ModbusTcpDriver) and not d.is_open
     bad = [
         (dict(inputs=[{"name": "a"}]), "register"),
@@ -323,4 +325,4 @@ def test_registry_and_config_errors(server):
         with pytest.raises(ValueError, match=match):
             ModbusTcpDriver("127.0.0.1", 502, **kw)
     with pytest.raises(ValueError, match="unknown driver kind"):
-        create_driver("profibus")
+        create_driver("profibus", {}, name="x", clock=time.monotonic, context=DriverContext(0.1))

@@ -11,7 +11,7 @@ import pytest
 
 pytest.importorskip("serial", reason="modbus_rtu needs pyserial (extra 'serial')")
 
-from drivers.base import DriverInitializationError, Quality, Reason  # noqa: E402
+from drivers.base import DriverContext, DriverInitializationError, Quality, Reason  # noqa: E402
 from drivers.modbus import ModbusRtuDriver, rtu_timing  # noqa: E402
 from drivers.registry import create_driver  # noqa: E402
 from tests.drivers.helpers import reference_regs as regs  # noqa: E402
@@ -335,8 +335,9 @@ def test_reply_cut_by_the_timeout_then_late_tail_is_discarded(pair, line):
 
 # --------------------------------------------------------------------------- config
 def test_config_errors_and_registry(pair):
-    d = create_driver("modbus_rtu", port=pair.near, baudrate=9600, parity="E",
-                      inputs=[{"name": "a", "register": 0}])  # fmt: skip
+    d = create_driver("modbus_rtu", {"port": pair.near, "baudrate": 9600, "parity": "E",
+                                     "inputs": [{"name": "a", "register": 0}]},
+                      name="rtu", clock=time.monotonic, context=DriverContext(0.1))  # fmt: skip
     assert isinstance(d, ModbusRtuDriver) and not d.is_open
     bad = [
         (dict(parity="X"), "parity"),
