@@ -70,8 +70,6 @@ __all__ = [
     "ConfigKeyErrors",
     "Driver",
     "DriverContext",
-    "SchemaRef",
-    "points_without_nulls",
     "DriverError",
     "DriverInitializationError",
     "DriverOperationError",
@@ -82,6 +80,8 @@ __all__ = [
     "Raw",
     "Reason",
     "Sample",
+    "SchemaRef",
+    "points_without_nulls",
 ]
 
 NAN = math.nan
