@@ -406,6 +406,11 @@ class Driver(ABC):
     #: constructor is then its only check)
     config_schema: ClassVar[type | None] = None
 
+    #: a driver that simulates a plant exposes its handle here (``sensors``, ``actuators``,
+    #: ``load(t, sensor, value)``, ``fault(t, target, kind, params, duration)``), which
+    #: ``build()`` collects for scenarios; ``None`` for field drivers
+    simulated_plant: Any = None
+
     @classmethod
     def from_config(cls, section: Mapping[str, Any], *, name: str, clock: Callable[[], float],
                     context: DriverContext) -> Driver:

@@ -21,9 +21,11 @@ CTX = DriverContext(0.1)
 
 @pytest.mark.parametrize("kind", ["modbus_tcp", "modbus_rtu_tcp", "modbus_rtu", "can", "canopen"])
 def test_every_field_kind_declares_its_schema_without_kind(kind):
-    schema = driver_class(kind).config_schema
+    cls = driver_class(kind)
+    schema = cls.config_schema
     assert schema is not None and "kind" not in schema.model_fields
     assert schema.model_config["extra"] == "forbid"
+    assert cls.simulated_plant is None          # field drivers simulate no plant
 
 
 def path_of(make) -> tuple:
