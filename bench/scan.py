@@ -5,7 +5,7 @@ For each base period (``--periods``, ms) and number of loops (``--loops``) the r
 sleep then a short spin) runs for ``--seconds`` seconds. Every loop is an IM-SMC
 :class:`~runtime.block.LoopBlock` (the case 4.1 law and tuning of ``tests/sil.py``) in AUTO on
 its own simulated FOPTD plant ``e^{-5.68 s}/(1.3 s + 1)``; all plants sit behind one in-process
-:class:`~drivers.sim.SimDriver` (one point per loop), wired as ``tests/sil.py`` wires one loop.
+:class:`~sim_plant.driver.SimDriver` (one point per loop), wired as ``tests/sil.py`` wires one loop.
 
 Reported per configuration:
 
@@ -74,7 +74,7 @@ sys.path.insert(0, str(ROOT))
 
 from bench._common import histogram_percentiles, loadavg1, machine_facts  # noqa: E402
 from drivers.base import AnalogInput, AnalogOutput  # noqa: E402
-from drivers.sim import SimDriver  # noqa: E402
+from sim_plant.driver import SimDriver  # noqa: E402
 from runtime.block import LoopBlock, LoopConfig  # noqa: E402
 from runtime.clock import (  # noqa: E402
     RealTimeClock,

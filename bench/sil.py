@@ -3,7 +3,7 @@
 Three set-ups of the same run (unit set-point step at 0, +0.1 load at 100 s, ``tests/sil.py``'s
 loop), each ``--seconds`` of simulated time, ``--repeat`` times:
 
-* ``in_process``: the executive on :class:`drivers.sim.SimDriver` bound to the plant;
+* ``in_process``: the executive on :class:`sim_plant.driver.SimDriver` bound to the plant;
 * ``virtual_can``: the real CAN driver and the simulator's CAN node
   (:mod:`sim_plant.serve_can`) on the python-can ``virtual`` bus, in one process (two threads),
   lockstep protocol version 2 (tick and ack embedded: two frames per scan), the process pinned

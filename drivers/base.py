@@ -49,6 +49,7 @@ sent.
 from __future__ import annotations
 
 import math
+import pathlib
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -66,6 +67,7 @@ __all__ = [
     "AnalogOutput",
     "ConfigKeyError",
     "Driver",
+    "DriverContext",
     "DriverError",
     "DriverInitializationError",
     "DriverOperationError",
@@ -120,6 +122,20 @@ class ConfigKeyError(DriverInitializationError, ValueError):
     def within(self, *prefix) -> "ConfigKeyError":
         """The same error with ``prefix`` put before its path (a nested part's error)."""
         return type(self)(tuple(prefix) + self.path, self.message)
+
+
+def _as_given(path_within_section: tuple, value: str) -> pathlib.Path:
+    return pathlib.Path(value)
+
+
+@dataclass(frozen=True)
+class DriverContext:
+    """What a driver's ``from_config`` may need beyond its own section: ``scan_period`` (s,
+    the base scan period) and ``resolve(path_within_section, value)``, the file named by the
+    key at ``path_within_section`` relative to the file holding it (default: as given)."""
+
+    scan_period: float
+    resolve: Callable[[tuple, str], pathlib.Path] = _as_given
 
 
 class DriverOperationError(DriverError):

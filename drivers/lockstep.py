@@ -363,7 +363,7 @@ def split_trailer(data: bytes | bytearray, length: int) -> tuple[bytes | bytearr
 
 # ------------------------------------------------------------------------- simulator side
 class Device(Protocol):
-    """The duck-typed simulated device (:mod:`drivers.sim` documents it)."""
+    """The duck-typed simulated device (:mod:`sim_plant.driver` documents it)."""
 
     def advance_to(self, t: float) -> None: ...
     def read(self, names: Iterable[str]) -> Mapping[str, Any]: ...

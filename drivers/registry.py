@@ -29,7 +29,7 @@ DRIVERS: dict[str, tuple[str, str]] = {
     "modbus_rtu_tcp": ("drivers.modbus", "ModbusRtuOverTcpDriver"),  # RTU frames over TCP
     "can": ("drivers.can", "CanDriver"),
     "canopen": ("drivers.canopen", "CanopenDriver"),  # CiA 401 analog I/O node (canopen package)
-    "sim": ("drivers.sim", "SimDriver"),  # in-process simulated device (device=...)
+    "sim": ("sim_plant.driver", "SimDriver"),  # in-process simulated plant (sim_plant/driver.py)
 }
 
 ENTRY_POINT_GROUP = "smc_runtime.drivers"

@@ -37,6 +37,14 @@ from typing import Literal
 
 from runtime.checks import check_nonnegative, check_nonzero, check_positive
 
+MAX_DEAD_TIME_SAMPLES = 1_000_000
+"""The most sample periods a dead time may span: a loop's model dead time at the loop's
+period, a simulated linear plant's at the sim device's ``dt``. The laws and the simulation
+hold a dead time as a buffer of one float per sample (:class:`DelayLine`,
+:mod:`sim_plant.plants`), so a tiny period or a huge dead time would allocate without bound
+(8 MB per buffer at this limit). Checked by the configuration validator and the plant
+grammar (:mod:`sim_plant.catalog`)."""
+
 
 def check_sample_period(ts: float) -> float:
     """Validate a sample period ``Ts`` in seconds (finite, > 0) and return it as a float."""

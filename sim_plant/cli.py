@@ -6,11 +6,14 @@ of a simulated device as the device the runtime's configuration describes, over 
 real time follows the driver configuration (a ``lockstep`` key: lockstep, see
 :mod:`drivers.lockstep`; none: real time).
 
-SPEC is a YAML (or JSON) file::
+SPEC is a YAML (or JSON) file, read as the runtime reads its configuration
+(:func:`runtime.config.loader.load_yaml`: ``!include FILE`` anywhere, every refusal printed as
+``FILE:LINE:COL: key.path: message``, exit status 2)::
 
-    device:                       # the simulated plant
+    device:                       # the simulated plant: the grammar of the 'sim' driver
       dt: 0.1                     # internal step, s (default: the lockstep period)
-      channels:                   # y = y0 + G(s) (u - u0 + load), as the 'sim' driver
+      seed: 0                     # of the sensors' noise
+      channels:                   # y = y0 + G(s) (u - u0 + load), see sim_plant.catalog
         - {plant: eq38, actuator: u, sensor: y, loads: [[100, 0.1]]}   # load steps [t, value]
       # or, any device with advance_to/read/write:
       # factory: "package.module:function"
@@ -22,8 +25,8 @@ SPEC is a YAML (or JSON) file::
       driver: can1
     scenario: faults.yaml         # optional: a scenario file (relative to SPEC) or mapping
 
-A plant is a paper plant name (``eq36``, ``eq38``, ``eq40``), ``{name, dead_time}``,
-``{num, den, dead_time}`` or ``{gain, time_constants, dead_time, integrator}``.
+Channels, plants and their actuator and sensor models are those of :mod:`sim_plant.catalog`
+(``docs/sim-plant.md``): unknown keys are refused at their line, with a suggestion.
 
 Options: ``--modbus HOST:PORT`` (listen there; port 0 = ephemeral), ``--can INTERFACE:CHANNEL``
 (e.g. ``socketcan:vcan0``); a section of SPEC without its option is served at its own
@@ -35,7 +38,8 @@ loop events (set points, modes) are for the runtime's command path and are not a
 A scenario needs a device with a schedule (the ``channels`` device, or a factory returning a
 :class:`~sim_plant.device.PlantDevice`). When every transport is up the process prints
 one line ``READY modbus=HOST:PORT can=INTERFACE:CHANNEL`` on stdout (what a test or a script
-waits for) and runs until SIGINT/SIGTERM.
+waits for) and runs until SIGINT/SIGTERM. An address it cannot listen on is one line on
+stderr (``sim-plant: cannot listen on 127.0.0.1:5020: address in use``) and exit status 2.
 """
 
 from __future__ import annotations
@@ -43,93 +47,69 @@ from __future__ import annotations
 import argparse
 import asyncio
 import importlib
-import json
+import errno
 import logging
 import signal
+import socket
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["StepLoads", "add_serve_arguments", "apply_scenario", "build_device", "load_spec", "main",
+from drivers.base import ConfigKeyError
+
+__all__ = ["ListenError", "add_serve_arguments", "apply_scenario", "build_device", "load_spec", "main",
            "register", "run_serve"]
 
 log = logging.getLogger("sim_plant")
 
 
-def _plant(spec: Any):
-    from sim_plant.plants import PAPER_PLANTS, TransferFunction, lags
+def build_device(spec: Any, default_dt: float | None = None) -> Any:
+    """The simulated device of a SPEC's ``device`` section (see the module docstring): the
+    plant grammar's :func:`sim_plant.catalog.device`, or a ``factory``'s device.
+    :class:`~drivers.base.ConfigKeyError` (path within the section) when it is refused."""
+    from sim_plant import catalog
 
-    if isinstance(spec, str):
-        if spec not in PAPER_PLANTS:
-            raise ValueError(f"plant {spec!r}: known names are {sorted(PAPER_PLANTS)}")
-        return PAPER_PLANTS[spec]
-    if not isinstance(spec, Mapping):
-        raise ValueError(f"plant must be a name or a mapping, got {spec!r}")
-    if "name" in spec:
-        tf = _plant(spec["name"])
-        if spec.get("dead_time") is not None:
-            tf = TransferFunction(tf.num, tf.den, float(spec["dead_time"]))
-        return tf
-    if "num" in spec:
-        return TransferFunction(tuple(map(float, spec["num"])), tuple(map(float, spec["den"])),
-                                float(spec.get("dead_time", 0.0)))
-    if "gain" in spec:
-        return lags(float(spec["gain"]), [float(t) for t in spec.get("time_constants", [])],
-                    float(spec.get("dead_time", 0.0)), bool(spec.get("integrator", False)))
-    raise ValueError(f"plant {dict(spec)!r}: give a name, num/den or gain/time_constants")
-
-
-class StepLoads:
-    """A load disturbance made of steps: ``load(t) = sum(value for at, value in steps if t >= at)``
-    (actuator units, at the plant input; t in s of simulated time)."""
-
-    def __init__(self, steps: Sequence[Sequence[float]]):
+    if isinstance(spec, Mapping) and "factory" in spec:
+        for k in spec:
+            if k not in _FACTORY_KEYS:
+                raise ConfigKeyError((k,), "unknown key of a factory device"
+                                     + (catalog.suggest(k, _FACTORY_KEYS)
+                                        or f"; keys: {', '.join(_FACTORY_KEYS)}"))
+        target = spec["factory"]
+        module, _, attr = str(target).partition(":")
+        if not isinstance(target, str) or not attr:
+            raise ConfigKeyError(("factory",), f"expected 'package.module:function' (got "
+                                               f"{target!r})")
+        options = spec.get("options", {})
+        if not isinstance(options, Mapping):
+            raise ConfigKeyError(("options",), "must be a mapping of the factory's keyword "
+                                               "arguments")
         try:
-            self.steps = sorted((float(at), float(v)) for at, v in steps)
-        except (TypeError, ValueError):
-            raise ValueError(f"loads must be a list of [t, value] pairs, got {steps!r}") from None
-
-    def __call__(self, t: float) -> float:
-        total = 0.0
-        for at, v in self.steps:
-            if t >= at:
-                total += v
-        return total
+            factory = getattr(importlib.import_module(module), attr)
+        except (ImportError, AttributeError) as exc:
+            raise ConfigKeyError(("factory",), f"cannot load {target}: {exc}") from None
+        return factory(**dict(options))
+    return catalog.device(spec, default_dt)
 
 
-def build_device(spec: Mapping[str, Any], default_dt: float | None = None) -> Any:
-    """The simulated device of a SPEC's ``device`` section (see the module docstring)."""
-    if not isinstance(spec, Mapping):
-        raise ValueError(f"device must be a mapping, got {spec!r}")
-    if "factory" in spec:
-        target = str(spec["factory"])
-        module, _, attr = target.partition(":")
-        if not attr:
-            raise ValueError(f"device factory {target!r}: expected 'package.module:function'")
-        factory = getattr(importlib.import_module(module), attr)
-        return factory(**dict(spec.get("options", {})))
-    from sim_plant.device import Channel, PlantDevice
-
-    dt = spec.get("dt", default_dt)
-    if dt is None:
-        raise ValueError("device: 'dt' (internal step, s) is required without a lockstep period")
-    channels = spec.get("channels")
-    if not channels:
-        raise ValueError("device: 'channels' (a non-empty list) is required")
-    chans = [Channel(_plant(c["plant"]), str(c["actuator"]), str(c["sensor"]),
-                     float(c.get("u0", 0.0)), float(c.get("y0", 0.0)),
-                     StepLoads(c["loads"]) if c.get("loads") else None) for c in channels]
-    return PlantDevice(chans, float(dt))
+_FACTORY_KEYS = ("factory", "options")
+_SPEC_KEYS = ("description", "device", "runtime_config", "modbus", "can", "scenario")
 
 
-def _load_file(path: Path) -> Any:
-    text = path.read_text()
-    if path.suffix == ".json":
-        return json.loads(text)
-    import yaml
+def _lockstep_period(spec: Mapping[str, Any]) -> float | None:
+    """The lockstep period of the SPEC's transports (``None``: real time); ``ValueError`` when
+    they differ."""
+    from drivers.lockstep import CanLockstep, ModbusLockstep
 
-    return yaml.safe_load(text)
+    periods = []
+    if spec.get("modbus") and spec["modbus"].get("lockstep"):
+        periods.append(ModbusLockstep.from_config(spec["modbus"]["lockstep"]).period)
+    if spec.get("can") and spec["can"].get("lockstep"):
+        periods.append(CanLockstep.from_config(spec["can"]["lockstep"]).period)
+    if len(set(periods)) > 1:
+        raise ValueError(f"lockstep periods differ between transports: {periods}")
+    return periods[0] if periods else None
 
 
 def _relative_to(section: dict[str, Any], folder: Path) -> dict[str, Any]:
@@ -141,46 +121,78 @@ def _relative_to(section: dict[str, Any], folder: Path) -> dict[str, Any]:
 
 
 def load_spec(path: str | Path) -> dict[str, Any]:
-    """SPEC with ``driver: NAME`` sections resolved against ``runtime_config``, and file paths
-    made absolute: a ``dbc`` relative to the file that names it (the runtime's config for a
-    driver taken from it, else the SPEC), ``scenario`` relative to the SPEC."""
+    """SPEC read with the runtime's loader (:func:`runtime.config.loader.load_yaml`:
+    ``!include``, positions), its device checked by the plant grammar, ``driver: NAME``
+    sections resolved against ``runtime_config`` and file paths made absolute: a ``dbc``
+    relative to the file that names it (the runtime's config for a driver taken from it, else
+    the SPEC), ``scenario`` relative to the SPEC.
+
+    :class:`~runtime.config.loader.ConfigError` with the file, line and column of a refusal.
+    """
+    from runtime.config.loader import ConfigError, Issue, load_yaml
+
     path = Path(path)
-    spec = _load_file(path)
-    if not isinstance(spec, Mapping):
-        raise ValueError(f"{path}: expected a mapping at the top level")
-    spec = dict(spec)
-    runtime_cfg = None
+    doc = load_yaml(path)
+
+    def refuse(at: tuple, message: str, *, key: bool = False, in_doc=doc) -> ConfigError:
+        return ConfigError([Issue(at, message, in_doc.mark(at, key=key))])
+
+    from sim_plant.catalog import suggest
+
+    if not isinstance(doc.data, Mapping):
+        raise refuse((), "a SPEC is a mapping with 'device' and a 'modbus' and/or 'can' section")
+    spec = dict(doc.data)
+    for k in spec:
+        if k not in _SPEC_KEYS:
+            raise refuse((k,), "unknown key" + (suggest(k, _SPEC_KEYS)
+                                                or f"; keys: {', '.join(_SPEC_KEYS)}"), key=True)
+    if "device" not in spec:
+        raise refuse(("device",), "required key is missing (the simulated plant)")
+    if not spec.get("modbus") and not spec.get("can"):
+        raise refuse((), "nothing to serve: give a 'modbus' and/or a 'can' section")
+    runtime_doc = runtime_path = None
     for section in ("modbus", "can"):
         sec = spec.get(section)
+        if sec is not None and not isinstance(sec, Mapping):
+            raise refuse((section,), "must be a mapping: the runtime's driver config or "
+                                     "{driver: NAME}")
         if isinstance(sec, Mapping) and "driver" in sec:
-            if runtime_cfg is None:
-                if "runtime_config" not in spec:
-                    raise ValueError(f"{path}: {section}.driver needs 'runtime_config'")
-                runtime_path = (path.parent / spec["runtime_config"]).resolve()
-                runtime_cfg = _load_file(runtime_path)
-            drivers = (runtime_cfg or {}).get("drivers", {})
+            if runtime_doc is None:
+                if not isinstance(spec.get("runtime_config"), str):
+                    raise refuse((section, "driver"), "needs 'runtime_config' (the runtime's "
+                                                      "configuration file)")
+                runtime_path = (Path(doc.source_file(("runtime_config",))).parent
+                                / spec["runtime_config"]).resolve()
+                runtime_doc = load_yaml(runtime_path)
+            data = runtime_doc.data if isinstance(runtime_doc.data, Mapping) else {}
+            drivers = data.get("drivers") if isinstance(data.get("drivers"), Mapping) else {}
             name = sec["driver"]
             if name not in drivers:
-                raise ValueError(f"{path}: {section}.driver {name!r} is not a driver of "
-                                 f"{spec['runtime_config']} (drivers: {sorted(drivers)})")
+                raise refuse((section, "driver"), f"{name!r} is not a driver of "
+                             f"{spec['runtime_config']}{suggest(name, drivers)} (drivers: "
+                             f"{', '.join(drivers) or 'none'})")
             # a file the runtime's driver names (its DBC) is relative to the runtime's config,
             # as the runtime itself reads it; one the SPEC names, relative to the SPEC
             base = _relative_to(dict(drivers[name]), runtime_path.parent)
-            spec[section] = {**base, **_relative_to({k: v for k, v in sec.items() if k != "driver"}, path.parent)}
+            own = {k: v for k, v in sec.items() if k != "driver"}
+            spec[section] = {**base, **_relative_to(own, Path(doc.source_file((section,))).parent)}
         elif isinstance(sec, Mapping):
-            spec[section] = _relative_to(dict(sec), path.parent)
+            spec[section] = _relative_to(dict(sec), Path(doc.source_file((section,))).parent)
     sc = spec.get("scenario")
     if isinstance(sc, str):
-        spec["scenario"] = str((path.parent / sc).resolve())
+        spec["scenario"] = str((Path(doc.source_file(("scenario",))).parent / sc).resolve())
     elif sc is not None and not isinstance(sc, Mapping):
-        raise ValueError(f"{path}: scenario must be a file name or a mapping, got {sc!r}")
-    unknown = set(spec) - {"device", "runtime_config", "modbus", "can", "description", "scenario"}
-    if unknown:
-        raise ValueError(f"{path}: unknown keys {sorted(unknown)}")
-    if "device" not in spec:
-        raise ValueError(f"{path}: 'device' is required")
-    if not spec.get("modbus") and not spec.get("can"):
-        raise ValueError(f"{path}: nothing to serve: give a 'modbus' and/or a 'can' section")
+        raise refuse(("scenario",), "must be a file name or a mapping of scenario data")
+    try:
+        period = _lockstep_period(spec)
+    except ValueError as exc:
+        raise refuse((), str(exc)) from None
+    if not (isinstance(spec["device"], Mapping) and "factory" in spec["device"]):
+        try:        # checked (and simulated once) now, built again by serve()
+            build_device(spec["device"], period)
+        except ConfigKeyError as exc:
+            at = ("device",) + exc.path
+            raise refuse(at, exc.message, key=exc.message.startswith("unknown key")) from None
     return spec
 
 
@@ -227,19 +239,11 @@ async def serve(spec: Mapping[str, Any], modbus: tuple[str, int] | None = None,
                 stop: asyncio.Event | None = None, scenario: Any = None) -> int:
     """Serve SPEC until ``stop`` is set (or SIGINT/SIGTERM); ``scenario`` (default: SPEC's
     ``scenario``) is scheduled on the device first."""
-    from drivers.lockstep import CanLockstep, ModbusLockstep
-
-    periods = []
-    if spec.get("modbus") and spec["modbus"].get("lockstep"):
-        periods.append(ModbusLockstep.from_config(spec["modbus"]["lockstep"]).period)
-    if spec.get("can") and spec["can"].get("lockstep"):
-        periods.append(CanLockstep.from_config(spec["can"]["lockstep"]).period)
-    if len(set(periods)) > 1:
-        raise ValueError(f"lockstep periods differ between transports: {periods}")
+    period = _lockstep_period(spec)
     if spec.get("modbus") and spec.get("can"):
         raise ValueError("one device behind both Modbus and CAN would be ticked twice per scan; "
                          "run one simulator per transport")
-    device = build_device(spec["device"], periods[0] if periods else None)
+    device = build_device(spec["device"], period)
     scenario = scenario if scenario is not None else spec.get("scenario")
     if scenario is not None:
         apply_scenario(device, scenario)
@@ -259,15 +263,22 @@ async def serve(spec: Mapping[str, Any], modbus: tuple[str, int] | None = None,
             cfg = spec["modbus"]
             host, port = modbus or (cfg.get("host", "127.0.0.1"), int(cfg.get("port", 502)))
             server = ModbusPlantServer(device, cfg, host=host, port=port, realtime_step=realtime_step)
-            await server.start()
+            try:
+                await server.start()
+            except (OSError, RuntimeError) as exc:      # pymodbus: "Could not start listen"
+                server = None
+                raise ListenError(host, port, exc) from None
             ready.append(f"modbus={host}:{server.port}")
         if spec.get("can"):
             from sim_plant.serve_can import CanPlantNode
 
             cfg = spec["can"]
             interface, channel = can_bus or (cfg.get("interface", "socketcan"), cfg.get("channel", "vcan0"))
-            node = CanPlantNode(device, cfg, interface=interface, channel=channel,
-                                realtime_step=realtime_step).start()
+            try:
+                node = CanPlantNode(device, cfg, interface=interface, channel=channel,
+                                    realtime_step=realtime_step).start()
+            except (OSError, can_error()) as exc:
+                raise ListenError(interface, channel, exc, what="open the CAN bus") from None
             ready.append(f"can={interface}:{channel}")
         print("READY " + " ".join(ready), flush=True)
         await stop.wait()
@@ -277,6 +288,39 @@ async def serve(spec: Mapping[str, Any], modbus: tuple[str, int] | None = None,
         if server is not None:
             await server.stop()
     return 0
+
+
+class ListenError(OSError):
+    """A transport could not be opened: ``cannot listen on HOST:PORT: REASON`` (a TCP port
+    in use, an address not of this host) or ``cannot open the CAN bus INTERFACE:CHANNEL``."""
+
+    def __init__(self, host: str, port: Any, exc: BaseException, *, what: str = "listen on"):
+        reason = _listen_reason(host, port, exc) if what == "listen on" else str(exc)
+        super().__init__(f"cannot {what} {host}:{port}: {reason}")
+
+
+def _listen_reason(host: str, port: int, exc: BaseException) -> str:
+    """Why ``host:port`` cannot be listened on: the OS's answer to a bind there (pymodbus
+    reports only "Could not start listen")."""
+    if isinstance(exc, OSError) and exc.errno is not None:
+        err = exc
+    else:
+        try:
+            with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+                s.bind((host, port))
+            return str(exc)
+        except OSError as probe:
+            err = probe
+    if err.errno == errno.EADDRINUSE:
+        return "address in use"
+    return (err.strerror or str(err)).lower()
+
+
+def can_error() -> type[BaseException]:
+    """python-can's base exception (imported only when a CAN section is served)."""
+    import can
+
+    return can.CanError
 
 
 def add_serve_arguments(p: argparse.ArgumentParser) -> None:
@@ -299,6 +343,8 @@ def run_serve(args: argparse.Namespace) -> int:
     """Run ``serve`` from parsed arguments; exit status 0, or 2 on a configuration error."""
     logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.WARNING),
                         format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    from runtime.config.loader import ConfigError
+
     try:
         spec = load_spec(args.spec)
         if args.modbus and not spec.get("modbus"):
@@ -307,6 +353,15 @@ def run_serve(args: argparse.Namespace) -> int:
             raise ValueError("--can given but the spec has no 'can' section")
         return asyncio.run(serve(spec, args.modbus, args.can, args.realtime_step,
                                  scenario=getattr(args, "scenario", None)))
+    except ConfigError as exc:
+        for issue in exc.issues:
+            print(issue, file=sys.stderr)
+        print(f"sim-plant: {args.spec}: {len(exc.issues)} error(s); nothing was started",
+              file=sys.stderr)
+        return 2
+    except ListenError as exc:
+        print(f"sim-plant: {exc}", file=sys.stderr)
+        return 2
     except (OSError, ValueError, KeyError, TypeError) as exc:
         print(f"sim-plant: error: {exc}", file=sys.stderr)
         return 2

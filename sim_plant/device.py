@@ -19,7 +19,7 @@ counted as integers so that ``advance_to(k*T)`` lands on the same step for the s
 every run. Per step, in order: scheduled events due at the step's start, actuators, plants (with
 their loads at the step's start), sensors.
 
-It implements the duck-typed device interface of :class:`drivers.sim.SimDriver`:
+It implements the duck-typed device interface of :class:`sim_plant.driver.SimDriver`:
 ``advance_to(t)``, ``read(names)``, ``write(values)``; the serving side (Modbus, CAN) uses the
 same three calls, plus :meth:`PlantDevice.transport_faults`.
 

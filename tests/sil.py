@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from drivers.base import AnalogInput, AnalogOutput
-from drivers.sim import SimDriver
+from sim_plant.driver import SimDriver
 from runtime.block import LawSpec, LoopBlock, LoopConfig
 from runtime.clock import Clock, VirtualClock
 from runtime.models import FOPTD

@@ -9,7 +9,7 @@ import time
 import pytest
 
 from drivers.base import AnalogInput, AnalogOutput
-from drivers.sim import SimDriver
+from sim_plant.driver import SimDriver
 from runtime.block import LoopBlock, LoopConfig, Mode
 from runtime.clock import (
     RealtimeError,

@@ -5,12 +5,13 @@ loop, their :class:`~runtime.scan.LoopBinding`, the tasks and the
 :class:`~runtime.scan.Executive` on the requested clock, plus the housekeeping hooks of the
 trend recorder and the retained state. It is the same wiring ``tests/sil.py`` does by hand.
 
-Sim drivers get the :class:`~sim_plant.device.PlantDevice` of their channels, with the
-actuator and sensor models the channels describe. Scenario events that act on the plant
-(loads, disturbances, noise, sensor/actuator/transport faults) are scheduled on that device's
-own step grid (:meth:`PlantDevice.at`, the fault layer of :mod:`sim_plant.faults`): they are
-pure functions of simulated time, so a lockstep run with a scenario stays reproducible bit for
-bit. :class:`SimPlant` is the handle of one such device.
+Every driver is created through the driver registry: a kind with a ``config_schema`` by its
+``from_config`` (with a :class:`~drivers.base.DriverContext`), the others from their keywords.
+A driver that simulates a plant (the ``sim`` kind) exposes it as ``simulated_plant``: a handle
+with ``sensors``, ``actuators``, ``load(t, sensor, value)`` and ``fault(t, target, kind,
+params, duration)``, collected into :attr:`Runtime.devices`. Scenario events that act on the
+plant are scheduled on that plant's own step grid: they are pure functions of simulated time,
+so a lockstep run with a scenario stays reproducible bit for bit.
 
 **Clock.** Without an explicit ``clock``, the executive runs on a
 :class:`~runtime.clock.VirtualClock` when a driver is configured with ``lockstep`` (the
@@ -22,6 +23,7 @@ has none, so the watchdog and the shutdown path drive it there.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import logging
 import math
@@ -29,7 +31,7 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from drivers.base import AnalogInput, AnalogOutput, Driver
+from drivers.base import Driver
 from runtime.block import AlarmLimits, LawSpec, LoopBlock, LoopConfig
 from runtime.clock import Clock, RealTimeClock, VirtualClock
 from runtime.config.loader import ConfigError, Issue
@@ -38,7 +40,7 @@ from runtime.scan import Executive, LoopBinding, Task
 
 log = logging.getLogger("runtime.config")
 
-__all__ = ["History", "Runtime", "SimPlant", "build", "build_interfaces", "check_lockstep",
+__all__ = ["History", "Runtime", "build", "build_interfaces", "check_lockstep",
            "interfaces_schema", "optional_module"]
 
 
@@ -50,37 +52,11 @@ def optional_module(name: str):
         return None
 
 
-class SimPlant:
-    """The :class:`~sim_plant.device.PlantDevice` of one sim driver (``device``) and the
-    calls that schedule changes on it at a simulated time ``t`` (s since the run's start),
-    applied at the start of the device's first internal step at or after ``t``."""
-
-    def __init__(self, name: str, device) -> None:
-        self.name = name
-        self.device = device
-        self.sensors = [c.y for c in device.channels]
-        self.actuators = list(dict.fromkeys(c.u for c in device.channels))
-
-    def load(self, t: float, sensor: str, value: float) -> None:
-        """Load level ``value`` (actuator units, absolute) at the input of the plant behind
-        ``sensor``, from ``t`` on."""
-        dev = self.device
-        dev._row(sensor)           # ValueError for an unknown sensor, now
-        dev.at(t, lambda: dev.set_load(sensor, value))
-
-    def fault(self, t: float, target: str, kind: str, params: dict | None = None,
-              duration: float | None = None) -> None:
-        """Fault ``kind`` (:mod:`sim_plant.faults`) on the sensor or actuator signal
-        ``target`` from ``t`` on."""
-        from sim_plant.faults import make_fault
-        domain = "sensor" if target in self.sensors else "actuator"
-        self.device.schedule_fault(t, make_fault(domain, kind, target, params, duration))
-
-
 class _LoadHandle:
-    """``rt.loads[sensor].set(t, value)``: :meth:`SimPlant.load` of that sensor."""
+    """``rt.loads[sensor].set(t, value)``: ``load(t, sensor, value)`` of the simulated plant
+    behind that sensor."""
 
-    def __init__(self, plant: SimPlant, sensor: str) -> None:
+    def __init__(self, plant, sensor: str) -> None:
         self.plant, self.sensor = plant, sensor
 
     def set(self, t: float, value: float) -> None:
@@ -110,16 +86,17 @@ class History:
 
 @dataclass
 class Runtime:
-    """Everything :func:`build` made. ``devices``: sim driver name -> :class:`SimPlant`;
-    ``sensors``: sensor or actuator signal of a sim channel -> its sim driver's name;
-    ``loads``: sensor -> ``set(t, value)`` (:meth:`SimPlant.load`); ``lockstep``: names of the
+    """Everything :func:`build` made. ``devices``: driver name -> its ``simulated_plant``
+    (drivers that simulate a plant); ``sensors``: sensor or actuator signal of a simulated
+    plant -> its driver's name; ``loads``: sensor -> ``set(t, value)`` (the plant's
+    ``load``); ``lockstep``: names of the
     drivers in lockstep; ``notes``: what was not wired and why (printed by the CLI)."""
 
     config: Config
     executive: Executive
     drivers: dict[str, Driver]
     blocks: dict[str, LoopBlock]
-    devices: dict[str, SimPlant] = field(default_factory=dict)
+    devices: dict[str, object] = field(default_factory=dict)
     loads: dict[str, _LoadHandle] = field(default_factory=dict)
     sensors: dict[str, str] = field(default_factory=dict)
     trend: object | None = None
@@ -190,18 +167,11 @@ def _loop_config(spec) -> LoopConfig:
     )
 
 
-def _points(kwargs: dict, safe: dict[str, float]) -> dict:
-    """Copy of a driver's keywords with loops' safe outputs as the points' safe values."""
-    out = dict(kwargs)
-    outs = []
-    for p in kwargs.get("outputs", []):
-        p = dict(p)
-        if p.get("safe_value") is None and p.get("name") in safe:
-            p["safe_value"] = safe[p["name"]]
-        outs.append(p)
-    if "outputs" in kwargs:
-        out["outputs"] = outs
-    return out
+def _default_safe_values(driver: Driver, safe: dict[str, float]) -> None:
+    """A loop's safe output as its output point's ``safe_value`` when the point has none."""
+    for name, point in list(driver.outputs.items()):
+        if point.safe_value is None and name in safe:
+            driver.outputs[name] = dataclasses.replace(point, safe_value=safe[name])
 
 
 def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path | None = None,
@@ -219,10 +189,8 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
         history: keep every scan's SP/PV/OP in memory (:class:`History`) for metrics.
         use_config_trend: honour the config's ``trend`` section.
     """
-    from drivers.registry import create_driver
-    from drivers.scaling import scaling_from_config
-    from drivers.sim import SimDriver
-    from sim_plant.device import Channel, PlantDevice
+    from drivers.base import DriverContext
+    from drivers.registry import create_driver, driver_class
 
     lockstep = check_lockstep(config)
     if clock is None:
@@ -236,27 +204,27 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
     safe = {s.schema.op: s.schema.safe_output for s in config.loops.values()
             if s.schema.safe_output is not None}
     drivers: dict[str, Driver] = {}
-    devices: dict[str, SimPlant] = {}
+    devices: dict[str, object] = {}
     loads: dict[str, _LoadHandle] = {}
     sensors: dict[str, str] = {}
     for name, spec in config.drivers.items():
-        kwargs = _points(spec.kwargs, safe)
-        if spec.kind == "sim":
-            dev = PlantDevice([Channel(ch["plant"], ch["u"], ch["y"], ch["u0"], ch["y0"],
-                                       actuator=ch["actuator"], sensor=ch["sensor"])
-                               for ch in spec.channels], spec.dt, spec.seed)
-            plant = devices[name] = SimPlant(name, dev)
-            for ch in spec.channels:
-                loads[ch["y"]] = _LoadHandle(plant, ch["y"])
-                sensors[ch["y"]] = sensors[ch["u"]] = name
-            ins = [AnalogInput(p["name"], scaling_from_config(p.get("scaling")),
-                               p.get("unit", ""), p.get("max_age")) for p in kwargs["inputs"]]
-            outs = [AnalogOutput(p["name"], scaling_from_config(p.get("scaling")),
-                                 p.get("unit", ""), p.get("safe_value"))
-                    for p in kwargs["outputs"]]
-            drivers[name] = SimDriver(dev, ins, outs, name=name, clock=drv_clock)
+        cls = driver_class(spec.kind)
+        if getattr(cls, "config_schema", None) is not None:
+            context = DriverContext(period, lambda p, v, name=name: config.resolve(
+                ("drivers", name) + tuple(p), v))
+            drv = cls.from_config(spec.kwargs, name=name, clock=drv_clock, context=context)
         else:
-            drivers[name] = create_driver(spec.kind, name=name, clock=drv_clock, **kwargs)
+            drv = create_driver(spec.kind, name=name, clock=drv_clock, **spec.kwargs)
+        _default_safe_values(drv, safe)
+        drivers[name] = drv
+        plant = getattr(drv, "simulated_plant", None)
+        if plant is not None:
+            devices[name] = plant
+            for sig in plant.sensors:
+                loads[sig] = _LoadHandle(plant, sig)
+                sensors[sig] = name
+            for sig in plant.actuators:
+                sensors[sig] = name
 
     blocks: dict[str, LoopBlock] = {}
     bindings = []

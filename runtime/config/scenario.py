@@ -191,8 +191,9 @@ def _check(e, config: Config, doc: Document, issues: list[Issue]) -> Event | Non
         if e.action == "mode" and e.value == "cascade" and ls.sp_source is None:
             _err(issues, doc, p + ("mode",), f"loop {e.target} has no sp_source for cascade")
         return Event(e.at, e.action, e.value, loop=e.target, name=e.name, index=e.index)
-    sensors = {ch["y"]: n for n, d in config.drivers.items() for ch in d.channels}
-    actuators = {ch["u"]: n for n, d in config.drivers.items() for ch in d.channels}
+    plants = {n: d.plant for n, d in config.drivers.items() if d.plant is not None}
+    sensors = {y: n for n, p in plants.items() for y in p.sensors}
+    actuators = {u: n for n, p in plants.items() for u in p.actuators}
     if e.domain == "transport":
         _err(issues, doc, p + ("fault",), f"a {e.value} fault acts on a plant served over a "
              "wire (smcrt sim-plant), not on an in-process sim driver")
@@ -200,11 +201,10 @@ def _check(e, config: Config, doc: Document, issues: list[Issue]) -> Event | Non
     key = "actuator" if e.domain == "actuator" else "sensor"
     known = actuators if key == "actuator" else sensors
     if e.target not in known:
-        sim = [n for n, d in config.drivers.items() if d.kind == "sim"]
         where = (f"; {key}s: {', '.join(known)}" if known else
                  "; the configuration has no sim driver" + (
                      " (in a lockstep SIL run the plant and its loads live in the "
-                     "simulator's SPEC)" if not sim and config.drivers else ""))
+                     "simulator's SPEC)" if not plants and config.drivers else ""))
         _err(issues, doc, p + (key,), f"no sim channel has the {key} {e.target!r}"
              + suggest(e.target, known) + where)
         return None
@@ -217,18 +217,17 @@ def _check_on_devices(events: list[Event], config: Config, doc: Document,
                       issues: list[Issue]) -> None:
     """What only the device can tell (noise on a sensor without a noise model, a
     disturbance input the plant lacks, a transmitter failure without a 4-20 mA transmitter):
-    the events applied to a throw-away device of each sim driver."""
-    from sim_plant.device import Channel, PlantDevice
+    the events applied to a fresh device of each simulated plant."""
     from sim_plant.scenario import ScenarioError
 
-    for name, spec in config.drivers.items():
-        mine = [e for e in events if e.target is not None and e.target in
-                {c["y"] for c in spec.channels} | {c["u"] for c in spec.channels}]
+    for spec in config.drivers.values():
+        if spec.plant is None:
+            continue
+        signals = set(spec.plant.sensors) | set(spec.plant.actuators)
+        mine = [e for e in events if e.target is not None and e.target in signals]
         if not mine:
             continue
-        dev = PlantDevice([Channel(c["plant"], c["u"], c["y"], c["u0"], c["y0"],
-                                   actuator=c["actuator"], sensor=c["sensor"])
-                           for c in spec.channels], spec.dt, spec.seed)
+        dev = spec.plant.fresh().device
         for e in mine:
             try:
                 _plant_scenario([e]).apply(dev)

@@ -5,8 +5,9 @@ must not be ignored) and is *strict*: a number is a YAML number (``1``, ``0.5``,
 never a string or ``true``; floats must be finite. Units: seconds for every time, engineering
 units of the PV point for set points and PV alarms, of the OP point for outputs.
 
-Sections whose content depends on a ``kind`` (drivers, sim plants) are typed ``Any`` here and
-validated by :mod:`runtime.config.validate` against the model of their kind, so an error
+Sections whose content depends on a ``kind`` (drivers) are typed ``Any`` here and validated
+by :mod:`runtime.config.validate` against the model of their kind (a kind whose driver class
+declares its own ``config_schema``, as ``sim`` does, is validated against that), so an error
 points at the key inside the driver instead of at a union of every driver type.
 
 ``docs/configuration.md`` documents every key; keep the two in step.
@@ -23,9 +24,8 @@ from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Fie
 __all__ = [
     "AlarmsSchema", "CanDriverSchema", "CanLockstepSchema", "CanopenDriverSchema",
     "CanopenPdoSchema", "ModbusLockstepSchema", "ConfigSchema", "LoopSchema", "ModelSchema",
-    "ModbusRtuSchema", "ModbusTcpSchema", "NAME_RE", "PlantLagsSchema", "PlantNamedSchema",
-    "PlantTFSchema", "RealtimeSchema", "RetainSchema", "ScalingSchema", "ScanSchema",
-    "SimChannelSchema", "SimDriverSchema", "SimSchema", "TaskSchema", "TrendSchema", "DRIVER_SCHEMAS",
+    "ModbusRtuSchema", "ModbusTcpSchema", "NAME_RE", "RealtimeSchema", "RetainSchema", "ScalingSchema", "ScanSchema",
+    "SimSchema", "TaskSchema", "TrendSchema", "DRIVER_SCHEMAS",
     "ControlSocketSchema", "InterfacesSchema", "ModbusViewSchema", "OpcUaSchema", "SystemdSchema",
 ]
 
@@ -134,14 +134,6 @@ class _InputMixin(_Model):
 
 class _OutputMixin(_Model):
     safe_value: Num | None = None
-
-
-class SimInput(_Point, _InputMixin):
-    pass
-
-
-class SimOutput(_Point, _OutputMixin):
-    pass
 
 
 with warnings.catch_warnings():   # 'register' is a fine field name; pydantic warns
@@ -321,65 +313,12 @@ class CanopenDriverSchema(_Driver):
     outputs: list[CanopenOutput] = []
 
 
-class PlantNamedSchema(_Model):
-    """One of the paper's plants by name, optionally with another dead time (a model error)."""
-
-    name: Literal["eq36", "eq38", "eq40"]
-    dead_time: NonNeg | None = None
-
-
-class PlantTFSchema(_Model):
-    """``num(s)/den(s) e^{-dead_time s}``, coefficients highest power first."""
-
-    num: Annotated[list[Num], Field(min_length=1)]
-    den: Annotated[list[Num], Field(min_length=1)]
-    dead_time: NonNeg = 0.0
-
-
-class PlantLagsSchema(_Model):
-    """``gain e^{-dead_time s} / (s^i prod(T_j s + 1))`` (``i = 1`` with ``integrator``)."""
-
-    gain: NonZero
-    time_constants: list[Seconds] = []
-    dead_time: NonNeg = 0.0
-    integrator: bool = False
-
-
-class SimChannelSchema(_Model):
-    """One simulated plant between an actuator and a sensor signal
-    (:class:`sim_plant.device.Channel`): linear, ``y = y0 + G(s) (u - u0 + load)`` around an
-    operating point (``u0`` default 0); nonlinear (``mixing_tank``, ``cstr``), ``y = y0 +
-    plant(u + load)`` starting at the steady state of ``u0`` (default: the plant's own nominal
-    point). ``plant`` is checked through :mod:`sim_plant.catalog`, ``actuator_model`` and
-    ``sensor_model`` through :func:`sim_plant.catalog.actuator` / ``sensor``."""
-
-    plant: Any
-    actuator: Name
-    sensor: Name
-    u0: Num | None = None
-    y0: Num = 0.0
-    actuator_model: dict[str, Any] | None = None
-    sensor_model: dict[str, Any] | None = None
-
-
-class SimDriverSchema(_Driver):
-    """The in-process simulated plant (:class:`drivers.sim.SimDriver` on a
-    :class:`sim_plant.device.PlantDevice`)."""
-
-    dt: Seconds | None = None
-    seed: Annotated[int, Field(ge=0)] = 0
-    channels: Annotated[list[SimChannelSchema], Field(min_length=1)]
-    inputs: list[SimInput] | None = None
-    outputs: list[SimOutput] | None = None
-
-
 DRIVER_SCHEMAS: dict[str, type[_Driver]] = {
     "modbus_tcp": ModbusTcpSchema,
     "modbus_rtu_tcp": ModbusTcpSchema,
     "modbus_rtu": ModbusRtuSchema,
     "can": CanDriverSchema,
     "canopen": CanopenDriverSchema,
-    "sim": SimDriverSchema,
 }
 
 

@@ -23,9 +23,9 @@ Checks beyond the schema:
 * ``retain``/``trend``: the directory of the file exists;
 * a driver's ``lockstep``: its ``period`` equals ``scan.period`` (one tick advances the
   simulated plant by one scan), CAN ids fit 11 bits unless ``extended``, tick and ack differ;
-* sim plants through :mod:`sim_plant.catalog` (unknown parameters at their key), a linear
-  plant's dead time at most :data:`MAX_DEAD_TIME_SAMPLES` steps of ``dt``, simulated once at
-  the driver's ``dt`` (and, nonlinear plants, from ``u0``);
+* a kind whose driver class declares ``config_schema`` (``sim``) is validated against it and
+  built once through its ``from_config`` (:meth:`_Validator.protocol_driver`); its
+  :class:`~drivers.base.ConfigKeyError` is placed at the key it names;
 * ``interfaces``: its schema, and every ``modbus_view.writable`` loop exists.
 """
 
@@ -37,7 +37,7 @@ import math
 import re
 import sys
 import typing
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -46,9 +46,9 @@ from pydantic import BaseModel, ValidationError
 from runtime.config.loader import ConfigError, Document, Issue, Path_, apply_overrides, load_yaml
 from runtime.config.schema import (
     DRIVER_SCHEMAS, NAME_RE, ConfigSchema, InterfacesSchema, LoopSchema, RetainSchema,
-    ScanSchema, SimDriverSchema, SimSchema, TrendSchema,
+    ScanSchema, SimSchema, TrendSchema,
 )
-from runtime.models import ProcessModel
+from runtime.models import MAX_DEAD_TIME_SAMPLES, ProcessModel
 
 __all__ = ["Config", "DriverSpec", "LoopSpec", "load_config", "validate_document",
            "pydantic_issues", "validate_model", "suggest"]
@@ -57,20 +57,20 @@ __all__ = ["Config", "DriverSpec", "LoopSpec", "load_config", "validate_document
 # ------------------------------------------------------------------------ results
 @dataclass
 class DriverSpec:
-    """A validated driver: its kind, constructor keywords (without ``name``/``clock``/
-    ``device``) and the names of its points. For ``sim``: the plants of its channels."""
+    """A validated driver: its kind, constructor keywords (without ``name``/``clock``; for a
+    kind with a ``config_schema``: the validated section for its ``from_config``) and the
+    names of its points."""
 
     name: str
     kind: str
     kwargs: dict
     inputs: list[str]
     outputs: list[str]
-    channels: list[dict] = field(default_factory=list)
-    """sim: ``{plant, u, y, u0, y0, actuator, sensor}`` (:class:`sim_plant.device.Channel`)."""
-    dt: float | None = None
-    seed: int = 0
     lockstep: dict | None = None
     """The driver's ``lockstep`` mapping (Modbus, CAN), ``None`` without one."""
+    plant: Any = None
+    """The trial driver's ``simulated_plant`` (``sensors``, ``actuators``, ``fresh()``), for
+    scenarios checked against the configuration; ``None`` for field drivers."""
 
 
 @dataclass
@@ -101,8 +101,7 @@ class Config:
 
     def resolve(self, path: Path_, value: str) -> Path:
         """A file name written at ``path``, relative to the directory of the file holding it."""
-        p = Path(value)
-        return p if p.is_absolute() else Path(self.doc.source_file(path)).parent / p
+        return resolve_file(self.doc, path, value)
 
     def summary(self) -> dict:
         n_in = sum(len(d.inputs) for d in self.drivers.values())
@@ -118,6 +117,13 @@ class Config:
             "scan_period": self.period,
             "files": list(self.doc.files),
         }
+
+
+def resolve_file(doc: Document, path: Path_, value: str) -> Path:
+    """The file name ``value`` written at ``path`` of ``doc``, relative to the directory of
+    the file holding it (absolute names as they are)."""
+    p = Path(value)
+    return p if p.is_absolute() else Path(doc.source_file(path)).parent / p
 
 
 # --------------------------------------------------------------- pydantic -> issues
@@ -268,13 +274,6 @@ def validate_model(cls: type[BaseModel], data: Any, prefix: Path_, doc: Document
 
 # ------------------------------------------------------------------------ validator
 _FLOAT_MAX = sys.float_info.max
-
-MAX_DEAD_TIME_SAMPLES = 1_000_000
-"""The most sample periods a dead time may span: a loop's model dead time at the loop's
-period, a simulated linear plant's at the sim driver's ``dt``. The laws and the simulation
-hold a dead time as a buffer of one float per sample (:mod:`runtime.models`,
-:mod:`sim_plant.plants`), so a tiny period or a huge dead time would allocate without bound
-(8 MB per buffer at this limit)."""
 
 _NULLABLE = {"canopen": ("event_timer", "heartbeat_time", "heartbeat_timeout",
                          "expect_profile")}
@@ -489,9 +488,12 @@ class _Validator:
         return ("drivers", name)
 
     def driver(self, name: str, kind: str, body: dict, scan: ScanSchema | None):
-        from drivers.registry import create_driver
+        from drivers.registry import create_driver, driver_class
 
         path = ("drivers", name)
+        driver_cls = driver_class(kind)
+        if getattr(driver_cls, "config_schema", None) is not None:
+            return self.protocol_driver(name, kind, driver_cls, body, scan)
         cls = DRIVER_SCHEMAS.get(kind)
         if cls is None:        # a plug-in kind: its own constructor is the only check
             kwargs = {k: v for k, v in body.items() if k != "kind"}
@@ -509,8 +511,6 @@ class _Validator:
                     kwargs[k] = None
             if len(self.issues) > n0:
                 return None
-        if kind == "sim":
-            return self.sim_driver(name, s, scan)
         if s is not None and getattr(s, "lockstep", None) is not None:
             if not self.lockstep(path, kind, s.lockstep, scan):
                 return None
@@ -531,6 +531,33 @@ class _Validator:
             return None
         return DriverSpec(name, kind, kwargs, list(drv.inputs), list(drv.outputs),
                           lockstep=kwargs.get("lockstep"))
+
+    def protocol_driver(self, name: str, kind: str, cls, body: dict,
+                        scan: ScanSchema | None) -> DriverSpec | None:
+        """A kind that follows the driver-kind protocol (``config_schema``, ``from_config``):
+        its section (without ``kind``) validated against ``cls.config_schema`` with positions,
+        then a trial driver built (never opened) with a :class:`~drivers.base.DriverContext`;
+        a ``ValueError`` with a ``path`` (:class:`~drivers.base.ConfigKeyError`) is placed at
+        ``("drivers", name) + path`` (at the key for an ``unknown key`` message). The point
+        names are the trial driver's."""
+        from drivers.base import DriverContext
+
+        path = ("drivers", name)
+        section = {k: v for k, v in body.items() if k != "kind"}
+        s = validate_model(cls.config_schema, section, path, self.doc, self.issues)
+        if s is None or scan is None:
+            return None
+        data = s.model_dump(exclude_unset=True, by_alias=True)
+        context = DriverContext(scan.period, lambda p, v: resolve_file(self.doc, path + tuple(p), v))
+        try:
+            drv = cls.from_config(data, name=name, clock=lambda: 0.0, context=context)
+        except ValueError as exc:
+            where = path + tuple(getattr(exc, "path", ()))
+            msg = getattr(exc, "message", None) or str(exc)
+            self.err(where, msg, key=msg.startswith("unknown key"))
+            return None
+        return DriverSpec(name, kind, data, list(drv.inputs), list(drv.outputs),
+                          plant=getattr(drv, "simulated_plant", None))
 
     def lockstep(self, path: Path_, kind: str, ls, scan: ScanSchema | None) -> bool:
         """Cross-field checks of a driver's ``lockstep`` (the keys are the schema's)."""
@@ -553,204 +580,6 @@ class _Validator:
                                        f"{ls.period:g} s)")
             ok = False
         return ok
-
-    def sim_driver(self, name: str, s: SimDriverSchema, scan: ScanSchema | None):
-        path = ("drivers", name)
-        dt = s.dt if s.dt is not None else (scan.period if scan else None)
-        if dt is None:
-            return None
-        if scan is not None:
-            ratio = scan.period / dt
-            if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio):
-                self.err(path + ("dt",), f"must divide the scan period {scan.period:g} s "
-                                         f"(got {dt:g} s)")
-                return None
-        ok = True
-        channels = []
-        sensors: dict[str, int] = {}
-        for i, ch in enumerate(s.channels):
-            cpath = path + ("channels", i)
-            entry = self.sim_channel(cpath, ch, dt)
-            if ch.sensor in sensors:
-                self.err(cpath + ("sensor",), f"sensor {ch.sensor!r} is already the sensor of "
-                                              f"channels[{sensors[ch.sensor]}]")
-                ok = False
-            sensors[ch.sensor] = i
-            if ch.sensor == ch.actuator:
-                self.err(cpath + ("sensor",), "sensor and actuator must be different signals")
-                ok = False
-            if entry is None:
-                ok = False
-                continue
-            channels.append(entry)
-        if ok:
-            from sim_plant.device import Channel, PlantDevice
-            try:        # what the builder will do: shared actuators must agree
-                PlantDevice([Channel(c["plant"], c["u"], c["y"], c["u0"], c["y0"],
-                                     actuator=c["actuator"], sensor=c["sensor"])
-                             for c in channels], dt, s.seed)
-            except ValueError as exc:
-                self.err(path + ("channels",), str(exc))
-                ok = False
-        actuators = [c.actuator for c in s.channels]
-        for direction, given, allowed, what in (
-                ("inputs", s.inputs, list(sensors), "sensor"),
-                ("outputs", s.outputs, list(dict.fromkeys(actuators)), "actuator")):
-            if given is None:
-                continue
-            seen = set()
-            for i, p in enumerate(given):
-                ppath = path + (direction, i, "name")
-                if p.name not in allowed:
-                    self.err(ppath, f"{p.name!r} is not the {what} of any channel of this "
-                                    f"driver" + suggest(p.name, allowed)
-                             + f" ({what}s: {', '.join(allowed)})")
-                    ok = False
-                if p.name in seen:
-                    self.err(ppath, f"point {p.name!r} is listed twice")
-                    ok = False
-                seen.add(p.name)
-                if p.scaling is not None:
-                    from drivers.scaling import scaling_from_config
-                    try:
-                        scaling_from_config(p.scaling.model_dump(exclude_unset=True))
-                    except ValueError as exc:
-                        self.err(path + (direction, i, "scaling"), str(exc))
-                        ok = False
-        if not ok:
-            return None
-        ins = [p.name for p in s.inputs] if s.inputs is not None else list(sensors)
-        outs = ([p.name for p in s.outputs] if s.outputs is not None
-                else list(dict.fromkeys(actuators)))
-        kwargs = {"inputs": [p.model_dump(exclude_unset=True) for p in s.inputs or []]
-                  if s.inputs is not None else [{"name": n} for n in ins],
-                  "outputs": [p.model_dump(exclude_unset=True) for p in s.outputs or []]
-                  if s.outputs is not None else [{"name": n} for n in outs]}
-        return DriverSpec(name, "sim", kwargs, ins, outs, channels, dt, s.seed)
-
-    def sim_channel(self, cpath: Path_, ch, dt: float) -> dict | None:
-        """One sim channel: the plant (:func:`plant_spec`), its simulation at ``dt`` from
-        ``u0``, the actuator and sensor models; ``None`` after reporting the errors."""
-        from sim_plant import catalog
-        from sim_plant.plants import LTIPlant, TransferFunction
-
-        ppath = cpath + ("plant",)
-        n0 = len(self.issues)
-        plant = self.plant(ppath, ch.plant)
-        samples = plant.dead_time / dt if isinstance(plant, TransferFunction) else 0.0
-        if not samples <= MAX_DEAD_TIME_SAMPLES:
-            self.err(ppath, f"dead time {plant.dead_time:g} s is {samples:.6g} samples of dt "
-                            f"{dt:g} s; the simulation holds it sample by sample, at most "
-                            f"{MAX_DEAD_TIME_SAMPLES}")
-            plant = None
-        if plant is not None:
-            try:
-                if isinstance(plant, TransferFunction):
-                    LTIPlant(plant, dt)
-                else:
-                    plant.simulator(dt, ch.u0)
-            except (ValueError, ArithmeticError) as exc:
-                # a plant the catalog built fails at its starting point or its step
-                self.err(cpath + ("u0",) if ch.u0 is not None else ppath,
-                         f"cannot simulate this plant: {exc}")
-                plant = None
-            except Exception as exc:   # scipy on a degenerate denominator
-                self.err(ppath, f"cannot simulate this plant: {type(exc).__name__}: {exc}")
-                plant = None
-        models = {}
-        for key, make in (("actuator_model", catalog.actuator),
-                          ("sensor_model", catalog.sensor)):
-            spec = getattr(ch, key)
-            try:
-                models[key] = make(spec)
-            except (ValueError, TypeError) as exc:
-                self.err(self._param_path(cpath + (key,), spec or {}, str(exc)), str(exc),
-                         key="unknown parameter" in str(exc))
-        if plant is None or len(self.issues) > n0:
-            return None
-        return {"plant": plant, "u": ch.actuator, "y": ch.sensor, "u0": ch.u0, "y0": ch.y0,
-                "actuator": models["actuator_model"], "sensor": models["sensor_model"]}
-
-    @staticmethod
-    def _param_path(path: Path_, spec: dict, msg: str) -> Path_:
-        """The key of ``spec`` that a catalog message names (``unknown parameter 'x'``,
-        ``x must be ...``), else ``path`` itself."""
-        m = re.search(r"parameter '([^']+)'", msg)
-        if m and m.group(1) in spec:
-            return path + (m.group(1),)
-        for k in spec:
-            if re.search(rf"(^|: ){re.escape(str(k))} (must|follows)", msg):
-                return path + (k,)
-        return path
-
-    def plant(self, ppath: Path_, plant: Any):
-        """A plant of :mod:`sim_plant.catalog` from its config: a name, ``{name: ..., <its
-        parameters>}``, or the nameless linear forms ``{num, den, dead_time}`` (``tf``) and
-        ``{gain, time_constants, dead_time, integrator}`` (``lags``)."""
-        from sim_plant import catalog
-
-        names = list(catalog.PLANTS)
-        shapes = "or a mapping with num/den (tf) or gain/time_constants (lags)"
-        if isinstance(plant, str):
-            if plant not in catalog.PLANTS:
-                self.err(ppath, f"unknown plant {plant!r}" + suggest(plant, names)
-                         + f"; plants: {', '.join(names)}, {shapes}")
-                return None
-            spec = {"name": plant}
-        elif isinstance(plant, dict):
-            spec = dict(plant)
-            if "name" not in spec:
-                if "num" in spec or "den" in spec:
-                    spec["name"] = "tf"
-                elif "gain" in spec and "tau" not in spec:
-                    spec["name"] = "lags"
-                else:
-                    self.err(ppath, f"a plant mapping needs 'name' (one of {', '.join(names)}),"
-                                    " 'num' and 'den', or 'gain' and 'time_constants'")
-                    return None
-            name = spec["name"]
-            if not isinstance(name, str) or name not in catalog.PLANTS:
-                self.err(ppath + ("name",), f"unknown plant {name!r}"
-                         + suggest(str(name), names) + f"; plants: {', '.join(names)}")
-                return None
-            _, allowed, required = catalog.PLANTS[name]
-            ok = True
-            for k in spec:
-                if k != "name" and k not in allowed:
-                    self.err(ppath + (k,), f"unknown parameter of plant {name}"
-                             + suggest(k, allowed) + f"; parameters: "
-                             f"{', '.join(allowed) or 'none'}", key=True)
-                    ok = False
-            for k in required:
-                if k not in spec:
-                    self.err(ppath, f"plant {name}: required parameter {k!r} is missing")
-                    ok = False
-            for k, v in spec.items():
-                if k == "name" or k not in allowed:
-                    continue
-                if k == "integrator":
-                    if not isinstance(v, bool):
-                        self.err(ppath + (k,), f"must be true or false (got {_show(v)})")
-                        ok = False
-                elif k in ("num", "den", "time_constants"):
-                    if not isinstance(v, list) or not all(
-                            isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
-                        self.err(ppath + (k,), f"must be a list of numbers (got {_show(v)})")
-                        ok = False
-                elif isinstance(v, bool) or not isinstance(v, (int, float)):
-                    self.err(ppath + (k,), f"must be a number (got {_show(v)})")
-                    ok = False
-            if not ok:
-                return None
-        else:
-            self.err(ppath, f"must be a plant name or a mapping (got {_show(plant)})")
-            return None
-        try:
-            return catalog.plant(spec)
-        except (ValueError, ArithmeticError, TypeError) as exc:
-            msg = re.sub(r"^(plant )?\w+: ", "", str(exc))
-            self.err(self._param_path(ppath, spec, str(exc)), msg)
-            return None
 
     # -- loops ------------------------------------------------------------------------------
     def loops(self, schemas: dict[str, LoopSchema], scan: ScanSchema,

@@ -172,8 +172,8 @@ loops:
 
 def test_nonlinear_plant_from_its_own_operating_point(tmp_path, capsys):
     cfg = load_config(write(tmp_path, TANK))
-    ch = cfg.drivers["plant"].channels[0]
-    assert ch["u0"] is None and ch["sensor"].noise_std == 0.05
+    (ch,) = cfg.drivers["plant"].plant.device.channels
+    assert ch.u0 is None and ch.sensor.noise_std == 0.05
     scen = write(tmp_path, "duration: 60\nevents:\n"
                            "  - {at: 10, sensor: TT1, disturbance: {cold_flow: 1.2}}\n"
                            "  - {at: 20, sensor: TT1, noise: false}\n"
@@ -197,16 +197,14 @@ def test_plant_errors_at_their_key(tmp_path):
     bad = TANK.replace("flow: 2.0, temperature", "flw: 2.0, temperature")
     p = write(tmp_path, bad)
     (msg,) = issues(p)
-    assert msg.startswith(f"{p}:8:36: drivers.plant.channels[0].plant.flw: unknown parameter "
-                          "of plant mixing_tank (did you mean 'flow'?); parameters: flow,")
+    assert msg == f"{p}:8:36: drivers.plant.channels[0].plant.flw: unknown key (did you mean 'flow'?)"
     p = write(tmp_path, TANK.replace("plant: {name: mixing_tank, flow: 2.0, temperature: 50.0}",
                                      "plant: {name: foptd, gain: 1.0, tau: -3}"))
-    assert issues(p) == [f"{p}:8:46: drivers.plant.channels[0].plant.tau: tau must be > 0 (s), "
-                         "got -3.0"]
+    assert issues(p) == [f"{p}:8:46: drivers.plant.channels[0].plant.tau: must be > 0 (s) (got -3)"]
     p = write(tmp_path, TANK.replace("noise_std: 0.05", "noise_sdt: 0.05"))
     (msg,) = issues(p)
-    assert msg.startswith(f"{p}:11:34: drivers.plant.channels[0].sensor_model.noise_sdt: "
-                          "sensor: unknown parameter 'noise_sdt' (did you mean 'noise_std'?)")
+    assert msg == (f"{p}:11:34: drivers.plant.channels[0].sensor_model.noise_sdt: "
+                   "unknown key (did you mean 'noise_std'?)")
 
 
 def test_trend_backups_zero_is_refused_at_its_position():

@@ -129,10 +129,10 @@ def can_runtime(io: Mapping[str, Any], **kw: Any) -> SilRun:
 
 
 def sim_runtime(device: Any, **kw: Any) -> SilRun:
-    """The in-process reference: the same loop on :class:`drivers.sim.SimDriver` bound to
+    """The in-process reference: the same loop on :class:`sim_plant.driver.SimDriver` bound to
     ``device`` (what ``tests.sil.rig`` does, for any device)."""
     from drivers.base import AnalogInput, AnalogOutput
-    from drivers.sim import SimDriver
+    from sim_plant.driver import SimDriver
 
     return runtime(lambda clock: SimDriver(device, [AnalogInput("y")], [AnalogOutput("u", safe_value=0.0)],
                                            clock=clock), **kw)

@@ -1,6 +1,6 @@
 """Lockstep SIL over the python-can virtual bus, both ends in-process on separate threads: the
 runtime executive with the real CAN driver here, the simulator's CAN node answering on the
-notifier thread. The trend must equal the in-process SIL through ``drivers/sim.py``, with the
+notifier thread. The trend must equal the in-process SIL through ``sim_plant/driver.py``, with the
 protocol version 1 (tick and ack frames) and version 2 (embedded trailers, CAN FD frames)."""
 
 from __future__ import annotations

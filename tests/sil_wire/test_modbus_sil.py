@@ -1,7 +1,7 @@
 """Lockstep SIL over Modbus TCP between two processes: the simulator (``python -m sim_plant
 serve``) as a subprocess on 127.0.0.1 with an ephemeral port, the runtime executive here with
 the real Modbus driver. The trend must equal the in-process SIL (``tests/sil.py``, through
-``drivers/sim.py``) of the same case: the protocol layer is transparent.
+``sim_plant/driver.py``) of the same case: the protocol layer is transparent.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ import pytest
 
 from drivers.base import AnalogInput
 from drivers.quality import Quality, Reason
-from drivers.sim import SimDriver
+from sim_plant.driver import SimDriver
 from sim_plant.actuators import Actuator
 from sim_plant.device import Channel, PlantDevice
 from sim_plant.faults import make_fault

@@ -1,5 +1,5 @@
 """A lockstep SIL run: the mixing tank behind an actuator and a 4-20 mA transmitter, read and
-written by drivers.sim.SimDriver, controlled by IM-SMC in the runtime's executive, driven by a
+written by sim_plant.driver.SimDriver, controlled by IM-SMC in the runtime's executive, driven by a
 scenario (commands through the executive's command path, the rest applied to the device).
 Deterministic: two runs give the same trend bit for bit."""
 
@@ -7,7 +7,7 @@ import pytest
 
 from drivers.base import AnalogInput, AnalogOutput
 from drivers.scaling import milliamp
-from drivers.sim import SimDriver
+from sim_plant.driver import SimDriver
 from runtime.block import LawSpec, LoopBlock, LoopConfig
 from runtime.clock import VirtualClock
 from runtime.models import FOPTD

@@ -5,6 +5,7 @@ import math
 
 import pytest
 
+from drivers.base import ConfigKeyError
 from sim_plant import catalog
 from sim_plant.device import Channel, PlantDevice
 from sim_plant.plants import PAPER_PLANTS, LTIPlant
@@ -62,24 +63,34 @@ def test_paper_plant_with_dead_time_error_and_tf():
     assert _step_response(tf, 0.1, 100) == _step_response(fo, 0.1, 100)
 
 
-@pytest.mark.parametrize("spec, message", [
-    ({"name": "mixing-tank"}, "unknown plant 'mixing-tank' (did you mean 'mixing_tank'?)"),
-    ({"name": "foptd", "gain": 1.0}, "plant foptd: missing parameter 'tau'"),
-    ({"name": "foptd", "gain": 1.0, "tau": 2.0, "deadtime": 1.0},
-     "plant foptd: unknown parameter 'deadtime' (did you mean 'dead_time'?)"),
-    ({"name": "foptd", "gain": 0.0, "tau": 2.0}, "foptd: gain must be != 0"),
-    ({"name": "foptd", "gain": 1.0, "tau": -2.0}, "foptd: tau must be > 0"),
-    ({"name": "tf", "num": [1.0, 0.0], "den": [1.0, 1.0]}, "strictly proper"),
-    ({"name": "mixing_tank", "flow": 2.0, "cold_flow": 1.0}, "unknown parameter 'cold_flow'"),
-    ({"name": "mixing_tank", "flow": 2.0, "temperature": 90.0},
-     "temperature must lie between cold_temp 20.0 and hot_temp 80.0"),
-    ({"name": "mixing_tank", "flow": "fast"}, "mixing_tank: flow must be a finite number"),
-    ({"gain": 1.0}, "plant: missing 'name'"),
+@pytest.mark.parametrize("spec, path, message", [
+    ({"name": "mixing-tank"}, ("name",),
+     "unknown plant 'mixing-tank' (did you mean 'mixing_tank'?)"),
+    ({"name": "foptd", "gain": 1.0}, ("tau",), "required key of plant foptd is missing"),
+    ({"name": "foptd", "gain": 1.0, "tau": 2.0, "deadtime": 1.0}, ("deadtime",),
+     "unknown key (did you mean 'dead_time'?)"),
+    ({"name": "foptd", "gain": 0.0, "tau": 2.0}, ("gain",), "must be != 0"),
+    ({"name": "foptd", "gain": 1.0, "tau": -2.0}, ("tau",), "must be > 0 (s) (got -2)"),
+    ({"name": "tf", "num": [1.0, 0.0], "den": [1.0, 1.0]}, ("num",), "strictly proper"),
+    ({"num": [1.0], "den": [1.0, "x"]}, ("den", 1), "must be a number (got 'x')"),
+    ({"name": "mixing_tank", "flow": 2.0, "cold_flow": 1.0}, ("cold_flow",),
+     "unknown key (did you mean 'flow'?)"),
+    ({"name": "mixing_tank", "flow": 2.0, "temperature": 90.0}, ("temperature",),
+     "must lie between cold_temp 20.0 and hot_temp 80.0"),
+    ({"name": "mixing_tank", "flow": "fast"}, ("flow",), "must be a number (got 'fast')"),
+    ({"gain": 1.0}, (), "give time_constants or integrator: true"),
+    ({"tau": 1.0}, (), "a plant mapping needs 'name'"),
+    # the example: a nameless lags form has no tau
+    ({"gain": 2.5, "tau": 30, "dead_time": 45}, ("tau",),
+     "unknown key (lags take time_constants: [TAU, ...]; a first-order lag by name is "
+     "{name: foptd, gain, tau, dead_time})"),
+    ({"gain": 2.5, "time_constants": [30, -1]}, ("time_constants", 1), "must be > 0 (s)"),
 ])
-def test_catalog_rejects_bad_specs(spec, message):
-    with pytest.raises(ValueError) as exc:
+def test_catalog_rejects_bad_specs(spec, path, message):
+    with pytest.raises(ConfigKeyError) as exc:
         catalog.plant(spec)
-    assert message in str(exc.value)
+    assert exc.value.path == path
+    assert message in exc.value.message
 
 
 def test_channel_from_config_builds_models():
@@ -94,7 +105,13 @@ def test_channel_from_config_builds_models():
     assert ch.plant.total_flow() == pytest.approx(1.5)
     assert ch.actuator.rate == 2.0 and ch.actuator.stiction == 0.5
     assert ch.sensor.transmitter.raw_at_20ma == 27648.0
-    with pytest.raises(ValueError, match="sensor transmitter: missing parameter 'eu'"):
+    with pytest.raises(ConfigKeyError, match="required key of transmitter is missing") as exc:
         catalog.sensor({"transmitter": {"raw": [4, 20]}})
-    with pytest.raises(ValueError, match="actuator: unknown parameter 'rate_limit'"):
+    assert exc.value.path == ("transmitter", "eu")
+    with pytest.raises(ConfigKeyError, match="unknown key; keys of actuator_model: low,") as exc:
         catalog.actuator({"rate_limit": 1.0})
+    assert exc.value.path == ("rate_limit",)
+    with pytest.raises(ConfigKeyError, match="must be a number") as exc:
+        catalog.channel({"plant": "eq36", "actuator": "u", "sensor": "y",
+                         "sensor_model": {"transmitter": {"eu": [0, "100"]}}})
+    assert exc.value.path == ("sensor_model", "transmitter", "eu", 1)

@@ -37,7 +37,7 @@ def test_dbc_of_a_runtime_driver_is_relative_to_the_runtime_config(elsewhere):
     _write(elsewhere / "plc" / "net" / "io.dbc", "VERSION \"\"\n")
     _runtime_config(elsewhere)
     spec = _write(elsewhere / "sim" / "plant.yaml",
-                  "device: {channels: [{plant: eq36, actuator: u, sensor: y}]}\n"
+                  "device: {dt: 0.1, channels: [{plant: eq36, actuator: u, sensor: y}]}\n"
                   "runtime_config: ../plc/runtime.yaml\n"
                   "scenario: steps.yaml\n"
                   "can: {driver: can0}\n")
@@ -50,12 +50,12 @@ def test_dbc_of_a_runtime_driver_is_relative_to_the_runtime_config(elsewhere):
 def test_dbc_named_by_the_spec_is_relative_to_the_spec(elsewhere):
     _runtime_config(elsewhere)
     spec = _write(elsewhere / "sim" / "plant.yaml",
-                  "device: {channels: [{plant: eq36, actuator: u, sensor: y}]}\n"
+                  "device: {dt: 0.1, channels: [{plant: eq36, actuator: u, sensor: y}]}\n"
                   "runtime_config: ../plc/runtime.yaml\n"
                   "can: {driver: can0, dbc: own.dbc}\n")
     assert load_spec(spec)["can"]["dbc"] == str((elsewhere / "sim" / "own.dbc").resolve())
     inline = _write(elsewhere / "sim" / "inline.yaml",
-                    "device: {channels: [{plant: eq36, actuator: u, sensor: y}]}\n"
+                    "device: {dt: 0.1, channels: [{plant: eq36, actuator: u, sensor: y}]}\n"
                     "can: {interface: virtual, channel: x, dbc: db/b.dbc, inputs: [], outputs: []}\n")
     assert load_spec(inline)["can"]["dbc"] == str((elsewhere / "sim" / "db" / "b.dbc").resolve())
 
@@ -63,7 +63,7 @@ def test_dbc_named_by_the_spec_is_relative_to_the_spec(elsewhere):
 def test_absolute_dbc_and_no_dbc_are_left_as_they_are(elsewhere):
     absolute = str(elsewhere / "x.dbc")
     spec = _write(elsewhere / "sim" / "plant.yaml",
-                  "device: {channels: [{plant: eq36, actuator: u, sensor: y}]}\n"
+                  "device: {dt: 0.1, channels: [{plant: eq36, actuator: u, sensor: y}]}\n"
                   f"can: {{interface: virtual, channel: x, dbc: '{absolute}', inputs: [], outputs: []}}\n"
                   "modbus: {host: 127.0.0.1, port: 0, inputs: [], outputs: []}\n")
     loaded = load_spec(spec)

@@ -1,6 +1,6 @@
 """Acceptance: the runtime process and the simulator process over a real SocketCAN ``vcan0``,
 case 4.2 of the paper (eq 38 plant, TDSMC with Table 2's tuning) in lockstep, giving the same
-trend and metrics as the in-process run through ``drivers/sim.py``.
+trend and metrics as the in-process run through ``sim_plant/driver.py``.
 
 Marked ``vcan``: natively where vcan0 exists, otherwise inside the QEMU guest (no loopback, no
 network: CAN only), otherwise skipped. Kept lean for the guest, where Python runs ~18x slower:

@@ -1,5 +1,5 @@
-# invalid: an error inside an included device map names that file
-# expect: tests/config/invalid/devices/bad-plant.yaml:4:5: drivers.plant.channels[0].sensor: required key is missing
+# invalid: an error inside an included device map names that file (the plant grammar reports a
+# channel's first error: the misspelt key, whose suggestion is the missing one)
 # expect: tests/config/invalid/devices/bad-plant.yaml:4:32: drivers.plant.channels[0].sensr: unknown key (did you mean 'sensor'?)
 scan:
   period: 0.1

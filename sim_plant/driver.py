@@ -1,0 +1,233 @@
+"""The ``sim`` driver kind: an in-process driver bound directly to a simulated device.
+
+The quickest SIL runs. The driver honours the same rules as a field driver: raw values from the
+device go through the point's scaling (so a simulated 4-20 mA transmitter below 3.6 mA is
+``BAD`` sensor failure exactly as it would be over Modbus), staleness uses the driver's clock,
+and nothing raises into the scan.
+
+The device is any object with this duck-typed interface (:class:`~sim_plant.device.PlantDevice`
+is one):
+
+``advance_to(t: float) -> None``
+    bring the simulated plant to time ``t`` (s, the driver's clock) with the last outputs held.
+``read(names) -> dict[str, float | tuple[float, float] | None]``
+    raw sensor values; ``None`` for a sensor that gives no value (a fault); a tuple
+    ``(value, t)`` for a value acquired at time ``t`` (a frozen transmitter: its value ages
+    and turns ``STALE`` after the point's ``max_age``).
+``write(values: dict[str, float]) -> None``
+    raw actuator values.
+
+The device is advanced at each read, to the driver's clock: with the scan's virtual clock the
+plant moves exactly one period per scan (lockstep); with the monotonic clock it follows real
+time.
+
+From a configuration section (:meth:`SimDriver.from_config`, the driver-kind protocol of
+:mod:`drivers.registry`): ``{dt, seed, channels, inputs, outputs}``; the device keys are the
+plant grammar's (:func:`sim_plant.catalog.device`), ``dt`` defaults to the scan period and
+must divide it, and the points default to the channels' sensors (inputs) and actuators
+(outputs). The driver then exposes its :class:`SimulatedPlant` as ``simulated_plant``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping
+from typing import Annotated, Any, ClassVar
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from drivers.base import (AnalogInput, AnalogOutput, ConfigKeyError, Driver, DriverContext, Fault,
+                          Raw)
+from drivers.quality import Reason
+from drivers.scaling import scaling_from_config
+from sim_plant import catalog
+from sim_plant.device import PlantDevice
+
+__all__ = ["SimDriver", "SimDriverSchema", "SimInputSchema", "SimOutputSchema", "SimulatedPlant"]
+
+
+# ------------------------------------------------------------------------------ schema
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+Seconds = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+
+class _PointSchema(_Model):
+    name: str
+    unit: str = ""
+    scaling: dict[str, Any] | None = None
+    """checked by :func:`drivers.scaling.scaling_from_config`."""
+
+
+class SimInputSchema(_PointSchema):
+    """An input: the sensor signal ``name`` of one of the driver's channels."""
+
+    max_age: Seconds | None = None
+
+
+class SimOutputSchema(_PointSchema):
+    """An output: the actuator signal ``name`` of one of the driver's channels."""
+
+    safe_value: Annotated[float, Field(allow_inf_nan=False)] | None = None
+
+
+class SimDriverSchema(_Model):
+    """The ``sim`` section without ``kind``. ``dt``, ``seed`` and ``channels`` are the plant
+    grammar's (:func:`sim_plant.catalog.device` checks them, at their keys)."""
+
+    dt: Any = None
+    seed: Any = 0
+    channels: Any
+    inputs: list[SimInputSchema] | None = None
+    outputs: list[SimOutputSchema] | None = None
+
+
+# ----------------------------------------------------------------------- plant handle
+class SimulatedPlant:
+    """The :class:`~sim_plant.device.PlantDevice` of one sim driver (``device``) and the calls
+    that schedule changes on it at a simulated time ``t`` (s since the run's start), applied at
+    the start of the device's first internal step at or after ``t``. ``sensors``/
+    ``actuators``: its signal names. ``fresh()``: the same plant on a new device (never run),
+    to try scenario events on."""
+
+    def __init__(self, name: str, device: PlantDevice,
+                 rebuild: Callable[[], PlantDevice] | None = None) -> None:
+        self.name = name
+        self.device = device
+        self._rebuild = rebuild
+        self.sensors = [c.y for c in device.channels]
+        self.actuators = list(dict.fromkeys(c.u for c in device.channels))
+
+    def fresh(self) -> SimulatedPlant:
+        if self._rebuild is None:
+            raise ValueError(f"sim driver {self.name!r}: its device cannot be rebuilt")
+        return SimulatedPlant(self.name, self._rebuild(), self._rebuild)
+
+    def load(self, t: float, sensor: str, value: float) -> None:
+        """Load level ``value`` (actuator units, absolute) at the input of the plant behind
+        ``sensor``, from ``t`` on."""
+        dev = self.device
+        dev._row(sensor)           # ValueError for an unknown sensor, now
+        dev.at(t, lambda: dev.set_load(sensor, value))
+
+    def fault(self, t: float, target: str, kind: str, params: dict | None = None,
+              duration: float | None = None) -> None:
+        """Fault ``kind`` (:mod:`sim_plant.faults`) on the sensor or actuator signal
+        ``target`` from ``t`` on."""
+        from sim_plant.faults import make_fault
+        domain = "sensor" if target in self.sensors else "actuator"
+        self.device.schedule_fault(t, make_fault(domain, kind, target, params, duration))
+
+
+# ------------------------------------------------------------------------------ driver
+class SimDriver(Driver):
+    """Driver for a simulated device (see the module docstring).
+
+    Args:
+        device: the simulated device.
+        inputs, outputs: points, as for every driver; point names are the device's signal
+            names.
+        name, clock: as for every driver.
+    """
+
+    kind = "sim"
+    config_schema: ClassVar[type[BaseModel] | None] = SimDriverSchema
+
+    def __init__(self, device: Any, inputs: Iterable[AnalogInput] = (),
+                 outputs: Iterable[AnalogOutput] = (), **kw: Any) -> None:
+        for attr in ("advance_to", "read", "write"):
+            if not callable(getattr(device, attr, None)):
+                raise ValueError(f"simulated device {device!r} has no {attr}() method")
+        super().__init__(inputs, outputs, **kw)
+        self.device = device
+        self.simulated_plant: SimulatedPlant | None = None
+
+    @classmethod
+    def from_config(cls, section: Mapping[str, Any], *, name: str, clock: Callable[[], float],
+                    context: DriverContext) -> SimDriver:
+        """Build (not open) from the section as :class:`SimDriverSchema` validated it;
+        :class:`~drivers.base.ConfigKeyError` at the failing key otherwise."""
+        dev_spec = {k: section[k] for k in catalog.DEVICE_KEYS if k in section}
+
+        def rebuild() -> PlantDevice:
+            return catalog.device(dev_spec, context.scan_period)
+
+        device = rebuild()
+        ratio = context.scan_period / device.dt
+        if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
+            raise ConfigKeyError(("dt",), f"must divide the scan period {context.scan_period:g} s "
+                                          f"(got {device.dt:g} s)")
+        sensors = {c.y: i for i, c in enumerate(device.channels)}
+        actuators: dict[str, int] = {}
+        for i, c in enumerate(device.channels):
+            actuators.setdefault(c.u, i)
+        ins = [_point(AnalogInput, "inputs", i, p, sensors, "sensor")
+               for i, p in enumerate(section.get("inputs") or ())] \
+            if section.get("inputs") is not None else \
+            [_default(AnalogInput, n, i, "sensor") for n, i in sensors.items()]
+        outs = [_point(AnalogOutput, "outputs", i, p, actuators, "actuator")
+                for i, p in enumerate(section.get("outputs") or ())] \
+            if section.get("outputs") is not None else \
+            [_default(AnalogOutput, n, i, "actuator") for n, i in actuators.items()]
+        for direction, points in (("inputs", ins), ("outputs", outs)):
+            seen: set[str] = set()
+            for i, p in enumerate(points):
+                if p.name in seen:
+                    raise ConfigKeyError((direction, i, "name"), f"point {p.name!r} is listed "
+                                                                 "twice")
+                seen.add(p.name)
+        drv = cls(device, ins, outs, name=name, clock=clock)
+        drv.simulated_plant = SimulatedPlant(name, device, rebuild)
+        return drv
+
+    def _read_raw(self, names: Iterable[str], budget: float | None) -> Mapping[str, Raw | Fault]:
+        now = self.clock()
+        self.device.advance_to(now)
+        self.stats.requests += 1
+        values = self.device.read(list(names))
+        out: dict[str, Raw | Fault] = {}
+        new = tuple.__new__
+        for name in names:
+            v = values.get(name)
+            if v is None:
+                out[name] = Fault(Reason.NO_DATA, "simulated sensor gives no value")
+            elif type(v) is float:
+                out[name] = new(Raw, (v, now))
+            elif isinstance(v, tuple):
+                out[name] = Raw(float(v[0]), float(v[1]))
+            else:
+                out[name] = Raw(float(v), now)
+        return out
+
+    def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> Mapping[str, Fault]:
+        self.device.write(dict(raws))
+        self.stats.requests += 1
+        return {}
+
+
+def _default(cls: type, signal: str, channel: int, key: str) -> Any:
+    """The point of a channel's signal when the section lists none."""
+    try:
+        return cls(signal)
+    except ValueError as exc:
+        raise ConfigKeyError(("channels", channel, key), str(exc)) from None
+
+
+def _point(cls: type, direction: str, i: int, p: Mapping[str, Any],
+           signals: Mapping[str, int], what: str) -> Any:
+    """A listed point: a signal of the channels, its scaling checked."""
+    path = (direction, i)
+    if p["name"] not in signals:
+        raise ConfigKeyError(path + ("name",), f"{p['name']!r} is not the {what} of any channel "
+                             f"of this driver{catalog.suggest(p['name'], signals)} ({what}s: "
+                             f"{', '.join(signals)})")
+    try:
+        scaling = scaling_from_config(p.get("scaling"))
+    except ValueError as exc:
+        raise ConfigKeyError(path + ("scaling",), str(exc)) from None
+    extra = p.get("max_age") if cls is AnalogInput else p.get("safe_value")
+    try:
+        return cls(p["name"], scaling, p.get("unit", ""), extra)
+    except ValueError as exc:
+        raise ConfigKeyError(path + ("name",), str(exc)) from None
