@@ -263,11 +263,15 @@ async def serve(spec: Mapping[str, Any], modbus: tuple[str, int] | None = None,
             cfg = spec["modbus"]
             host, port = modbus or (cfg.get("host", "127.0.0.1"), int(cfg.get("port", 502)))
             server = ModbusPlantServer(device, cfg, host=host, port=port, realtime_step=realtime_step)
+            pymodbus_log = logging.getLogger("pymodbus.logging")
+            pymodbus_log.addFilter(_no_start_failure)     # reported below, in one line
             try:
                 await server.start()
             except (OSError, RuntimeError) as exc:      # pymodbus: "Could not start listen"
                 server = None
                 raise ListenError(host, port, exc) from None
+            finally:
+                pymodbus_log.removeFilter(_no_start_failure)
             ready.append(f"modbus={host}:{server.port}")
         if spec.get("can"):
             from sim_plant.serve_can import CanPlantNode
@@ -314,6 +318,11 @@ def _listen_reason(host: str, port: int, exc: BaseException) -> str:
     if err.errno == errno.EADDRINUSE:
         return "address in use"
     return (err.strerror or str(err)).lower()
+
+
+def _no_start_failure(record: logging.LogRecord) -> bool:
+    """pymodbus's own warning of a failed listen (:class:`ListenError` says it instead)."""
+    return not str(record.msg).startswith("Failed to start server")
 
 
 def can_error() -> type[BaseException]:
