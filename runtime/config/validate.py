@@ -126,6 +126,20 @@ def resolve_file(doc: Document, path: Path_, value: str) -> Path:
     return p if p.is_absolute() else Path(doc.source_file(path)).parent / p
 
 
+def _where_written(data: Any, value: str, path: Path_ = ()) -> Path_ | None:
+    """The key path of the first string ``value`` in ``data`` (mappings and lists, in
+    order); ``None`` when it is not there."""
+    if data == value:
+        return path
+    items = data.items() if isinstance(data, dict) else enumerate(data) \
+        if isinstance(data, list) else ()
+    for k, v in items:
+        found = _where_written(v, value, path + (k,))
+        if found is not None:
+            return found
+    return None
+
+
 # --------------------------------------------------------------- pydantic -> issues
 def suggest(word: str, choices) -> str:
     """`` (did you mean 'x'?)`` for a close match, else the empty string."""
@@ -460,13 +474,8 @@ class _Validator:
             for i, p in enumerate(points):
                 if isinstance(p, dict) and p.get("name") == pname:
                     return ("drivers", driver, direction, i, "name")
-        channels = body.get("channels")      # sim points default to the channels' signals
-        if points is None and isinstance(channels, list):
-            key = "sensor" if direction == "inputs" else "actuator"
-            for i, c in enumerate(channels):
-                if isinstance(c, dict) and c.get(key) == pname:
-                    return ("drivers", driver, "channels", i, key)
-        return ("drivers", driver)
+        # a point the driver derives (sim: a channel's signal): where its name is written
+        return ("drivers", driver) + (_where_written(body, pname) or ())
 
     def _place_driver_error(self, name: str, body: dict, msg: str) -> Path_:
         """Where a driver constructor's message belongs: the key it starts with (and the
