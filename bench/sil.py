@@ -51,7 +51,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from bench._common import loadavg1, machine_facts  # noqa: E402
-from sim_plant.cli import StepLoads  # noqa: E402
+from sim_plant.device import StepLoads  # noqa: E402
 from sim_plant.device import Channel, PlantDevice  # noqa: E402
 from sim_plant.plants import PAPER_PLANTS  # noqa: E402
 from sim_plant.serve_can import CanPlantNode  # noqa: E402

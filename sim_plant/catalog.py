@@ -49,12 +49,12 @@ from drivers.base import ConfigKeyError
 from drivers.scaling import scaling_from_config
 from runtime.models import MAX_DEAD_TIME_SAMPLES
 from sim_plant.actuators import Actuator
-from sim_plant.device import Channel, PlantDevice
+from sim_plant.device import Channel, PlantDevice, StepLoads
 from sim_plant.nonlinear import CSTR, MixingTank, mixing_tank
 from sim_plant.plants import PAPER_PLANTS, LTIPlant, TransferFunction, lags
 from sim_plant.sensors import Sensor, Transmitter
 
-__all__ = ["CHANNEL_KEYS", "DEVICE_KEYS", "PLANTS", "StepLoads", "actuator", "channel", "device",
+__all__ = ["CHANNEL_KEYS", "DEVICE_KEYS", "PLANTS", "actuator", "channel", "device",
            "plant", "sensor"]
 
 
@@ -332,21 +332,6 @@ def sensor(spec: Any) -> Sensor | None:
 
 
 # ----------------------------------------------------------------- channels, devices
-class StepLoads:
-    """A load disturbance made of steps: ``load(t) = sum(value for at, value in steps if t >=
-    at)`` (actuator units, at the plant input; t in s of simulated time)."""
-
-    def __init__(self, steps: Sequence[tuple[float, float]]):
-        self.steps = sorted((float(at), float(v)) for at, v in steps)
-
-    def __call__(self, t: float) -> float:
-        total = 0.0
-        for at, v in self.steps:
-            if t >= at:
-                total += v
-        return total
-
-
 def _loads(spec: Any) -> StepLoads:
     if not isinstance(spec, (list, tuple)):
         raise ConfigKeyError((), f"must be a list of [t, value] pairs (got {_show(spec)})")

@@ -48,7 +48,7 @@ from sim_plant.faults import Fault, SensorFaults
 from sim_plant.plants import LTIPlant, TransferFunction
 from sim_plant.sensors import Sensor, SensorState
 
-__all__ = ["Channel", "PlantDevice"]
+__all__ = ["Channel", "PlantDevice", "StepLoads"]
 
 
 @dataclass
@@ -69,6 +69,21 @@ class Channel:
     load: Callable[[float], float] | None = None
     actuator: Actuator | None = None
     sensor: Sensor | None = None
+
+
+class StepLoads:
+    """A load disturbance made of steps: ``load(t) = sum(value for at, value in steps if t >=
+    at)`` (actuator units, at the plant input; t in s of simulated time)."""
+
+    def __init__(self, steps: Iterable[tuple[float, float]]):
+        self.steps = sorted((float(at), float(v)) for at, v in steps)
+
+    def __call__(self, t: float) -> float:
+        total = 0.0
+        for at, v in self.steps:
+            if t >= at:
+                total += v
+        return total
 
 
 class _Row:

@@ -11,7 +11,7 @@ import pytest
 
 from drivers.can import CanDriver
 from drivers.quality import Quality, Reason
-from sim_plant.cli import StepLoads
+from sim_plant.device import StepLoads
 from sim_plant.device import Channel, PlantDevice
 from sim_plant.plants import PAPER_PLANTS
 from sim_plant.serve_can import CanPlantNode, mirror_config

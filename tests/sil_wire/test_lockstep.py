@@ -9,10 +9,12 @@ import struct
 
 import pytest
 
+from drivers.base import ConfigKeyError
 from drivers.modbus import ModbusTcpDriver
 from drivers.scaling import RegisterFormat
-from sim_plant.cli import StepLoads, build_device, load_spec
-from sim_plant.device import Channel, PlantDevice
+from runtime.config.loader import ConfigError
+from sim_plant.cli import build_device, load_spec
+from sim_plant.device import Channel, PlantDevice, StepLoads
 from drivers.lockstep import (
     SEQ_MOD,
     TICK_ADVANCE,
@@ -192,24 +194,26 @@ def test_spec_resolves_a_driver_of_the_runtime_config(tmp_path):
 
 
 @pytest.mark.parametrize("spec, message", [
-    ({"modbus": {}}, "'device' is required"),
+    ({"modbus": {}}, "device: required key is missing"),
     ({"device": {}}, "nothing to serve"),
-    ({"device": {}, "can": {"driver": "x"}}, "needs 'runtime_config'"),
-    ({"device": {}, "modbus": {"a": 1}, "extra": 1}, "unknown keys"),
+    ({"device": {}, "can": {"driver": "x"}}, "can.driver: needs 'runtime_config'"),
+    ({"device": {}, "modbus": {"a": 1}, "extra": 1}, "extra: unknown key"),
 ])
 def test_spec_errors_name_the_problem(tmp_path, spec, message):
     (tmp_path / "s.json").write_text(json.dumps(spec))
-    with pytest.raises(ValueError, match=message):
+    with pytest.raises(ConfigError, match=message):
         load_spec(tmp_path / "s.json")
 
 
 def test_step_loads_and_device_errors():
     load = StepLoads([[100, 0.1], [50, -0.05]])
     assert (load(49.9), load(50.0), load(100.0)) == (0.0, -0.05, -0.05 + 0.1)
-    with pytest.raises(ValueError, match="'dt'"):
+    with pytest.raises(ConfigKeyError, match="required key is missing") as exc:
         build_device({"channels": [{"plant": "eq36", "actuator": "u", "sensor": "y"}]})
-    with pytest.raises(ValueError, match="known names"):
+    assert exc.value.path == ("dt",)
+    with pytest.raises(ConfigKeyError, match="unknown plant 'eq99'") as exc:
         build_device({"dt": 0.1, "channels": [{"plant": "eq99", "actuator": "u", "sensor": "y"}]})
+    assert exc.value.path == ("channels", 0, "plant")
 
 
 # ------------------------------------------------------------- the guest's scipy-free plant
@@ -291,7 +295,7 @@ def test_spec_scenario_is_resolved_next_to_the_spec_and_checked(tmp_path):
         "scenario": "faults.yaml"}))
     assert load_spec(spec)["scenario"] == str(tmp_path / "sub" / "faults.yaml")
     spec.write_text(json.dumps({"device": {}, "modbus": modbus_io(), "scenario": 3}))
-    with pytest.raises(ValueError, match="scenario must be a file name or a mapping"):
+    with pytest.raises(ConfigError, match="scenario: must be a file name or a mapping"):
         load_spec(spec)
     events = {"events": [{"at": 1, "sensor": "nope", "load": 1.0}]}
     dev = PlantDevice([Channel(PAPER_PLANTS["eq36"], "u", "y")], PERIOD)

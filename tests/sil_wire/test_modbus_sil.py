@@ -12,7 +12,7 @@ import pytest
 
 from drivers.quality import Quality, Reason
 from runtime.block import BadPVAction, Mode
-from sim_plant.cli import StepLoads
+from sim_plant.device import StepLoads
 from tests.sil import rig
 from tests.sil_wire.rig import (
     PERIOD,
