@@ -500,7 +500,10 @@ class _Validator:
         from drivers.registry import create_driver, driver_class
 
         path = ("drivers", name)
-        driver_cls = driver_class(kind)
+        try:
+            driver_cls = driver_class(kind)
+        except Exception:      # a module that cannot load: reported by create_driver below
+            driver_cls = None
         if getattr(driver_cls, "config_schema", None) is not None:
             return self.protocol_driver(name, kind, driver_cls, body, scan)
         cls = DRIVER_SCHEMAS.get(kind)
