@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import importlib
 import math
+import pathlib
 import threading
 import time
 from abc import ABC, abstractmethod

@@ -760,7 +760,7 @@ def in_lockstep(field_class: type, *, lockstep: Mapping[str, Any], **config: Any
 
 # ------------------------------------------------------------------------- simulator side
 class Device(Protocol):
-    """The duck-typed simulated device (:mod:`drivers.sim` documents it)."""
+    """The duck-typed simulated device (:mod:`sim_plant.driver` documents it)."""
 
     def advance_to(self, t: float) -> None: ...
     def read(self, names: Iterable[str]) -> Mapping[str, Any]: ...

@@ -7,12 +7,13 @@ trend and the retained state (:class:`~runtime.housekeeping.TrendHook`,
 :class:`~runtime.housekeeping.RetainHook`, after :func:`~runtime.housekeeping.warm_start`).
 It is the same wiring ``tests/sil.py`` does by hand.
 
-Sim drivers get the :class:`~sim_plant.device.PlantDevice` of their channels, with the
-actuator and sensor models the channels describe. Scenario events that act on the plant
-(loads, disturbances, noise, sensor/actuator/transport faults) are scheduled on that device's
-own step grid (:meth:`PlantDevice.at`, the fault layer of :mod:`sim_plant.faults`): they are
-pure functions of simulated time, so a lockstep run with a scenario stays reproducible bit for
-bit. :class:`SimPlant` is the handle of one such device.
+Every driver is created through the driver registry (:func:`drivers.registry.create_driver`:
+its kind's ``from_config`` with the section and a :class:`~drivers.base.DriverContext`).
+A driver that simulates a plant (the ``sim`` kind) exposes it as ``simulated_plant``: a handle
+with ``sensors``, ``actuators``, ``load(t, sensor, value)`` and ``fault(t, target, kind,
+params, duration)``, collected into :attr:`Runtime.devices`. Scenario events that act on the
+plant are scheduled on that plant's own step grid: they are pure functions of simulated time,
+so a lockstep run with a scenario stays reproducible bit for bit.
 
 **Clock.** Without an explicit ``clock``, the executive runs on a
 :class:`~runtime.clock.VirtualClock` when a driver is configured with ``lockstep`` (the
@@ -26,10 +27,10 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from drivers.base import AnalogInput, AnalogOutput, Driver
+from drivers.base import Driver
 from runtime.block import AlarmLimits, LawSpec, LoopBlock, LoopConfig
 from runtime.clock import Clock, RealTimeClock, VirtualClock
 from runtime.config.loader import ConfigError, Issue
@@ -41,41 +42,15 @@ from runtime.trend import TrendRecorder
 
 log = logging.getLogger("runtime.config")
 
-__all__ = ["History", "Runtime", "SimPlant", "build", "build_interfaces", "check_lockstep",
+__all__ = ["History", "Runtime", "build", "build_interfaces", "check_lockstep",
            "interfaces_schema"]
 
 
-class SimPlant:
-    """The :class:`~sim_plant.device.PlantDevice` of one sim driver (``device``) and the
-    calls that schedule changes on it at a simulated time ``t`` (s since the run's start),
-    applied at the start of the device's first internal step at or after ``t``."""
-
-    def __init__(self, name: str, device) -> None:
-        self.name = name
-        self.device = device
-        self.sensors = [c.y for c in device.channels]
-        self.actuators = list(dict.fromkeys(c.u for c in device.channels))
-
-    def load(self, t: float, sensor: str, value: float) -> None:
-        """Load level ``value`` (actuator units, absolute) at the input of the plant behind
-        ``sensor``, from ``t`` on."""
-        dev = self.device
-        dev._row(sensor)           # ValueError for an unknown sensor, now
-        dev.at(t, lambda: dev.set_load(sensor, value))
-
-    def fault(self, t: float, target: str, kind: str, params: dict | None = None,
-              duration: float | None = None) -> None:
-        """Fault ``kind`` (:mod:`sim_plant.faults`) on the sensor or actuator signal
-        ``target`` from ``t`` on."""
-        from sim_plant.faults import make_fault
-        domain = "sensor" if target in self.sensors else "actuator"
-        self.device.schedule_fault(t, make_fault(domain, kind, target, params, duration))
-
-
 class _LoadHandle:
-    """``rt.loads[sensor].set(t, value)``: :meth:`SimPlant.load` of that sensor."""
+    """``rt.loads[sensor].set(t, value)``: ``load(t, sensor, value)`` of the simulated plant
+    behind that sensor."""
 
-    def __init__(self, plant: SimPlant, sensor: str) -> None:
+    def __init__(self, plant, sensor: str) -> None:
         self.plant, self.sensor = plant, sensor
 
     def set(self, t: float, value: float) -> None:
@@ -111,16 +86,17 @@ class History:
 
 @dataclass
 class Runtime:
-    """Everything :func:`build` made. ``devices``: sim driver name -> :class:`SimPlant`;
-    ``sensors``: sensor or actuator signal of a sim channel -> its sim driver's name;
-    ``loads``: sensor -> ``set(t, value)`` (:meth:`SimPlant.load`); ``lockstep``: names of the
+    """Everything :func:`build` made. ``devices``: driver name -> its ``simulated_plant``
+    (drivers that simulate a plant); ``sensors``: sensor or actuator signal of a simulated
+    plant -> its driver's name; ``loads``: sensor -> ``set(t, value)`` (the plant's
+    ``load``); ``lockstep``: names of the
     drivers in lockstep; ``notes``: what was not wired and why (printed by the CLI)."""
 
     config: Config
     executive: Executive
     drivers: dict[str, Driver]
     blocks: dict[str, LoopBlock]
-    devices: dict[str, SimPlant] = field(default_factory=dict)
+    devices: dict[str, object] = field(default_factory=dict)
     loads: dict[str, _LoadHandle] = field(default_factory=dict)
     sensors: dict[str, str] = field(default_factory=dict)
     trend: TrendHook | None = None
@@ -190,18 +166,11 @@ def _loop_config(spec) -> LoopConfig:
     )
 
 
-def _points(section: dict, safe: dict[str, float]) -> dict:
-    """Copy of a driver's section with loops' safe outputs as the points' safe values."""
-    out = dict(section)
-    outs = []
-    for p in section.get("outputs", []):
-        p = dict(p)
-        if p.get("safe_value") is None and p.get("name") in safe:
-            p["safe_value"] = safe[p["name"]]
-        outs.append(p)
-    if "outputs" in section:
-        out["outputs"] = outs
-    return out
+def _default_safe_values(driver: Driver, safe: dict[str, float]) -> None:
+    """A loop's safe output as its output point's ``safe_value`` when the point has none."""
+    for name, point in list(driver.outputs.items()):
+        if point.safe_value is None and name in safe:
+            driver.outputs[name] = replace(point, safe_value=safe[name])
 
 
 def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path | None = None,
@@ -220,9 +189,6 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
         use_config_trend: honour the config's ``trend`` section.
     """
     from drivers.registry import create_driver
-    from drivers.scaling import scaling_from_config
-    from drivers.sim import SimDriver
-    from sim_plant.device import Channel, PlantDevice
 
     lockstep = check_lockstep(config)
     if clock is None:
@@ -236,28 +202,22 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
     safe = {s.schema.op: s.schema.safe_output for s in config.loops.values()
             if s.schema.safe_output is not None}
     drivers: dict[str, Driver] = {}
-    devices: dict[str, SimPlant] = {}
+    devices: dict[str, object] = {}
     loads: dict[str, _LoadHandle] = {}
     sensors: dict[str, str] = {}
     for name, spec in config.drivers.items():
-        kwargs = _points(spec.section, safe)
-        if spec.kind == "sim":
-            dev = PlantDevice([Channel(ch["plant"], ch["u"], ch["y"], ch["u0"], ch["y0"],
-                                       actuator=ch["actuator"], sensor=ch["sensor"])
-                               for ch in spec.channels], spec.dt, spec.seed)
-            plant = devices[name] = SimPlant(name, dev)
-            for ch in spec.channels:
-                loads[ch["y"]] = _LoadHandle(plant, ch["y"])
-                sensors[ch["y"]] = sensors[ch["u"]] = name
-            ins = [AnalogInput(p["name"], scaling_from_config(p.get("scaling")),
-                               p.get("unit", ""), p.get("max_age")) for p in kwargs["inputs"]]
-            outs = [AnalogOutput(p["name"], scaling_from_config(p.get("scaling")),
-                                 p.get("unit", ""), p.get("safe_value"))
-                    for p in kwargs["outputs"]]
-            drivers[name] = SimDriver(dev, ins, outs, name=name, clock=drv_clock)
-        else:
-            drivers[name] = create_driver(spec.kind, kwargs, name=name, clock=drv_clock,
-                                          context=config.driver_context(name))
+        drv = create_driver(spec.kind, spec.section, name=name, clock=drv_clock,
+                            context=config.driver_context(name))
+        _default_safe_values(drv, safe)
+        drivers[name] = drv
+        plant = drv.simulated_plant
+        if plant is not None:
+            devices[name] = plant
+            for sig in plant.sensors:
+                loads[sig] = _LoadHandle(plant, sig)
+                sensors[sig] = name
+            for sig in plant.actuators:
+                sensors[sig] = name
 
     blocks: dict[str, LoopBlock] = {}
     bindings = []

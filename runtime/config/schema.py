@@ -5,12 +5,12 @@ must not be ignored) and is *strict*: a number is a YAML number (``1``, ``0.5``,
 never a string or ``true``; floats must be finite. Units: seconds for every time, engineering
 units of the PV point for set points and PV alarms, of the OP point for outputs.
 
-Sections whose content depends on a ``kind`` (drivers, sim plants, operator interfaces) are
-typed ``Any`` here and validated by :mod:`runtime.config.validate` against the model of their
-kind, so an error points at the key inside the driver instead of at a union of every driver
-type. A field driver's model lives beside the driver (``Driver.config_schema``:
-:mod:`drivers.modbus_config`, :mod:`drivers.can_config`, :mod:`drivers.canopen_config`); the
-blocks they share with these sections (strict base model, numbers, names, points) are
+Sections whose content depends on a ``kind`` (drivers, operator interfaces) are typed ``Any``
+here and validated by :mod:`runtime.config.validate` against the model of their kind, so an
+error points at the key inside the driver instead of at a union of every driver type. A
+driver's model lives beside the driver (``Driver.config_schema``: :mod:`drivers.modbus_config`,
+:mod:`drivers.can_config`, :mod:`drivers.canopen_config`, :mod:`sim_plant.driver`); the blocks
+they share with these sections (strict base model, numbers, names, points) are
 :mod:`drivers.point_config`. An interface kind's model lives beside its code
 (:mod:`runtime.interfaces`).
 
@@ -23,15 +23,12 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, Field, ValidationInfo, field_validator
 
-from drivers.point_config import (
-    NAME_RE, InputMixin, Name, Num, OutputMixin, PointSchema, Seconds,
-)
+from drivers.point_config import NAME_RE, Name, Num, Seconds
 from drivers.point_config import ConfigModel as _Model
 
 __all__ = [
-    "AlarmsSchema", "ConfigSchema", "LoopSchema", "ModelSchema", "NAME_RE", "PlantLagsSchema",
-    "PlantNamedSchema", "PlantTFSchema", "RealtimeSchema", "RetainSchema", "ScanSchema",
-    "SimChannelSchema", "SimDriverSchema", "SimSchema", "TaskSchema", "TrendSchema",
+    "AlarmsSchema", "ConfigSchema", "LoopSchema", "ModelSchema", "NAME_RE", "RealtimeSchema",
+    "RetainSchema", "ScanSchema", "SimSchema", "TaskSchema", "TrendSchema",
 ]
 
 NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -72,71 +69,6 @@ class ScanSchema(_Model):
     watchdog_factor: Annotated[float, Field(gt=1, allow_inf_nan=False)] | None = None
     io_budget: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.4
     tasks: dict[Name, TaskSchema] = Field(default_factory=lambda: {"main": TaskSchema()})
-
-
-# ------------------------------------------------------------------------------ drivers
-class _Driver(_Model):
-    kind: str
-
-
-class SimInput(PointSchema, InputMixin):
-    pass
-
-
-class SimOutput(PointSchema, OutputMixin):
-    pass
-
-
-class PlantNamedSchema(_Model):
-    """One of the paper's plants by name, optionally with another dead time (a model error)."""
-
-    name: Literal["eq36", "eq38", "eq40"]
-    dead_time: NonNeg | None = None
-
-
-class PlantTFSchema(_Model):
-    """``num(s)/den(s) e^{-dead_time s}``, coefficients highest power first."""
-
-    num: Annotated[list[Num], Field(min_length=1)]
-    den: Annotated[list[Num], Field(min_length=1)]
-    dead_time: NonNeg = 0.0
-
-
-class PlantLagsSchema(_Model):
-    """``gain e^{-dead_time s} / (s^i prod(T_j s + 1))`` (``i = 1`` with ``integrator``)."""
-
-    gain: NonZero
-    time_constants: list[Seconds] = []
-    dead_time: NonNeg = 0.0
-    integrator: bool = False
-
-
-class SimChannelSchema(_Model):
-    """One simulated plant between an actuator and a sensor signal
-    (:class:`sim_plant.device.Channel`): linear, ``y = y0 + G(s) (u - u0 + load)`` around an
-    operating point (``u0`` default 0); nonlinear (``mixing_tank``, ``cstr``), ``y = y0 +
-    plant(u + load)`` starting at the steady state of ``u0`` (default: the plant's own nominal
-    point). ``plant`` is checked through :mod:`sim_plant.catalog`, ``actuator_model`` and
-    ``sensor_model`` through :func:`sim_plant.catalog.actuator` / ``sensor``."""
-
-    plant: Any
-    actuator: Name
-    sensor: Name
-    u0: Num | None = None
-    y0: Num = 0.0
-    actuator_model: dict[str, Any] | None = None
-    sensor_model: dict[str, Any] | None = None
-
-
-class SimDriverSchema(_Driver):
-    """The in-process simulated plant (:class:`drivers.sim.SimDriver` on a
-    :class:`sim_plant.device.PlantDevice`)."""
-
-    dt: Seconds | None = None
-    seed: Annotated[int, Field(ge=0)] = 0
-    channels: Annotated[list[SimChannelSchema], Field(min_length=1)]
-    inputs: list[SimInput] | None = None
-    outputs: list[SimOutput] | None = None
 
 
 # -------------------------------------------------------------------------------- loops

@@ -1,6 +1,6 @@
 """Lockstep SIL over the python-can virtual bus, both ends in-process on separate threads: the
 runtime executive with the real CAN driver here, the simulator's CAN node answering on its
-receive thread. The trend must equal the in-process SIL through ``drivers/sim.py``, with the
+receive thread. The trend must equal the in-process SIL through ``sim_plant/driver.py``, with the
 protocol version 1 (tick and ack frames) and version 2 (embedded trailers, CAN FD frames)."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import pytest
 
 from drivers.can import CanDriver
 from drivers.quality import Quality, Reason
-from sim_plant.cli import StepLoads
+from sim_plant.device import StepLoads
 from sim_plant.device import Channel, PlantDevice
 from sim_plant.plants import PAPER_PLANTS
 from sim_plant.serve_can import CanPlantNode, mirror_config
