@@ -18,8 +18,8 @@ from drivers.can import CanDriver
 from drivers.lockstep import FrameLockstep, LockstepLayer, RegisterLockstep, lockstep_class
 from drivers.modbus import ModbusRtuDriver, ModbusRtuOverTcpDriver, ModbusTcpDriver
 from drivers.quality import Quality
-from drivers.sim import SimDriver
 from sim_plant.device import Channel, PlantDevice
+from sim_plant.driver import SimDriver
 from sim_plant.plants import PAPER_PLANTS
 from sim_plant.serve_can import CanPlantNode
 from sim_plant.serve_modbus import ModbusPlantServer
