@@ -13,7 +13,7 @@ import pytest
 
 from runtime.metrics import integral
 from runtime.paper.cases import Comparison, paper_cases
-from runtime.paper.controllers import Unavailable, build, resolve
+from runtime.paper.controllers import build, resolve
 from runtime.paper.run import run_paper
 from runtime.paper.simulate import simulate
 
@@ -145,14 +145,14 @@ def test_mm99_grows_and_spsmc_decays_with_longer_dead_time(report):
     assert not report.run("4.3", "nominal", "mm99-table").metrics.growing
 
 
-def test_missing_law_is_reported_not_raised():
+def test_unknown_law_is_an_error_not_a_result():
     comp = Comparison("nothing", "no_such_law", "table", _case("4.1").model, "eq 37")
-    with pytest.raises(Unavailable, match="no_such_law"):
+    with pytest.raises(ValueError, match="no_such_law"):
         resolve(comp)
     from runtime.paper.run import _run_one
     case = _case("4.1")
-    res = _run_one(case, case.scenarios[0], comp, TS, {})
-    assert res.status == "missing" and "no_such_law" in res.reason and res.metrics is None
+    with pytest.raises(ValueError, match="no_such_law"):
+        _run_one(case, case.scenarios[0], comp, TS, {})
 
 
 def test_runs_are_deterministic():

@@ -2,8 +2,7 @@
 
 Results go to stdout (Markdown tables, or JSON with ``--json``); progress goes to stderr (a
 rich progress bar on a terminal, plain lines otherwise). Figures are PNG files in ``--out``.
-Exit code 0 when everything ran (missing laws or tools are reported, not errors), 1 when a run
-failed, 2 on bad usage.
+Exit code 0 when everything ran, 1 when a run failed, 2 on bad usage.
 """
 
 from __future__ import annotations

@@ -7,8 +7,8 @@ Two sources of tuning:
   printed symbols are mapped to their laws' keywords here, one function per law.
 * ``"equations"``: :func:`runtime.tuning.tune` on the comparison's model.
 
-A law kind that is not registered, or has no tuning rule, raises :class:`Unavailable`, which
-the harness reports as a missing result instead of failing.
+A law kind that is not registered is the registry's ``ValueError``: an error in the case table,
+not a result.
 """
 
 from __future__ import annotations
@@ -18,19 +18,6 @@ import inspect
 from runtime.laws import law_class
 from runtime.paper.cases import Comparison
 from runtime.tuning import tune
-
-
-class Unavailable(RuntimeError):
-    """A law, a tuning rule or a tool the harness needs is not available."""
-
-
-def require_law(kind: str):
-    """The law class for ``kind``, or :class:`Unavailable` when no law of that kind is
-    registered (or a plug-in's module cannot be imported)."""
-    try:
-        return law_class(kind)
-    except (ValueError, ImportError) as exc:
-        raise Unavailable(f"law {kind!r} is not available: {exc}") from exc
 
 
 def _accepts(cls, name: str) -> bool:
@@ -69,9 +56,9 @@ _BASELINE_TABLES = {"imc": _imc_table, "smc": _smc_table, "smith_pid": _smith_pi
 def resolve(comp: Comparison) -> tuple[dict, dict, list[str]]:
     """``(params, sources, notes)`` for ``comp``: the law's keywords and where they come from.
 
-    Raises :class:`Unavailable` when the law or its tuning rule is missing.
+    ``ValueError`` for a law kind that is not registered (:func:`runtime.laws.law_class`).
     """
-    cls = require_law(comp.law)
+    cls = law_class(comp.law)
     if comp.tuning == "table":
         if comp.law in ("imsmc", "tdsmc", "spsmc"):
             from runtime.tuning.paper import paper_table
@@ -84,8 +71,6 @@ def resolve(comp: Comparison) -> tuple[dict, dict, list[str]]:
             sources = {k: f"{comp.table} (printed)" for k in params}
         notes = [comp.note] if comp.note else []
     elif comp.tuning == "equations":
-        if cls.tuner is None:
-            raise Unavailable(f"no tuning rule is registered for law {comp.law!r}")
         result = tune(comp.law, comp.model)
         params, sources, notes = dict(result.params), dict(result.sources), list(result.notes)
         if comp.note:
@@ -99,7 +84,7 @@ def resolve(comp: Comparison) -> tuple[dict, dict, list[str]]:
 
 def build(comp: Comparison, ts: float, params: dict):
     """The law of ``comp`` at sample period ``ts`` (s) with ``params``."""
-    return require_law(comp.law)(comp.model, ts, **params)
+    return law_class(comp.law)(comp.model, ts, **params)
 
 
-__all__ = ["Unavailable", "build", "require_law", "resolve"]
+__all__ = ["build", "resolve"]

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from runtime.identify import identify
 from runtime.models import ProcessModel
 from runtime.paper.cases import EQ37, EQ39, EQ41
-from runtime.paper.controllers import Unavailable
 from sim_plant.plants import PAPER_PLANTS, LTIPlant
 
 STEP_TS = 0.01
@@ -61,11 +61,7 @@ def step_record(plant_key: str, t_end: float, ts: float = STEP_TS):
 
 
 def identify_paper_plants() -> list[dict]:
-    """Identified vs printed model for each target; :class:`Unavailable` without the tool."""
-    try:
-        from runtime.identify import identify
-    except ModuleNotFoundError as exc:
-        raise Unavailable(f"identification is not available: {exc}") from exc
+    """Identified vs printed model for each target."""
     rows = []
     for target in TARGETS:
         t, u, y = step_record(target.plant_key, target.t_end)

@@ -41,7 +41,7 @@ def _model(d: dict) -> str:
 
 def identification_table(report: PaperReport) -> str:
     if report.identification is None:
-        return f"Identification not available: {report.identification_missing}"
+        return "Identification not run."
     rows = []
     for r in report.identification:
         i, p = r["identified"], r["paper"]

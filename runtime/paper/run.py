@@ -1,9 +1,10 @@
 """Run every comparison of Section 4 and collect tunings, metrics and the paper's claims.
 
 :func:`run_paper` is what ``smcrt paper`` calls. It never fakes a result: a law or tool that
-is not installed is reported as ``status = "missing"`` with the reason, a law that raises as
-``"failed"``, and a loop that blows up as ``"diverged"``; the claims that depend on a missing
-result are reported as ``"not evaluated"``.
+raises (in its tuning rule, its constructor or the simulation) is reported as ``status =
+"failed"`` with the reason, and a loop that blows up as ``"diverged"``; the claims that depend on
+such a result are reported as ``"not evaluated"``. A comparison naming a law kind that is not
+registered is an error of the case table: the registry's ``ValueError`` propagates.
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ from dataclasses import dataclass, field
 
 from runtime.metrics import LoopMetrics
 from runtime.paper.cases import Case, Comparison, Scenario, paper_cases
-from runtime.paper.controllers import Unavailable, build, resolve
+from runtime.laws import law_class
+from runtime.paper.controllers import build, resolve
 from runtime.paper.simulate import Trend, simulate, trend_metrics
 
 DEFAULT_TS = 0.05
@@ -74,7 +76,6 @@ class PaperReport:
     cases: tuple[Case, ...]
     runs: list[RunResult]
     identification: list[dict] | None
-    identification_missing: str = ""
     claims: list[dict] = field(default_factory=list)
     tunings: list[dict] = field(default_factory=list)
     figures: list[str] = field(default_factory=list)
@@ -87,11 +88,11 @@ class PaperReport:
 
     @property
     def missing(self) -> list[str]:
-        """One line per result that could not be produced (missing law/tool, failure)."""
-        out = [f"identification: {self.identification_missing}"] if self.identification_missing else []
+        """One line per result that could not be produced (a failure)."""
+        out = []
         seen = set()
         for r in self.runs:
-            if r.status in ("missing", "failed") and (r.comparison.key, r.reason) not in seen:
+            if r.status == "failed" and (r.comparison.key, r.reason) not in seen:
                 seen.add((r.comparison.key, r.reason))
                 out.append(f"{r.case} {r.comparison.display}: {r.status}: {r.reason}")
         return out
@@ -100,7 +101,6 @@ class PaperReport:
         return {
             "ts": self.ts,
             "identification": self.identification,
-            "identification_missing": self.identification_missing,
             "cases": [
                 {"case": c.key, "title": c.title, "plant": c.plant_equation,
                  "model": c.model.to_dict(), "model_equation": c.model_equation,
@@ -121,10 +121,9 @@ def _run_one(case: Case, scenario: Scenario, comp: Comparison, ts: float,
     res = RunResult(case.key, scenario, comp, "ok")
     key = comp.key
     if key not in resolved:
+        law_class(comp.law)                # an unknown law kind: ValueError, not a result
         try:
             resolved[key] = ("ok",) + resolve(comp)
-        except Unavailable as exc:
-            resolved[key] = ("missing", str(exc))
         except Exception as exc:           # a tuning rule that raises: report, keep going
             resolved[key] = ("failed", f"tuning raised {type(exc).__name__}: {exc}")
     entry = resolved[key]
@@ -134,9 +133,6 @@ def _run_one(case: Case, scenario: Scenario, comp: Comparison, ts: float,
     _, res.params, res.sources, res.notes = entry
     try:
         law = build(comp, ts, res.params)
-    except Unavailable as exc:
-        res.status, res.reason = "missing", str(exc)
-        return res
     except Exception as exc:
         res.status, res.reason = "failed", f"law rejected the tuning: {type(exc).__name__}: {exc}"
         return res
@@ -195,10 +191,7 @@ def run_paper(ts: float = DEFAULT_TS, *, progress: Progress | None = None,
         if progress:
             progress(done, total, "identification of eqs 36, 38, 40")
         from runtime.paper.identification import identify_paper_plants
-        try:
-            report.identification = identify_paper_plants()
-        except Unavailable as exc:
-            report.identification_missing = str(exc)
+        report.identification = identify_paper_plants()
         done += 1
     resolved: dict = {}
     for case, sc, comp in jobs:
