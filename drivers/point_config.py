@@ -1,5 +1,7 @@
 """The pydantic building blocks every driver's config schema shares: the strict model base,
-numbers, names, the scaling mapping and the keys every point has.
+numbers, names, the scaling mapping and the keys every point has; and :func:`suggest`, the
+"did you mean" hint of every config error (the validator's, the plant grammar's, the scenario
+format's: one home all of them may import).
 
 Every model forbids extra keys (a misspelt key is the most common commissioning error and
 must not be ignored) and is *strict*: a number is a YAML number (``1``, ``0.5``, ``1e-3``),
@@ -9,17 +11,25 @@ never a string or ``true``; floats must be finite. Times are in seconds.
 
 from __future__ import annotations
 
+import difflib
 import re
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
 __all__ = ["NAME_RE", "ConfigModel", "InputMixin", "Name", "Num", "OutputMixin", "Pair",
-           "PointSchema", "ScalingSchema", "Seconds", "int_to_str"]
+           "PointSchema", "ScalingSchema", "Seconds", "int_to_str", "suggest"]
 
 NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_.\-]*$")
 """Names of drivers, points, loops and tasks: a letter or ``_``, then letters, digits, ``_.-``
 (no spaces, commas or quotes: they appear in trend files and log lines)."""
+
+
+def suggest(word: Any, choices) -> str:
+    """`` (did you mean 'x'?)`` for a close match of ``word`` in ``choices``, else ``""``."""
+    m = difflib.get_close_matches(str(word), [str(c) for c in choices], n=1, cutoff=0.6)
+    return f" (did you mean {m[0]!r}?)" if m else ""
+
 
 Num = Annotated[float, Field(allow_inf_nan=False)]
 Seconds = Annotated[float, Field(gt=0, allow_inf_nan=False)]

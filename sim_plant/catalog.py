@@ -38,7 +38,6 @@ simulated once at ``dt`` (a nonlinear one from ``u0``).
 
 from __future__ import annotations
 
-import difflib
 import math
 import re
 from collections.abc import Callable, Mapping, Sequence
@@ -46,6 +45,7 @@ from dataclasses import fields
 from typing import Any
 
 from drivers.base import ConfigKeyError
+from drivers.point_config import suggest
 from drivers.scaling import scaling_from_config
 from runtime.models import MAX_DEAD_TIME_SAMPLES
 from sim_plant.actuators import Actuator
@@ -59,12 +59,6 @@ __all__ = ["CHANNEL_KEYS", "DEVICE_KEYS", "PLANTS", "actuator", "channel", "devi
 
 
 # ------------------------------------------------------------------------------- checks
-def suggest(word: Any, choices) -> str:
-    """`` (did you mean 'x'?)`` for a close match of ``word`` in ``choices``, else ``""``."""
-    m = difflib.get_close_matches(str(word), [str(c) for c in choices], n=1, cutoff=0.6)
-    return f" (did you mean {m[0]!r}?)" if m else ""
-
-
 def _show(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"

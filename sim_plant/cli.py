@@ -57,6 +57,7 @@ from pathlib import Path
 from typing import Any
 
 from drivers.base import ConfigKeyError
+from drivers.point_config import suggest
 
 __all__ = ["ListenError", "add_serve_arguments", "apply_scenario", "build_device", "load_spec", "main",
            "register", "run_serve"]
@@ -74,7 +75,7 @@ def build_device(spec: Any, default_dt: float | None = None) -> Any:
         for k in spec:
             if k not in _FACTORY_KEYS:
                 raise ConfigKeyError((k,), "unknown key of a factory device"
-                                     + (catalog.suggest(k, _FACTORY_KEYS)
+                                     + (suggest(k, _FACTORY_KEYS)
                                         or f"; keys: {', '.join(_FACTORY_KEYS)}"))
         target = spec["factory"]
         module, _, attr = str(target).partition(":")
@@ -137,7 +138,6 @@ def load_spec(path: str | Path) -> dict[str, Any]:
     def refuse(at: tuple, message: str, *, key: bool = False, in_doc=doc) -> ConfigError:
         return ConfigError([Issue(at, message, in_doc.mark(at, key=key))])
 
-    from sim_plant.catalog import suggest
 
     if not isinstance(doc.data, Mapping):
         raise refuse((), "a SPEC is a mapping with 'device' and a 'modbus' and/or 'can' section")

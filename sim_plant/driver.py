@@ -35,7 +35,7 @@ from typing import Any, ClassVar
 
 from drivers.base import (AnalogInput, AnalogOutput, ConfigKeyError, Driver, DriverContext, Fault,
                           Raw)
-from drivers.point_config import ConfigModel, InputMixin, OutputMixin, PointSchema
+from drivers.point_config import ConfigModel, InputMixin, OutputMixin, PointSchema, suggest
 from drivers.quality import Reason
 from drivers.scaling import scaling_from_config
 from sim_plant import catalog
@@ -201,7 +201,7 @@ def _point(cls: type, direction: str, i: int, p: Mapping[str, Any],
     path = (direction, i)
     if p["name"] not in signals:
         raise ConfigKeyError(path + ("name",), f"{p['name']!r} is not the {what} of any channel "
-                             f"of this driver{catalog.suggest(p['name'], signals)} ({what}s: "
+                             f"of this driver{suggest(p['name'], signals)} ({what}s: "
                              f"{', '.join(signals)})")
     try:
         scaling = scaling_from_config(p.get("scaling"))

@@ -57,7 +57,6 @@ Equal times keep file order.
 
 from __future__ import annotations
 
-import difflib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -66,6 +65,7 @@ from typing import Any
 
 import yaml
 
+from drivers.point_config import suggest
 from sim_plant.faults import DOMAINS, make_fault
 
 __all__ = ["LoopCommand", "Scenario", "ScenarioError", "ScenarioEvent", "load_scenario",
@@ -119,11 +119,6 @@ class ScenarioEvent:
     duration: float | None = None
     domain: str | None = None
     name: str | None = None
-
-
-def _suggest(word: str, choices) -> str:
-    m = difflib.get_close_matches(str(word), list(choices), n=1)
-    return f" (did you mean {m[0]!r}?)" if m else ""
 
 
 class _Lines:
@@ -214,7 +209,7 @@ class Scenario:
             for k in e.value:
                 if k not in inputs:
                     raise ValueError(f"the plant behind {e.target!r} has no load input {k!r}"
-                                     + _suggest(k, inputs)
+                                     + suggest(k, inputs)
                                      + (f"; inputs: {', '.join(inputs)}" if inputs else
                                         " (a linear plant: use load)"))
             return lambda: [device.set_input(e.target, k, v) for k, v in e.value.items()]
@@ -258,7 +253,7 @@ def _event(i: int, ev: Any, lines: _Lines, source: str) -> ScenarioEvent:
         unknown = [k for k in ev if k not in ACTIONS and k not in _COMMON
                    and k not in ("loop", "sensor", "actuator", "transport", "duration")
                    and k not in _FAULT_PARAMS]
-        hint = _suggest(unknown[0], ACTIONS) if unknown else ""
+        hint = suggest(unknown[0], ACTIONS) if unknown else ""
         raise err(unknown[0] if unknown else None,
                   f"no action{hint}; an event needs exactly one of {', '.join(ACTIONS)}")
     if len(given) > 1:
@@ -278,7 +273,7 @@ def _event(i: int, ev: Any, lines: _Lines, source: str) -> ScenarioEvent:
     def check_keys(allowed) -> None:
         for k in ev:
             if k not in allowed:
-                raise err(k, f"unknown key for a {action} event{_suggest(k, allowed)}; "
+                raise err(k, f"unknown key for a {action} event{suggest(k, allowed)}; "
                              f"keys: {', '.join(allowed)}")
 
     def target(key: str) -> str:
@@ -303,7 +298,7 @@ def _event(i: int, ev: Any, lines: _Lines, source: str) -> ScenarioEvent:
         elif action == "mode":
             if v not in MODES:
                 raise err("mode", f"must be one of {', '.join(MODES)}, got {v!r}"
-                          + _suggest(str(v), MODES))
+                          + suggest(str(v), MODES))
         elif action == "tuning":
             if not isinstance(v, Mapping) or not v:
                 raise err("tuning", f"must be a non-empty mapping parameter -> value, got {v!r}")
@@ -353,7 +348,7 @@ def _event(i: int, ev: Any, lines: _Lines, source: str) -> ScenarioEvent:
             raise err(targets[0], f"a {v} fault is a transport fault: use 'transport' or "
                                   "no target (every transport)")
     else:
-        raise err("fault", f"unknown fault {v!r}{_suggest(v, list(_FAULT_KINDS) + ['clear'])}; "
+        raise err("fault", f"unknown fault {v!r}{suggest(v, list(_FAULT_KINDS) + ['clear'])}; "
                            f"kinds: {', '.join(list(_FAULT_KINDS) + ['clear'])}")
     spec = DOMAINS[domain][v]
     check_keys(_COMMON + ("fault", domain) + (("duration",) if v != "clear" else ())
@@ -381,7 +376,7 @@ def scenario_from_data(data: Any, source: str = "<scenario>", lines: _Lines | No
         raise ScenarioError(f"{source}: a scenario is a mapping with 'events', got {data!r}")
     for k in data:
         if k not in _TOP_KEYS:
-            raise top(str(k), f"unknown key{_suggest(str(k), _TOP_KEYS)}; keys: "
+            raise top(str(k), f"unknown key{suggest(str(k), _TOP_KEYS)}; keys: "
                               f"{', '.join(_TOP_KEYS)}")
     desc = data.get("description", "")
     if not isinstance(desc, str):

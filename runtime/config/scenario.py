@@ -61,7 +61,8 @@ from typing import Any
 
 from runtime.config.build import Runtime
 from runtime.config.loader import ConfigError, Document, Issue, load_yaml
-from runtime.config.validate import Config, _show, suggest
+from drivers.point_config import suggest
+from runtime.config.validate import Config, _show
 from runtime.scan import Command
 
 __all__ = ["Event", "Scenario", "SimResult", "empty_scenario", "event_scan", "load_scenario",

@@ -33,7 +33,6 @@ Checks beyond the schema:
 
 from __future__ import annotations
 
-import difflib
 import math
 import re
 import sys
@@ -46,6 +45,7 @@ from typing import Any
 from pydantic import BaseModel, ValidationError
 
 from drivers.base import DriverContext
+from drivers.point_config import suggest
 from runtime.config.loader import ConfigError, Document, Issue, Path_, apply_overrides, load_yaml
 from runtime.config.schema import (
     NAME_RE, ConfigSchema, LoopSchema, RetainSchema, ScanSchema, SimSchema, TrendSchema,
@@ -53,7 +53,7 @@ from runtime.config.schema import (
 from runtime.models import MAX_DEAD_TIME_SAMPLES, ProcessModel
 
 __all__ = ["Config", "DriverSpec", "LoopSpec", "load_config", "validate_document",
-           "pydantic_issues", "validate_model", "suggest"]
+           "pydantic_issues", "validate_model"]
 
 
 # ------------------------------------------------------------------------ results
@@ -164,12 +164,6 @@ def _where_written(data: Any, value: str, path: Path_ = ()) -> Path_ | None:
 
 
 # --------------------------------------------------------------- pydantic -> issues
-def suggest(word: str, choices) -> str:
-    """`` (did you mean 'x'?)`` for a close match, else the empty string."""
-    m = difflib.get_close_matches(str(word), [str(c) for c in choices], n=1, cutoff=0.6)
-    return f" (did you mean {m[0]!r}?)" if m else ""
-
-
 def _show(v: Any) -> str:
     if isinstance(v, dict):
         return "a mapping"
