@@ -14,9 +14,9 @@ scaling of :mod:`drivers.scaling`) and an implementation fills three narrow hook
     configuration problem reported before the first scan); it must not block on a dead device.
 ``_read_raw(names, budget)``
     return ``{name: Raw}``: the raw value of each input (register value, signal value) with the
-    time it was acquired, or a :class:`Fault` with the reason it could not be.
+    time it was acquired, or a :class:`PointFault` with the reason it could not be.
 ``_write_raw(raws, budget)``
-    send ``{name: raw}`` and return ``{name: Fault}`` for the points that could not be written.
+    send ``{name: raw}`` and return ``{name: PointFault}`` for the points that could not be written.
 
 Rules the base enforces:
 
@@ -76,7 +76,7 @@ __all__ = [
     "DriverOperationError",
     "DriverStats",
     "DriverTimeoutError",
-    "Fault",
+    "PointFault",
     "Quality",
     "Raw",
     "Reason",
@@ -259,8 +259,9 @@ class Raw(NamedTuple):
     timestamp: float
 
 
-class Fault(NamedTuple):
-    """What a hook returns for a point that could not be transferred."""
+class PointFault(NamedTuple):
+    """A point's failed read or write, what a hook returns for it: the quality ``reason`` and
+    a ``detail`` for the operator."""
 
     reason: Reason
     detail: str = ""
@@ -511,7 +512,7 @@ class Driver(ABC):
             raw = raws.get(name)
             if raw is None:
                 sample = new(Sample, (NAN, _BAD, Reason.NO_DATA, now))
-            elif type(raw) is Fault:
+            elif type(raw) is PointFault:
                 sample = new(Sample, (NAN, _BAD, raw.reason, now))
             else:
                 v, ts = raw
@@ -615,9 +616,9 @@ class Driver(ABC):
         """Release the link."""
 
     @abstractmethod
-    def _read_raw(self, names: Iterable[str], budget: float | None) -> Mapping[str, Raw | Fault]:
-        """``{name: Raw | Fault}`` for the inputs ``names``; a missing name means ``NO_DATA``."""
+    def _read_raw(self, names: Iterable[str], budget: float | None) -> Mapping[str, Raw | PointFault]:
+        """``{name: Raw | PointFault}`` for the inputs ``names``; a missing name means ``NO_DATA``."""
 
     @abstractmethod
-    def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> Mapping[str, Fault] | None:
+    def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> Mapping[str, PointFault] | None:
         """Send ``{name: raw}``; return the faults of the points not written (or None)."""

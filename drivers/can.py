@@ -87,7 +87,7 @@ from drivers.base import (
     Driver,
     DriverContext,
     DriverInitializationError,
-    Fault,
+    PointFault,
     Raw,
     Reason,
     SchemaRef,
@@ -265,8 +265,8 @@ class CanDriver(Driver):
         in_points = self._parse(inputs, self._rx, output=False)
         out_points = self._parse(outputs, self._tx, output=True)
         super().__init__(in_points, out_points, name=name or f"can:{interface}:{channel}", clock=clock)
-        self._latest: dict[str, Raw | Fault] = {}
-        self._bus_fault: Fault | None = None
+        self._latest: dict[str, Raw | PointFault] = {}
+        self._bus_fault: PointFault | None = None
         self._tx_values: dict[tuple[int, bool], dict[str, float]] = {
             key: {sig: self._initial[(key, sig)] for _, sig, _, _ in f.signals} for key, f in self._tx.items()
         }
@@ -525,7 +525,7 @@ class CanDriver(Driver):
             stats.count("error_frames")
             if msg.arbitration_id & CAN_ERR_BUSOFF:
                 stats.count("bus_off")
-                self._bus_fault = Fault(Reason.BUS_OFF, "bus-off")
+                self._bus_fault = PointFault(Reason.BUS_OFF, "bus-off")
             elif msg.arbitration_id & CAN_ERR_RESTARTED:
                 self._bus_fault = None
             return ()
@@ -540,7 +540,7 @@ class CanDriver(Driver):
         latest = self._latest
         if (n != frame.message.length) if frame.exact_dlc else (n < frame.min_len):
             stats.count("wrong_dlc")
-            fault = Fault(Reason.WRONG_DLC, f"id 0x{msg.arbitration_id:X}: dlc {n}")
+            fault = PointFault(Reason.WRONG_DLC, f"id 0x{msg.arbitration_id:X}: dlc {n}")
             for point, _, _, _ in frame.signals:
                 latest[point] = fault
             return ()
@@ -555,7 +555,7 @@ class CanDriver(Driver):
             values = frame.message.decode(bytes(data), decode_choices=False, allow_truncated=True)
         except Exception as exc:  # cantools raises assorted errors on malformed payloads
             stats.count("decode_errors")
-            fault = Fault(Reason.DECODE_ERROR, str(exc))
+            fault = PointFault(Reason.DECODE_ERROR, str(exc))
             for point, _, _, _ in frame.signals:
                 latest[point] = fault
             return ()
@@ -567,7 +567,7 @@ class CanDriver(Driver):
                 v = float(v)
             except OverflowError:  # cantools decodes integer-scaled signals as Python ints
                 stats.count("decode_errors")
-                latest[point] = Fault(Reason.DECODE_ERROR,
+                latest[point] = PointFault(Reason.DECODE_ERROR,
                                       f"id 0x{msg.arbitration_id:X}: {sig} beyond the float range")
                 continue
             if v < lo or v > hi:
@@ -577,17 +577,17 @@ class CanDriver(Driver):
 
     def _receive_failed(self, exc: Exception) -> None:
         self.stats.record_error(Reason.BUS_ERROR, f"{self.name}: receive failed: {exc}")
-        self._bus_fault = Fault(Reason.BUS_ERROR, str(exc))
+        self._bus_fault = PointFault(Reason.BUS_ERROR, str(exc))
         time.sleep(0.01)  # a dead interface must not spin the receiving thread
 
     @property
-    def latest(self) -> Mapping[str, Raw | Fault]:
+    def latest(self) -> Mapping[str, Raw | PointFault]:
         """The last value (raw, with its reception time) or fault stored per input; an input
         never received is missing. Read-only."""
         return self._latest
 
     # ---- hooks -------------------------------------------------------------------------------
-    def _read_raw(self, names: Iterable[str], budget: float | None) -> Mapping[str, Raw | Fault]:
+    def _read_raw(self, names: Iterable[str], budget: float | None) -> Mapping[str, Raw | PointFault]:
         fault = self._bus_fault
         if fault is not None:
             self.stats.record_error(fault.reason, f"{self.name}: {fault.detail}")
@@ -605,16 +605,16 @@ class CanDriver(Driver):
             return False
         return True
 
-    def write_frames(self, raws: Mapping[str, float], budget: float | None = None) -> dict[str, Fault]:
+    def write_frames(self, raws: Mapping[str, float], budget: float | None = None) -> dict[str, PointFault]:
         """Send the frames of the raw signal values ``raws`` (``{output: raw}``, what
-        :meth:`write_outputs` passes on after scaling); ``{output: Fault}`` of those not sent.
+        :meth:`write_outputs` passes on after scaling); ``{output: PointFault}`` of those not sent.
         The last frame goes through ``last_frame_hook``."""
         slots = self._tx_slot
         for point, raw in raws.items():
             values, sig = slots[point]
             values[sig] = raw
         now = self.clock()
-        faults: dict[str, Fault] = {}
+        faults: dict[str, PointFault] = {}
         timeout = self.send_timeout if budget is None else max(0.0, min(self.send_timeout, budget))
         on_change = self.tx_mode == "on_change"
         if on_change:  # the frames of the points written
@@ -649,7 +649,7 @@ class CanDriver(Driver):
             except (can.CanError, OSError) as exc:
                 reason = Reason.TIMEOUT if isinstance(exc, TimeoutError) else Reason.BUS_ERROR
                 stats.record_error(reason, f"{self.name}: send 0x{key[0]:X}: {exc}")
-                fault = Fault(reason, str(exc))
+                fault = PointFault(reason, str(exc))
                 faults.update((p, fault) for p, _, _, _ in frame.signals if p in raws)
                 continue
             stats.record_request(monotonic() - t0)
@@ -662,7 +662,7 @@ class CanDriver(Driver):
     _write_raw = write_frames  # the base's hook is the raw write
 
     def _salvage(self, key, frame: _Frame, values: dict, raws: Mapping[str, float],
-                 faults: dict[str, Fault]) -> bytes | None:
+                 faults: dict[str, PointFault]) -> bytes | None:
         """A frame that does not encode: keep the values of this write that do (one by one,
         on top of the frame's last good content: what was last sent, else the initial values),
         fault the others (``INVALID_VALUE``), and put the frame's values back to what encodes,
@@ -682,7 +682,7 @@ class CanDriver(Driver):
             try:
                 frame.encode(trial)
             except Exception as exc:
-                faults[point] = Fault(Reason.INVALID_VALUE, f"{point}: {exc}")
+                faults[point] = PointFault(Reason.INVALID_VALUE, f"{point}: {exc}")
                 continue
             good = trial
         values.clear()
@@ -690,7 +690,7 @@ class CanDriver(Driver):
         try:
             return frame.encode(values)
         except Exception as exc:   # the last good content itself: fault every point written
-            fault = Fault(Reason.INVALID_VALUE, str(exc))
+            fault = PointFault(Reason.INVALID_VALUE, str(exc))
             faults.update((p, fault) for p, _, _, _ in frame.signals if p in raws)
             return None
 
@@ -698,7 +698,7 @@ class CanDriver(Driver):
         """Once per scan (the executive calls it): :meth:`send_heartbeats`."""
         self.send_heartbeats()
 
-    def send_heartbeats(self) -> dict[str, Fault]:
+    def send_heartbeats(self) -> dict[str, PointFault]:
         """In ``on_change`` mode, resend the frames whose heartbeat period has elapsed (call
         once per scan when no output changed). Never raises."""
         if not self._is_open or self.tx_mode != "on_change":

@@ -99,7 +99,7 @@ from drivers.base import (
     Driver,
     DriverContext,
     DriverInitializationError,
-    Fault,
+    PointFault,
     Raw,
     Reason,
     SchemaRef,
@@ -346,8 +346,8 @@ class CanopenDriver(Driver):
             pdo.values = [self._safe_raw(pdo, pos) for pos in range(len(pdo.channels))]
         self._tx_of = {p: (pdo, pos) for pdo in self._tx.values() for pos, p in pdo.points}
         self._tx_last: dict[int, tuple[bytes, float]] = {}
-        self._latest: dict[str, Raw | Fault] = {}
-        self._bus_fault: Fault | None = None
+        self._latest: dict[str, Raw | PointFault] = {}
+        self._bus_fault: PointFault | None = None
         self._hb_time = 0.0
         self._nmt_state: int | None = None
         self._reinit = threading.Event()  # boot-up seen: redo the start-up
@@ -640,7 +640,7 @@ class CanopenDriver(Driver):
         latest = self._latest
         if n < need:
             stats.count("wrong_length")
-            fault = Fault(Reason.WRONG_DLC, f"TPDO{pdo.number} 0x{can_id:X}: {n} bytes, mapping needs {need}")
+            fault = PointFault(Reason.WRONG_DLC, f"TPDO{pdo.number} 0x{can_id:X}: {n} bytes, mapping needs {need}")
             for _, point in pdo.points:
                 latest[point] = fault
             return
@@ -670,28 +670,28 @@ class CanopenDriver(Driver):
                 self.stats.last_error = f"{self.name}: EMCY 0x{code:04X} data {bytes(data).hex()}"
 
     # ---- hooks -------------------------------------------------------------------------------
-    def _link_fault(self) -> Fault | None:
+    def _link_fault(self) -> PointFault | None:
         fault = self._bus_fault
         if fault is not None:
             return fault
         if self.heartbeat_timeout is not None:
             age = self.clock() - self._hb_time
             if age > self.heartbeat_timeout:
-                return Fault(Reason.COMMS_LOST, f"node {self.node_id}: no heartbeat for {age:.3g} s")
+                return PointFault(Reason.COMMS_LOST, f"node {self.node_id}: no heartbeat for {age:.3g} s")
             state = self._nmt_state
             if state is not None and state != OPERATIONAL:
-                return Fault(Reason.COMMS_LOST,
+                return PointFault(Reason.COMMS_LOST,
                              f"node {self.node_id}: NMT state {_STATE_NAMES.get(state, state)}")  # fmt: skip
         return None
 
-    def _read_raw(self, names: Iterable[str], budget: float | None) -> Mapping[str, Raw | Fault]:
+    def _read_raw(self, names: Iterable[str], budget: float | None) -> Mapping[str, Raw | PointFault]:
         fault = self._link_fault()
         if fault is not None:
             self.stats.record_error(fault.reason, f"{self.name}: {fault.detail}")
             return dict.fromkeys(names, fault)
         return self._latest  # read-only for the base; missing names are NO_DATA
 
-    def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> dict[str, Fault]:
+    def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> dict[str, PointFault]:
         touched: set[int] = set()
         for point, raw in raws.items():
             pdo, pos = self._tx_of[point]
@@ -706,8 +706,8 @@ class CanopenDriver(Driver):
                 faults.setdefault(p, link)
         return faults
 
-    def _send(self, cobs: Iterable[int], budget: float | None) -> dict[str, Fault]:
-        faults: dict[str, Fault] = {}
+    def _send(self, cobs: Iterable[int], budget: float | None) -> dict[str, PointFault]:
+        faults: dict[str, PointFault] = {}
         bus, net = self.bus, self.network
         now = self.clock()
         deadline = time.monotonic() + (self.send_timeout if budget is None else max(0.0, budget))
@@ -722,14 +722,14 @@ class CanopenDriver(Driver):
             t0 = time.monotonic()
             fault = None
             if bus is None or net is None:
-                fault = Fault(Reason.NOT_OPEN, "bus closed")
+                fault = PointFault(Reason.NOT_OPEN, "bus closed")
             elif not net.send_lock.acquire(timeout=timeout):  # an SDO transfer of the supervisor
-                fault = Fault(Reason.TIMEOUT, f"RPDO{pdo.number}: bus busy")
+                fault = PointFault(Reason.TIMEOUT, f"RPDO{pdo.number}: bus busy")
             else:
                 try:
                     bus.send(can.Message(arbitration_id=cob, is_extended_id=False, data=data), timeout=timeout)
                 except (can.CanError, OSError) as exc:
-                    fault = Fault(Reason.TIMEOUT if isinstance(exc, TimeoutError) else Reason.BUS_ERROR, str(exc))
+                    fault = PointFault(Reason.TIMEOUT if isinstance(exc, TimeoutError) else Reason.BUS_ERROR, str(exc))
                 finally:
                     net.send_lock.release()
             if fault is not None:
@@ -745,9 +745,9 @@ class CanopenDriver(Driver):
         """Once per scan (the executive calls it): :meth:`send_due`."""
         self.send_due()
 
-    def send_due(self) -> dict[str, Fault]:
+    def send_due(self) -> dict[str, PointFault]:
         """In ``on_change`` mode, resend the RPDOs whose ``tx_period`` has elapsed (call once
-        per scan). ``{point: Fault}`` of what could not be sent. Never raises."""
+        per scan). ``{point: PointFault}`` of what could not be sent. Never raises."""
         if not self._is_open or self.tx_mode != "on_change":
             return {}
         now = self.clock()
@@ -778,9 +778,9 @@ class _BusErrorListener(can.Listener):
             self.d.stats.count("error_frames")
             if msg.arbitration_id & CAN_ERR_BUSOFF:
                 self.d.stats.count("bus_off")
-                self.d._bus_fault = Fault(Reason.BUS_OFF, "bus-off")
+                self.d._bus_fault = PointFault(Reason.BUS_OFF, "bus-off")
 
     def on_error(self, exc: Exception) -> None:
         self.d.stats.record_error(Reason.BUS_ERROR, f"{self.d.name}: receive failed: {exc}")
-        self.d._bus_fault = Fault(Reason.BUS_ERROR, str(exc))
+        self.d._bus_fault = PointFault(Reason.BUS_ERROR, str(exc))
         time.sleep(0.01)  # a dead interface must not spin the notifier thread

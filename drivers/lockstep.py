@@ -112,7 +112,7 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol
 
-from drivers.base import ConfigKeyError, Fault, Raw, Reason
+from drivers.base import ConfigKeyError, PointFault, Raw, Reason
 
 
 __all__ = [
@@ -482,11 +482,11 @@ class LockstepLayer:
             self.stats.count("lockstep_resyncs")
         self._expect, self._tick_due = seq_next(ack), ack
 
-    def _timed_out(self, names: Iterable[str], detail: str) -> dict[str, Fault]:
+    def _timed_out(self, names: Iterable[str], detail: str) -> dict[str, PointFault]:
         """No ack in time: every input ``BAD``/``TIMEOUT``, and unsynchronised."""
         self._expect = None
         self.stats.record_error(Reason.TIMEOUT, detail)
-        return dict.fromkeys(names, Fault(Reason.TIMEOUT, detail))
+        return dict.fromkeys(names, PointFault(Reason.TIMEOUT, detail))
 
 
 class RegisterLockstep(LockstepLayer):
@@ -517,7 +517,7 @@ class RegisterLockstep(LockstepLayer):
         plan = self.read_plan
         self._ack_request, self._other_requests = plan[:1], plan[1:]
 
-    def _read_raw(self, names: Iterable[str], budget: float | None) -> dict[str, Raw | Fault]:
+    def _read_raw(self, names: Iterable[str], budget: float | None) -> dict[str, Raw | PointFault]:
         ls = self.lockstep
         t_end = time.monotonic() + ls.timeout
         if self._tick_due is not None and not self._ticked:
@@ -526,7 +526,7 @@ class RegisterLockstep(LockstepLayer):
         while True:
             out = self.read_groups(self._ack_request, t_end)
             ack = out.pop(LOCKSTEP_ACK)
-            if type(ack) is Fault:  # the link: expect kept, a restarted simulator is a resync
+            if type(ack) is PointFault:  # the link: expect kept, a restarted simulator is a resync
                 return dict.fromkeys(names, ack)
             a = int(ack.value)
             expect = self._expect
@@ -541,7 +541,7 @@ class RegisterLockstep(LockstepLayer):
             out.update(self.read_groups(self._other_requests, t_end))
         return out
 
-    def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> dict[str, Fault]:
+    def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> dict[str, PointFault]:
         n = self._tick_due
         if n is None:
             return super()._write_raw(raws, budget)
@@ -655,7 +655,7 @@ class FrameLockstep(LockstepLayer):
                 return done()
         return True
 
-    def _wait_ack(self, names: Iterable[str]) -> dict[str, Fault] | None:
+    def _wait_ack(self, names: Iterable[str]) -> dict[str, PointFault] | None:
         """Wait for the ack this read needs; the faults of every input on timeout."""
         ls = self.lockstep
         if self._tick_due is not None and not self._ticked:
@@ -696,7 +696,7 @@ class FrameLockstep(LockstepLayer):
         self._synchronised(ack)
         return None
 
-    def _read_raw(self, names: Iterable[str], budget: float | None) -> Mapping[str, Raw | Fault]:
+    def _read_raw(self, names: Iterable[str], budget: float | None) -> Mapping[str, Raw | PointFault]:
         faults = self._wait_ack(names)
         if faults is not None:
             return faults
@@ -722,7 +722,7 @@ class FrameLockstep(LockstepLayer):
         pack, is_fd = self._packers[len(data)]
         return pack(data, n, TICK_ADVANCE), is_fd
 
-    def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> dict[str, Fault]:
+    def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> dict[str, PointFault]:
         faults = super()._write_raw(raws, budget)
         n = self._tick_due
         if n is not None:  # version 2: the tick went with the last output frame, or a tick frame

@@ -84,7 +84,7 @@ from drivers.base import (
     Driver,
     DriverContext,
     DriverInitializationError,
-    Fault,
+    PointFault,
     Raw,
     Reason,
     SchemaRef,
@@ -285,7 +285,7 @@ class _ModbusDriver(Driver):
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._connected_once = False
-        self._drop_fault: Fault | None = None  # what closed the link during the current call
+        self._drop_fault: PointFault | None = None  # what closed the link during the current call
 
     # ---- config ------------------------------------------------------------------------------
     def _parse_points(self, cfgs: Iterable[Mapping[str, Any]], output: bool):
@@ -483,13 +483,13 @@ class _ModbusDriver(Driver):
         return self._client is not None or self._pending is not None
 
     # ---- one request ------------------------------------------------------------------------
-    def _execute(self, client: Any, t_end: float | None, call: Callable[[], Any]) -> tuple[Any, Fault | None]:
+    def _execute(self, client: Any, t_end: float | None, call: Callable[[], Any]) -> tuple[Any, PointFault | None]:
         """Run one request within the budget; ``(response, None)`` or ``(None, fault)``."""
         timeout = self.timeout
         if t_end is not None:
             remaining = t_end - time.monotonic()
             if remaining <= 0.0:
-                fault = Fault(Reason.TIMEOUT, "scan budget exhausted")
+                fault = PointFault(Reason.TIMEOUT, "scan budget exhausted")
                 self.stats.record_error(Reason.TIMEOUT, f"{self.name}: scan budget exhausted")
                 return None, fault
             if remaining < timeout:
@@ -511,40 +511,40 @@ class _ModbusDriver(Driver):
             code = getattr(rr, "exception_code", None)
             detail = f"{self.name}: exception response code {code}"
             self.stats.record_error(Reason.EXCEPTION_RESPONSE, detail)
-            return None, Fault(Reason.EXCEPTION_RESPONSE, detail)
+            return None, PointFault(Reason.EXCEPTION_RESPONSE, detail)
         return rr, None
 
-    def _io_fault(self, reason: Reason, exc: BaseException, t0: float) -> Fault:
+    def _io_fault(self, reason: Reason, exc: BaseException, t0: float) -> PointFault:
         self.stats.record_request(time.monotonic() - t0)
         detail = f"{self.name}: {type(exc).__name__}: {exc}"
         self.stats.record_error(reason, detail)
         self._drop_client()
-        self._drop_fault = fault = Fault(reason, detail)
+        self._drop_fault = fault = PointFault(reason, detail)
         return fault
 
-    def _no_link(self) -> Fault:
+    def _no_link(self) -> PointFault:
         """The fault of a request that finds no link: the failure that closed the link earlier
         in this call (so a dead device reads TIMEOUT throughout), else COMMS_LOST (counted once
         per call)."""
         if self._drop_fault is None:
             self.stats.record_error(Reason.COMMS_LOST, f"{self.name}: no link")
-            self._drop_fault = Fault(Reason.COMMS_LOST, "no link")
+            self._drop_fault = PointFault(Reason.COMMS_LOST, "no link")
         return self._drop_fault
 
     # ---- hooks -------------------------------------------------------------------------------
-    def _read_raw(self, names: Iterable[str], budget: float | None) -> dict[str, Raw | Fault]:
+    def _read_raw(self, names: Iterable[str], budget: float | None) -> dict[str, Raw | PointFault]:
         return self.read_groups(self._read_groups, None if budget is None else time.monotonic() + budget)
 
-    def read_groups(self, groups: Iterable[_Group], t_end: float | None) -> dict[str, Raw | Fault]:
+    def read_groups(self, groups: Iterable[_Group], t_end: float | None) -> dict[str, Raw | PointFault]:
         """One read of the requests ``groups`` (of :attr:`read_plan`) by ``t_end``
-        (``time.monotonic()`` s, ``None``: the request timeout only): ``{point: Raw | Fault}``."""
+        (``time.monotonic()`` s, ``None``: the request timeout only): ``{point: Raw | PointFault}``."""
         self._drop_fault = None
-        out: dict[str, Raw | Fault] = {}
+        out: dict[str, Raw | PointFault] = {}
         for g in groups:
             self._read_group(g, t_end, out)
         return out
 
-    def _read_group(self, g: _Group, t_end: float | None, out: dict[str, Raw | Fault]) -> None:
+    def _read_group(self, g: _Group, t_end: float | None, out: dict[str, Raw | PointFault]) -> None:
         """One read request; its points' ``Raw`` values or faults go into ``out``."""
         client = self._take_client()
         if client is None:
@@ -558,7 +558,7 @@ class _ModbusDriver(Driver):
             detail = f"{self.name}: asked {g.count} registers at {g.start}, got {len(rr.registers)}"
             self.stats.record_error(Reason.MALFORMED_REPLY, detail)
             self._drop_client()
-            self._drop_fault = fault = Fault(Reason.MALFORMED_REPLY, detail)
+            self._drop_fault = fault = PointFault(Reason.MALFORMED_REPLY, detail)
         if fault is not None:
             for n, _, _ in g.points:
                 out[n] = fault
@@ -570,11 +570,11 @@ class _ModbusDriver(Driver):
                 out[n] = Raw(fmt.decode(regs[off : off + fmt.registers]), now)
             except DecodeError as exc:
                 self.stats.record_error(Reason.DECODE_ERROR, f"{self.name}: {n}: {exc}")
-                out[n] = Fault(Reason.DECODE_ERROR, str(exc))
+                out[n] = PointFault(Reason.DECODE_ERROR, str(exc))
 
-    def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> dict[str, Fault]:
+    def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> dict[str, PointFault]:
         t_end = None if budget is None else time.monotonic() + budget
-        faults: dict[str, Fault] = {}
+        faults: dict[str, PointFault] = {}
         self._drop_fault = None
         blocks = self._write_plan(raws)
         for b in blocks:
@@ -776,7 +776,7 @@ class ModbusRtuDriver(_ModbusDriver):
                     f"device_id must be in [1, 247] on a serial line (0 is broadcast, 248..255 reserved), got {dev}"
                 )
         self._check_wire_time()
-        self._silent: dict[int, Fault] = {}  # device -> fault: no answer earlier in this call
+        self._silent: dict[int, PointFault] = {}  # device -> fault: no answer earlier in this call
         self._timed_out = False
 
     def _check_wire_time(self) -> None:
@@ -815,11 +815,11 @@ class ModbusRtuDriver(_ModbusDriver):
             framer=FramerType.RTU, timeout=self.timeout, retries=0, **self.serial_options,
         )  # fmt: skip
 
-    def read_groups(self, groups: Iterable[_Group], t_end: float | None) -> dict[str, Raw | Fault]:
+    def read_groups(self, groups: Iterable[_Group], t_end: float | None) -> dict[str, Raw | PointFault]:
         self._silent = {}
         return super().read_groups(groups, t_end)
 
-    def _read_group(self, g: _Group, t_end: float | None, out: dict[str, Raw | Fault]) -> None:
+    def _read_group(self, g: _Group, t_end: float | None, out: dict[str, Raw | PointFault]) -> None:
         silent = self._silent.get(g.device_id)
         if silent is not None:
             self.stats.record_error(Reason.TIMEOUT, silent.detail)
@@ -829,11 +829,11 @@ class ModbusRtuDriver(_ModbusDriver):
         self._timed_out = False
         super()._read_group(g, t_end, out)
         if self._timed_out:
-            self._silent[g.device_id] = Fault(
+            self._silent[g.device_id] = PointFault(
                 Reason.TIMEOUT, f"{self.name}: device {g.device_id} did not answer earlier in this call"
             )
 
-    def _io_fault(self, reason: Reason, exc: BaseException, t0: float) -> Fault:
+    def _io_fault(self, reason: Reason, exc: BaseException, t0: float) -> PointFault:
         """TIMEOUT and MALFORMED_REPLY keep the port (unless pymodbus closed it); the rest, an
         I/O error of the port itself, closes it as for TCP."""
         client = self._client
@@ -843,4 +843,4 @@ class ModbusRtuDriver(_ModbusDriver):
         detail = f"{self.name}: {type(exc).__name__}: {exc}"
         self.stats.record_error(reason, detail)
         self._timed_out = reason is Reason.TIMEOUT
-        return Fault(reason, detail)
+        return PointFault(reason, detail)

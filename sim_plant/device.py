@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from sim_plant.actuators import Actuator, ActuatorState
-from sim_plant.faults import Fault, SensorFaults
+from sim_plant.faults import InjectedFault, SensorFaults
 from sim_plant.plants import LTIPlant, TransferFunction
 from sim_plant.sensors import Sensor, SensorState
 
@@ -162,9 +162,9 @@ class PlantDevice:
             self._u[name] = act.scaling.to_raw(p)[0] if act is not None and act.scaling else p
         self._by_y = {r.channel.y: r for r in self._rows}
         self._faults: dict[str, SensorFaults] = {}
-        self._transport: list[Fault] = []
+        self._transport: list[InjectedFault] = []
         self._stuck: dict[str, float] = {}     # stuck actuators without a model
-        self._act_fault: dict[str, Fault] = {}  # the stuck fault now active per actuator
+        self._act_fault: dict[str, InjectedFault] = {}  # the stuck fault now active per actuator
         self._events: list[tuple[int, int, Callable[[], None]]] = []
         self._seq = 0
         self.steps = 0
@@ -275,7 +275,7 @@ class PlantDevice:
         """The plant simulation behind ``sensor`` (e.g. for its state or transport delay)."""
         return self._row(sensor).sim
 
-    def transport_faults(self, transport: str | None = None) -> list[Fault]:
+    def transport_faults(self, transport: str | None = None) -> list[InjectedFault]:
         """Active transport faults (see :mod:`sim_plant.faults`) for ``transport`` (a name
         such as ``modbus`` or ``can``; ``None``: all), at the device's current time. The
         serving side calls this after :meth:`advance_to` and implements them."""
@@ -332,7 +332,7 @@ class PlantDevice:
                 raise ValueError(f"noise std must be a finite number >= 0, got {std!r}")
             st.noise_std = s
 
-    def check_fault(self, fault: Fault) -> None:
+    def check_fault(self, fault: InjectedFault) -> None:
         """``ValueError`` if ``fault`` cannot apply to this device (unknown target, a
         transmitter failure on a sensor without a 4-20 mA transmitter)."""
         if fault.domain == "sensor":
@@ -345,12 +345,12 @@ class PlantDevice:
             raise ValueError(f"no actuator named {fault.target!r}; actuators: "
                              f"{', '.join(self._pos)}")
 
-    def schedule_fault(self, t: float, fault: Fault) -> None:
+    def schedule_fault(self, t: float, fault: InjectedFault) -> None:
         """Apply ``fault`` at time ``t`` (s since the origin); checked now."""
         self.check_fault(fault)
         self.at(t, lambda: self.inject(fault))
 
-    def inject(self, fault: Fault) -> None:
+    def inject(self, fault: InjectedFault) -> None:
         """Apply ``fault`` now (its ``duration``, if any, counts from now)."""
         self.check_fault(fault)
         fault.start = self.t
@@ -374,7 +374,7 @@ class PlantDevice:
             else:
                 self._transport.append(fault)
 
-    def _actuator_fault(self, fault: Fault) -> None:
+    def _actuator_fault(self, fault: InjectedFault) -> None:
         name: str = fault.target  # type: ignore[assignment]
         act = self._acts.get(name)
         if fault.kind == "clear":
@@ -394,13 +394,13 @@ class PlantDevice:
             self._stuck[name] = p
             self._pos[name] = p
 
-    def _end(self, fault: Fault) -> None:
+    def _end(self, fault: InjectedFault) -> None:
         if fault.domain == "sensor":
             f = self._faults.get(fault.target)  # type: ignore[arg-type]
             if f is not None:
                 f.remove(fault)
         elif fault.domain == "actuator":
             if self._act_fault.get(fault.target) is fault:  # type: ignore[arg-type]
-                self.inject(Fault("actuator", "clear", fault.target))
+                self.inject(InjectedFault("actuator", "clear", fault.target))
         elif fault in self._transport:
             self._transport.remove(fault)

@@ -33,7 +33,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any, ClassVar
 
-from drivers.base import (AnalogInput, AnalogOutput, ConfigKeyError, Driver, DriverContext, Fault,
+from drivers.base import (AnalogInput, AnalogOutput, ConfigKeyError, Driver, DriverContext, PointFault,
                           Raw)
 from drivers.point_config import ConfigModel, InputMixin, OutputMixin, PointSchema, suggest
 from drivers.quality import Reason
@@ -162,17 +162,17 @@ class SimDriver(Driver):
         drv.simulated_plant = SimulatedPlant(name, device, rebuild)
         return drv
 
-    def _read_raw(self, names: Iterable[str], budget: float | None) -> Mapping[str, Raw | Fault]:
+    def _read_raw(self, names: Iterable[str], budget: float | None) -> Mapping[str, Raw | PointFault]:
         now = self.clock()
         self.device.advance_to(now)
         self.stats.requests += 1
         values = self.device.read(list(names))
-        out: dict[str, Raw | Fault] = {}
+        out: dict[str, Raw | PointFault] = {}
         new = tuple.__new__
         for name in names:
             v = values.get(name)
             if v is None:
-                out[name] = Fault(Reason.NO_DATA, "simulated sensor gives no value")
+                out[name] = PointFault(Reason.NO_DATA, "simulated sensor gives no value")
             elif type(v) is float:
                 out[name] = new(Raw, (v, now))
             elif isinstance(v, tuple):
@@ -181,7 +181,7 @@ class SimDriver(Driver):
                 out[name] = Raw(float(v), now)
         return out
 
-    def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> Mapping[str, Fault]:
+    def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> Mapping[str, PointFault]:
         self.device.write(dict(raws))
         self.stats.requests += 1
         return {}

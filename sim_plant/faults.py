@@ -39,7 +39,7 @@ Not applied by the device: the serving side (``serve_modbus``, ``serve_can``) as
 * ``server_down``: the Modbus server closes its socket and refuses connections (for CAN: the
   node goes silent, as ``frames_stop``); with ``duration``, it comes back after it.
 
-``device.transport_faults(transport=None)`` returns the active :class:`Fault` objects (kind,
+``device.transport_faults(transport=None)`` returns the active :class:`InjectedFault` objects (kind,
 target, params, start, end) whose target is ``transport`` or every transport. ``clear`` with a
 transport target ends the faults aimed at that transport; without one, every transport fault.
 """
@@ -52,7 +52,7 @@ from dataclasses import dataclass, field
 from typing import Any
 from drivers.scaling import NE43_FAIL_HIGH, NE43_FAIL_LOW
 
-__all__ = ["ACTUATOR_FAULTS", "DOMAINS", "Fault", "SENSOR_FAULTS", "SensorFaults",
+__all__ = ["ACTUATOR_FAULTS", "DOMAINS", "InjectedFault", "SENSOR_FAULTS", "SensorFaults",
            "TRANSPORT_FAULTS", "make_fault"]
 
 # kind -> {param: required}
@@ -83,10 +83,11 @@ _SHIFT_KINDS = ("bias", "drift", "spike")
 
 
 @dataclass(eq=False)
-class Fault:
-    """One fault: ``domain`` (sensor/actuator/transport), ``kind``, ``target`` (signal or
-    transport name; ``None`` for every transport), ``params``, ``duration`` (s or ``None``).
-    ``start``/``end`` (device time, s) are set when it is applied. Compared by identity."""
+class InjectedFault:
+    """One fault injected into a simulated device: ``domain`` (sensor/actuator/transport),
+    ``kind``, ``target`` (signal or transport name; ``None`` for every transport), ``params``,
+    ``duration`` (s or ``None``). ``start``/``end`` (device time, s) are set when it is
+    applied. Compared by identity."""
 
     domain: str
     kind: str
@@ -104,8 +105,8 @@ def _number(where: str, v: Any) -> float:
 
 
 def make_fault(domain: str, kind: str, target: str | None, params: Mapping[str, Any] | None = None,
-               duration: float | None = None) -> Fault:
-    """A checked :class:`Fault`; ``ValueError`` names the offending kind or parameter."""
+               duration: float | None = None) -> InjectedFault:
+    """A checked :class:`InjectedFault`; ``ValueError`` names the offending kind or parameter."""
     if domain not in DOMAINS:
         raise ValueError(f"fault domain must be one of {', '.join(DOMAINS)}, got {domain!r}")
     kinds = DOMAINS[domain]
@@ -143,7 +144,7 @@ def make_fault(domain: str, kind: str, target: str | None, params: Mapping[str, 
     if domain != "transport" and target is None:
         raise ValueError(f"{'an' if domain == 'actuator' else 'a'} {domain} fault needs its "
                          "target signal")
-    return Fault(domain, kind, target, params, duration)
+    return InjectedFault(domain, kind, target, params, duration)
 
 
 class SensorFaults:
@@ -152,15 +153,15 @@ class SensorFaults:
     __slots__ = ("output", "shifts", "frozen")
 
     def __init__(self) -> None:
-        self.output: Fault | None = None
-        self.shifts: list[Fault] = []
+        self.output: InjectedFault | None = None
+        self.shifts: list[InjectedFault] = []
         self.frozen: tuple[float, float] | None = None   # (raw value, time) while frozen
 
     @property
     def active(self) -> bool:
         return self.output is not None or bool(self.shifts)
 
-    def apply(self, fault: Fault) -> None:
+    def apply(self, fault: InjectedFault) -> None:
         if fault.kind == "clear":
             self.output, self.shifts, self.frozen = None, [], None
         elif fault.kind in _OUTPUT_KINDS:
@@ -169,7 +170,7 @@ class SensorFaults:
         else:
             self.shifts.append(fault)
 
-    def remove(self, fault: Fault) -> None:
+    def remove(self, fault: InjectedFault) -> None:
         if self.output is fault:
             self.output, self.frozen = None, None
         elif fault in self.shifts:

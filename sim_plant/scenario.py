@@ -219,7 +219,7 @@ class Scenario:
             if st is None or st.sensor.noise_std == 0:
                 raise ValueError(f"sensor {e.target!r} has no noise model (noise_std > 0)")
             return lambda: device.set_noise(e.target, on, std)
-        # fault: a fresh Fault object per device (faults carry their start/end times)
+        # fault: a fresh InjectedFault object per device (faults carry their start/end times)
         fault = make_fault(e.domain, e.value, e.target, e.params, e.duration)  # type: ignore[arg-type]
         device.check_fault(fault)
         return lambda: device.inject(fault)

@@ -58,7 +58,7 @@ import time
 from collections.abc import Mapping
 from typing import Any
 
-from sim_plant.faults import Fault
+from sim_plant.faults import InjectedFault
 
 from pymodbus.server import ModbusTcpServer
 from pymodbus.simulator import DataType, SimData, SimDevice
@@ -124,7 +124,7 @@ class ModbusPlantServer:
         self.ready = threading.Event()
         self.requests_with_tick = 0
         self._faults = getattr(device, "transport_faults", None)
-        self._first_seen: dict[Fault, float] = {}  # lockstep: wall clock a fault was first seen
+        self._first_seen: dict[InjectedFault, float] = {}  # lockstep: wall clock a fault was first seen
         self._outage: asyncio.Task | None = None
         self.down = False  # the server is down (server_down fault)
         self.outages = 0
@@ -272,7 +272,7 @@ class ModbusPlantServer:
         return None
 
     # ---- transport faults --------------------------------------------------------------------
-    def _active(self) -> list[Fault]:
+    def _active(self) -> list[InjectedFault]:
         """The device's active Modbus transport faults; in lockstep a fault's duration counts
         on the wall clock from when it was first seen (see the module docstring)."""
         if self._faults is None:

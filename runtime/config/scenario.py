@@ -65,8 +65,8 @@ from drivers.point_config import suggest
 from runtime.config.validate import Config, _show
 from runtime.scan import Command
 
-__all__ = ["Event", "Scenario", "SimResult", "empty_scenario", "event_scan", "load_scenario",
-           "run_scenario", "schedule_device_events"]
+__all__ = ["Event", "RunScenario", "SimResult", "empty_scenario", "event_scan",
+           "load_scenario", "run_scenario", "schedule_device_events"]
 
 LOOP_ACTIONS = ("sp", "mode", "output", "tuning", "ack")
 
@@ -92,8 +92,9 @@ class Event:
 
 
 @dataclass
-class Scenario:
-    """A scenario checked against a configuration; ``plant``: the parsed
+class RunScenario:
+    """The run scenario of a configuration: a scenario file checked against it. ``events``:
+    loop and device events in time order; ``plant``: the parsed
     :class:`sim_plant.scenario.Scenario` (``None`` for :func:`empty_scenario`)."""
 
     file: str | None
@@ -103,8 +104,8 @@ class Scenario:
     plant: Any = None
 
 
-def empty_scenario() -> Scenario:
-    return Scenario(None, "no events", None, [])
+def empty_scenario() -> RunScenario:
+    return RunScenario(None, "no events", None, [])
 
 
 def _where(exc_text: str, source: str) -> str:
@@ -117,7 +118,7 @@ def _key_path(key: str | None) -> tuple:
     return tuple(key.split(".")) if key else ()
 
 
-def load_scenario(path: str | Path, config: Config) -> Scenario:
+def load_scenario(path: str | Path, config: Config) -> RunScenario:
     """Load and check a scenario against ``config``; :class:`ConfigError` with every issue.
 
     Parsing is :mod:`sim_plant.scenario`'s, event by event so that every bad event is
@@ -170,7 +171,7 @@ def load_scenario(path: str | Path, config: Config) -> Scenario:
     from sim_plant.scenario import Scenario as PlantScenario
     plant = PlantScenario(tuple(sorted(parsed, key=lambda e: e.at)), top.description,
                           top.duration, top.seed, source)
-    return Scenario(source, top.description, top.duration, events, plant)
+    return RunScenario(source, top.description, top.duration, events, plant)
 
 
 def _check(e, config: Config, doc: Document, issues: list[Issue]) -> Event | None:
@@ -289,7 +290,8 @@ def event_scan(ev: Event, period: float) -> int:
         _scan_of(ev.at, period)
 
 
-def schedule_device_events(rt: Runtime, scenario: Scenario, n_total: int | None = None) -> None:
+def schedule_device_events(rt: Runtime, scenario: RunScenario,
+                           n_total: int | None = None) -> None:
     """Schedule the device events of ``scenario`` (those before scan ``n_total``) on the
     :class:`~sim_plant.device.PlantDevice` of their sim driver, at the first scan instant at
     or after their time."""
@@ -305,7 +307,7 @@ def schedule_device_events(rt: Runtime, scenario: Scenario, n_total: int | None 
         _plant_scenario(events, T).apply(rt.devices[name].device)
 
 
-def run_scenario(rt: Runtime, scenario: Scenario, duration: float,
+def run_scenario(rt: Runtime, scenario: RunScenario, duration: float,
                  progress: Callable[[float, float], None] | None = None,
                  chunk_s: float = 10.0) -> SimResult:
     """Run ``rt`` (built on a virtual clock, with ``history=True``) through ``scenario`` for
@@ -353,7 +355,7 @@ def _clean(v):
     return v
 
 
-def loop_phases(rt: Runtime, scenario: Scenario, t_end: float) -> dict[str, list[dict]]:
+def loop_phases(rt: Runtime, scenario: RunScenario, t_end: float) -> dict[str, list[dict]]:
     """Metrics of every phase of every loop (see the module docstring)."""
     import numpy as np
 

@@ -38,7 +38,7 @@ DEAD_TIME_ERROR = 0.20
 
 
 @dataclass(frozen=True)
-class Scenario:
+class CaseProfile:
     """One closed-loop experiment: a set-point step at ``t = 0``, then a load step.
 
     Attributes:
@@ -113,7 +113,7 @@ class Case:
     model: ProcessModel
     model_equation: str
     comparisons: tuple[Comparison, ...]
-    scenarios: tuple[Scenario, ...]
+    scenarios: tuple[CaseProfile, ...]
     table: str
     claims: tuple[str, ...]
 
@@ -155,9 +155,9 @@ def _case41() -> Case:
     return Case(
         key="4.1", title="IM-SMC vs IMC vs SMC", plant_key="eq36", plant_equation="eq 36",
         model=EQ37, model_equation="eq 37", comparisons=comps, table="Table 1",
-        scenarios=(Scenario("nominal", "unit SP step at 0, +0.1 load at 100", "eq36",
-                            PAPER_PLANTS["eq36"], 1.0, 100.0, 0.1, 200.0,
-                            ("Fig. 6", "Fig. 7")),),
+        scenarios=(CaseProfile("nominal", "unit SP step at 0, +0.1 load at 100", "eq36",
+                               PAPER_PLANTS["eq36"], 1.0, 100.0, 0.1, 200.0,
+                               ("Fig. 6", "Fig. 7")),),
         claims=("IM-SMC and IMC present very close behaviour",
                 "SMC is slower and oscillatory, with a higher overshoot"),
     )
@@ -173,9 +173,9 @@ def _case42() -> Case:
         key="4.2", title="TDSMC vs DTC (Smith predictor + Dahlin PID)", plant_key="eq38",
         plant_equation="eq 38", model=EQ39, model_equation="eq 39", comparisons=comps,
         table="Table 2",
-        scenarios=(Scenario("nominal", "0.1 SP step at 0, +0.05 load at 400", "eq38",
-                            PAPER_PLANTS["eq38"], 0.1, 400.0, 0.05, 800.0,
-                            ("Fig. 8", "Fig. 9")),),
+        scenarios=(CaseProfile("nominal", "0.1 SP step at 0, +0.05 load at 400", "eq38",
+                               PAPER_PLANTS["eq38"], 0.1, 400.0, 0.05, 800.0,
+                               ("Fig. 8", "Fig. 9")),),
         claims=("both set-point responses are overdamped",
                 "TDSMC is faster than DTC on the set-point step",
                 "TDSMC rejects the load better than DTC"),
@@ -194,12 +194,12 @@ def _case43() -> Case:
         plant_equation="eq 40", model=EQ41, model_equation="eq 41", comparisons=comps,
         table="Table 3",
         scenarios=(
-            Scenario("nominal", "unit SP step at 0, -0.1 load at 70", "eq40", nominal,
-                     1.0, 70.0, -0.1, 600.0, ("Fig. 10",)),
-            Scenario("dead_time_error",
-                     f"as nominal, true dead time {longer.dead_time:g} "
-                     f"(+{DEAD_TIME_ERROR:.0%}) with the model kept at eq 41",
-                     "eq40", longer, 1.0, 70.0, -0.1, 600.0, ("Fig. 11",)),
+            CaseProfile("nominal", "unit SP step at 0, -0.1 load at 70", "eq40", nominal,
+                        1.0, 70.0, -0.1, 600.0, ("Fig. 10",)),
+            CaseProfile("dead_time_error",
+                        f"as nominal, true dead time {longer.dead_time:g} "
+                        f"(+{DEAD_TIME_ERROR:.0%}) with the model kept at eq 41",
+                        "eq40", longer, 1.0, 70.0, -0.1, 600.0, ("Fig. 11",)),
         ),
         claims=("SPSMC performs well in the nominal case",
                 "MM99 becomes unstable with a +20 % dead-time error",
@@ -212,5 +212,5 @@ def paper_cases() -> tuple[Case, ...]:
     return (_case41(), _case42(), _case43())
 
 
-__all__ = ["Case", "Comparison", "DEAD_TIME_ERROR", "EQ37", "EQ39", "EQ41", "Scenario",
+__all__ = ["Case", "CaseProfile", "Comparison", "DEAD_TIME_ERROR", "EQ37", "EQ39", "EQ41",
            "TABLE1_IMC", "TABLE1_SMC", "TABLE2_DTC", "TABLE3_MM99", "paper_cases"]

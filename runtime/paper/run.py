@@ -15,7 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from runtime.metrics import LoopMetrics
-from runtime.paper.cases import Case, Comparison, Scenario, paper_cases
+from runtime.paper.cases import Case, CaseProfile, Comparison, paper_cases
 from runtime.laws import law_class
 from runtime.paper.controllers import build, resolve
 from runtime.paper.simulate import Trend, simulate, trend_metrics
@@ -35,7 +35,7 @@ class RunResult:
     """One comparison on one scenario."""
 
     case: str
-    scenario: Scenario
+    scenario: CaseProfile
     comparison: Comparison
     status: str                      # "ok", "missing", "failed", "diverged"
     reason: str = ""
@@ -116,7 +116,7 @@ class PaperReport:
         }
 
 
-def _run_one(case: Case, scenario: Scenario, comp: Comparison, ts: float,
+def _run_one(case: Case, scenario: CaseProfile, comp: Comparison, ts: float,
              resolved: dict) -> RunResult:
     res = RunResult(case.key, scenario, comp, "ok")
     key = comp.key

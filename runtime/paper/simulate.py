@@ -20,7 +20,7 @@ import numpy as np
 
 from runtime.laws.base import ControlLaw
 from runtime.metrics import LoopMetrics, loop_metrics
-from runtime.paper.cases import Scenario
+from runtime.paper.cases import CaseProfile
 from sim_plant.plants import LTIPlant
 
 
@@ -46,7 +46,7 @@ def samples(t_end: float, ts: float) -> int:
     return int(math.floor(t_end / ts + 1e-9))
 
 
-def simulate(law: ControlLaw, scenario: Scenario, ts: float) -> Trend:
+def simulate(law: ControlLaw, scenario: CaseProfile, ts: float) -> Trend:
     """Run ``law`` on ``scenario``'s true plant at sample period ``ts`` (s); see module doc."""
     plant = LTIPlant(scenario.plant, ts)
     n = samples(scenario.t_end, ts)
@@ -69,7 +69,7 @@ def simulate(law: ControlLaw, scenario: Scenario, ts: float) -> Trend:
     return Trend(t, np.full(n, r), np.asarray(ys), np.asarray(us))
 
 
-def trend_metrics(trend: Trend, scenario: Scenario) -> LoopMetrics:
+def trend_metrics(trend: Trend, scenario: CaseProfile) -> LoopMetrics:
     """Set-point window ``[0, load_time)`` and load window ``[load_time, t_end)`` metrics."""
     return loop_metrics(trend.t, trend.r, trend.y, trend.u, sp_time=0.0,
                         sp_step=scenario.sp_step, load_time=scenario.load_time,

@@ -15,7 +15,7 @@ from drivers.base import (
     DriverOperationError,
     DriverStats,
     DriverTimeoutError,
-    Fault,
+    PointFault,
     Quality,
     Raw,
     Reason,
@@ -86,7 +86,7 @@ def test_staleness_follows_injected_clock():
 
 def test_faults_missing_and_sensor_failure():
     d = make()
-    d.raw_in = {"level": Fault(Reason.EXCEPTION_RESPONSE, "code 2"), "flow": Raw(2.0, 100.0)}
+    d.raw_in = {"level": PointFault(Reason.EXCEPTION_RESPONSE, "code 2"), "flow": Raw(2.0, 100.0)}
     s = d.read_inputs()
     assert s["level"].quality is Quality.BAD and s["level"].reason is Reason.EXCEPTION_RESPONSE
     assert math.isnan(s["level"].value)
@@ -136,7 +136,7 @@ def test_writes_clamped_invalid_unknown():
 
 def test_write_faults_reported_per_point():
     d = make()
-    d.write_faults = {"pump": Fault(Reason.TIMEOUT)}
+    d.write_faults = {"pump": PointFault(Reason.TIMEOUT)}
     w = d.write_outputs({"valve": 10.0, "pump": 1.0})
     assert w["valve"].good and w["pump"].reason is Reason.TIMEOUT
 
