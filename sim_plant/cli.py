@@ -31,7 +31,7 @@ Channels, plants and their actuator and sensor models are those of :mod:`sim_pla
 Options: ``--modbus HOST:PORT`` (listen there; port 0 = ephemeral), ``--can INTERFACE:CHANNEL``
 (e.g. ``socketcan:vcan0``); a section of SPEC without its option is served at its own
 ``host``/``port`` or ``interface``/``channel``. ``--scenario FILE`` (or SPEC's ``scenario``)
-schedules the device events of a scenario (:mod:`sim_plant.scenario`: loads, disturbances,
+schedules the device events of a scenario (:mod:`runtime.scenario_format`: loads, disturbances,
 noise, sensor/actuator faults and the transport faults the servers implement: CAN frames stop
 or delayed, Modbus server down and back) on the device's clock, from the first advance; its
 loop events (set points, modes) are for the runtime's command path and are not applied here.
@@ -198,12 +198,12 @@ def load_spec(path: str | Path) -> dict[str, Any]:
 
 def apply_scenario(device: Any, scenario: Any) -> Any:
     """Schedule the device events of ``scenario`` (a file name, a mapping of scenario data or a
-    :class:`~sim_plant.scenario.Scenario`) on ``device``; the parsed scenario is returned.
-    ``ValueError`` (a :class:`~sim_plant.scenario.ScenarioError`) when it does not parse or
-    does not fit the device."""
-    from sim_plant.scenario import Scenario, load_scenario, scenario_from_data
+    :class:`~runtime.scenario_format.ScenarioFile`) on ``device``; the parsed scenario is
+    returned. ``ValueError`` (a :class:`~runtime.scenario_format.ScenarioError`) when it does
+    not parse or does not fit the device."""
+    from runtime.scenario_format import ScenarioFile, load_scenario, scenario_from_data
 
-    if isinstance(scenario, Scenario):
+    if isinstance(scenario, ScenarioFile):
         sc = scenario
     elif isinstance(scenario, Mapping):
         sc = scenario_from_data(scenario, "<spec scenario>")

@@ -23,7 +23,8 @@ It implements the duck-typed device interface of :class:`sim_plant.driver.SimDri
 ``advance_to(t)``, ``read(names)``, ``write(values)``; the serving side (Modbus, CAN) uses the
 same three calls, plus :meth:`PlantDevice.transport_faults`.
 
-Scheduling (used by :mod:`sim_plant.scenario`; times in s since the time origin, the first
+Scheduling (used by the scenarios, :mod:`runtime.scenario_format`, through
+:meth:`PlantDevice.plan`; times in s since the time origin, the first
 ``advance_to``): :meth:`PlantDevice.at` runs a callback at the start of the first internal step
 at or after the time (step index ``ceil(t/dt)``), so events land on the same step in every run
 whatever the read pattern. Loads, load inputs, noise switches and faults are all applied this
@@ -43,8 +44,9 @@ from typing import Any
 
 import numpy as np
 
+from drivers.point_config import suggest
 from sim_plant.actuators import Actuator, ActuatorState
-from sim_plant.faults import InjectedFault, SensorFaults
+from sim_plant.faults import InjectedFault, SensorFaults, make_fault
 from sim_plant.plants import LTIPlant, TransferFunction
 from sim_plant.sensors import Sensor, SensorState
 
@@ -331,6 +333,35 @@ class PlantDevice:
             if not (s >= 0 and math.isfinite(s)):
                 raise ValueError(f"noise std must be a finite number >= 0, got {std!r}")
             st.noise_std = s
+
+    def plan(self, e) -> Callable[[], Any]:
+        """The change a device event ``e`` of a scenario (a
+        :class:`runtime.scenario_format.ScenarioEvent`: ``load``, ``disturbance``, ``noise``
+        or ``fault``) makes on this device, checked now (``ValueError`` when it does not fit);
+        :func:`runtime.scenario_format.schedule` calls it at the event's time."""
+        if e.action == "load":
+            self._row(e.target)
+            return lambda: self.set_load(e.target, e.value)
+        if e.action == "disturbance":
+            sim = self.simulator(e.target)
+            inputs = getattr(sim, "INPUTS", ())
+            for k in e.value:
+                if k not in inputs:
+                    raise ValueError(f"the plant behind {e.target!r} has no load input {k!r}"
+                                     + suggest(k, inputs)
+                                     + (f"; inputs: {', '.join(inputs)}" if inputs else
+                                        " (a linear plant: use load)"))
+            return lambda: [self.set_input(e.target, k, v) for k, v in e.value.items()]
+        if e.action == "noise":
+            on, std = (e.value, None) if isinstance(e.value, bool) else (True, e.value)
+            st = self._row(e.target).sensor
+            if st is None or st.sensor.noise_std == 0:
+                raise ValueError(f"sensor {e.target!r} has no noise model (noise_std > 0)")
+            return lambda: self.set_noise(e.target, on, std)
+        # fault: a fresh InjectedFault object per device (faults carry their start/end times)
+        fault = make_fault(e.domain, e.value, e.target, e.params, e.duration)  # type: ignore[arg-type]
+        self.check_fault(fault)
+        return lambda: self.inject(fault)
 
     def check_fault(self, fault: InjectedFault) -> None:
         """``ValueError`` if ``fault`` cannot apply to this device (unknown target, a

@@ -33,11 +33,12 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any, ClassVar
 
-from drivers.base import (AnalogInput, AnalogOutput, ConfigKeyError, Driver, DriverContext, PointFault,
-                          Raw)
+from drivers.base import (AnalogInput, AnalogOutput, ConfigKeyError, Driver, DriverContext,
+                          PointFault, Raw)
 from drivers.point_config import ConfigModel, InputMixin, OutputMixin, PointSchema, suggest
 from drivers.quality import Reason
 from drivers.scaling import scaling_from_config
+from runtime.scenario_format import ScenarioEvent, schedule
 from sim_plant import catalog
 from sim_plant.device import PlantDevice
 
@@ -70,7 +71,7 @@ class SimulatedPlant:
     that schedule changes on it at a simulated time ``t`` (s since the run's start), applied at
     the start of the device's first internal step at or after ``t``. ``sensors``/
     ``actuators``: its signal names. ``fresh()``: the same plant on a new device (never run),
-    to try scenario events on."""
+    to try scenario events on; ``schedule(events)``: a scenario's device events on it."""
 
     def __init__(self, name: str, device: PlantDevice,
                  rebuild: Callable[[], PlantDevice] | None = None) -> None:
@@ -85,20 +86,19 @@ class SimulatedPlant:
             raise ValueError(f"sim driver {self.name!r}: its device cannot be rebuilt")
         return SimulatedPlant(self.name, self._rebuild(), self._rebuild)
 
+    def schedule(self, events: Iterable[ScenarioEvent], source: str = "<scenario>") -> None:
+        """Schedule the device events ``events`` of a scenario at their times (s), all checked
+        first (:func:`runtime.scenario_format.schedule`: a
+        :class:`~runtime.scenario_format.ScenarioError` with the index of the event that does
+        not fit; nothing is scheduled then)."""
+        schedule(events, self.device, source)
+
     def load(self, t: float, sensor: str, value: float) -> None:
         """Load level ``value`` (actuator units, absolute) at the input of the plant behind
         ``sensor``, from ``t`` on."""
         dev = self.device
         dev._row(sensor)           # ValueError for an unknown sensor, now
         dev.at(t, lambda: dev.set_load(sensor, value))
-
-    def fault(self, t: float, target: str, kind: str, params: dict | None = None,
-              duration: float | None = None) -> None:
-        """Fault ``kind`` (:mod:`sim_plant.faults`) on the sensor or actuator signal
-        ``target`` from ``t`` on."""
-        from sim_plant.faults import make_fault
-        domain = "sensor" if target in self.sensors else "actuator"
-        self.device.schedule_fault(t, make_fault(domain, kind, target, params, duration))
 
 
 # ------------------------------------------------------------------------------ driver

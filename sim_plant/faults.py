@@ -2,6 +2,9 @@
 
 Three domains, each fault a kind plus parameters (units in the table), optionally limited to a
 ``duration`` (s) after which it clears itself; ``clear`` ends every fault of its target.
+The kinds and their parameters are the scenario format's
+(:data:`runtime.scenario_format.FAULT_DOMAINS`, checked by
+:func:`runtime.scenario_format.check_fault`); this module is what they do on a device.
 
 Sensor faults (target: a sensor signal name)
 --------------------------------------------
@@ -46,38 +49,14 @@ transport target ends the faults aimed at that transport; without one, every tra
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
-from drivers.scaling import NE43_FAIL_HIGH, NE43_FAIL_LOW
 
-__all__ = ["ACTUATOR_FAULTS", "DOMAINS", "InjectedFault", "SENSOR_FAULTS", "SensorFaults",
-           "TRANSPORT_FAULTS", "make_fault"]
+from runtime.scenario_format import check_fault
 
-# kind -> {param: required}
-SENSOR_FAULTS: dict[str, dict[str, bool]] = {
-    "freeze": {},
-    "bias": {"value": True},
-    "drift": {"rate": True},
-    "spike": {"value": True},
-    "nan": {},
-    "no_value": {},
-    "transmitter_fail": {"level": False, "ma": False},
-    "clear": {},
-}
-ACTUATOR_FAULTS: dict[str, dict[str, bool]] = {"stuck": {"position": False}, "clear": {}}
-TRANSPORT_FAULTS: dict[str, dict[str, bool]] = {
-    "frames_stop": {},
-    "frames_delay": {"delay": True},
-    "server_down": {},
-    "clear": {},
-}
-DOMAINS: dict[str, dict[str, dict[str, bool]]] = {
-    "sensor": SENSOR_FAULTS,
-    "actuator": ACTUATOR_FAULTS,
-    "transport": TRANSPORT_FAULTS,
-}
+__all__ = ["InjectedFault", "SensorFaults", "make_fault"]
+
 _OUTPUT_KINDS = ("freeze", "nan", "no_value", "transmitter_fail")
 _SHIFT_KINDS = ("bias", "drift", "spike")
 
@@ -98,53 +77,11 @@ class InjectedFault:
     end: float | None = None
 
 
-def _number(where: str, v: Any) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ValueError(f"{where} must be a finite number, got {v!r}")
-    return float(v)
-
-
 def make_fault(domain: str, kind: str, target: str | None, params: Mapping[str, Any] | None = None,
                duration: float | None = None) -> InjectedFault:
-    """A checked :class:`InjectedFault`; ``ValueError`` names the offending kind or parameter."""
-    if domain not in DOMAINS:
-        raise ValueError(f"fault domain must be one of {', '.join(DOMAINS)}, got {domain!r}")
-    kinds = DOMAINS[domain]
-    if kind not in kinds:
-        raise ValueError(f"unknown {domain} fault {kind!r}; kinds: {', '.join(kinds)}")
-    spec = kinds[kind]
-    params = dict(params or {})
-    unknown = sorted(set(params) - set(spec))
-    if unknown:
-        raise ValueError(f"{domain} fault {kind!r} takes no parameter {unknown[0]!r}"
-                         + (f" (parameters: {', '.join(spec)})" if spec else ""))
-    for p, required in spec.items():
-        if required and p not in params:
-            raise ValueError(f"{domain} fault {kind!r} needs {p!r}")
-    for p, v in params.items():
-        if p == "level":
-            if v not in ("low", "high"):
-                raise ValueError(f"fault {kind!r} level must be 'low' or 'high', got {v!r}")
-        else:
-            params[p] = _number(f"fault {kind!r} {p}", v)
-    if kind == "transmitter_fail" and "level" in params and "ma" in params:
-        raise ValueError("fault 'transmitter_fail': give level or ma, not both")
-    if kind == "transmitter_fail" and "ma" in params \
-            and not (0.0 <= params["ma"] <= NE43_FAIL_LOW or NE43_FAIL_HIGH <= params["ma"] < 30.0):
-        raise ValueError(f"fault 'transmitter_fail' ma must be in [0, {NE43_FAIL_LOW}] or "
-                         f"[{NE43_FAIL_HIGH}, 30) mA (NE 43 failure signal), got {params['ma']}")
-    if kind == "frames_delay" and not params["delay"] > 0:
-        raise ValueError(f"fault 'frames_delay' delay must be > 0 s, got {params['delay']}")
-    if duration is not None:
-        duration = _number(f"fault {kind!r} duration", duration)
-        if not duration > 0:
-            raise ValueError(f"fault {kind!r} duration must be > 0 s, got {duration}")
-        if kind == "clear":
-            raise ValueError("fault 'clear' takes no duration")
-    if domain != "transport" and target is None:
-        raise ValueError(f"{'an' if domain == 'actuator' else 'a'} {domain} fault needs its "
-                         "target signal")
-    return InjectedFault(domain, kind, target, params, duration)
+    """A checked :class:`InjectedFault` (:func:`runtime.scenario_format.check_fault`);
+    ``ValueError`` names the offending kind or parameter."""
+    return InjectedFault(domain, kind, target, *check_fault(domain, kind, target, params, duration))
 
 
 class SensorFaults:

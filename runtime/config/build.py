@@ -10,9 +10,10 @@ It is the same wiring ``tests/sil.py`` does by hand.
 Every driver is created through the driver registry (:func:`drivers.registry.create_driver`:
 its kind's ``from_config`` with the section and a :class:`~drivers.base.DriverContext`).
 A driver that simulates a plant (the ``sim`` kind) exposes it as ``simulated_plant``: a handle
-with ``sensors``, ``actuators``, ``load(t, sensor, value)`` and ``fault(t, target, kind,
-params, duration)``, collected into :attr:`Runtime.devices`. Scenario events that act on the
-plant are scheduled on that plant's own step grid: they are pure functions of simulated time,
+with ``sensors``, ``actuators``, ``load(t, sensor, value)`` and ``schedule(events)`` (a
+scenario's device events, :mod:`runtime.scenario_format`), collected into
+:attr:`Runtime.devices`. Scenario events that act on the plant are scheduled on that plant's
+own step grid: they are pure functions of simulated time,
 so a lockstep run with a scenario stays reproducible bit for bit.
 
 **Clock.** Without an explicit ``clock``, the executive runs on a

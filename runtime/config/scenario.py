@@ -1,6 +1,6 @@
 """Scenarios for ``smcrt sim``: timed events, a lockstep run, and metrics per loop and phase.
 
-The format is the simulator's (:mod:`sim_plant.scenario`, one format for both ends)::
+The format is :mod:`runtime.scenario_format` (one format for both ends, the simulator's too)::
 
     description: unit set-point step, then a load step
     duration: 200             # s of simulated time (--duration overrides)
@@ -26,11 +26,11 @@ Each event has ``at`` (s, >= 0), an optional ``name`` and exactly one action:
 * device events on a sim channel (its ``sensor``, or its ``actuator`` for an actuator fault):
   ``load`` (the load at the plant's input, actuator units, an absolute level),
   ``disturbance`` (a nonlinear plant's load inputs), ``noise`` and ``fault`` (every sensor and
-  actuator fault of :mod:`sim_plant.faults`: ``freeze``, ``bias``, ``drift``, ``spike``,
+  actuator fault of :data:`runtime.scenario_format.FAULT_DOMAINS`: ``freeze``, ``bias``, ``drift``, ``spike``,
   ``nan``, ``no_value``, ``transmitter_fail``, ``stuck``, ``clear``, with their parameters and
   an optional ``duration``). They take effect from the first scan instant at or after ``at``,
-  scheduled on the :class:`~sim_plant.device.PlantDevice` of the sim driver
-  (:meth:`sim_plant.scenario.Scenario.apply`).
+  scheduled on the plant of the sim driver through its ``simulated_plant`` handle
+  (``schedule(events)``, collected by :func:`runtime.config.build.build`).
 
 Transport faults (``frames_stop``, ``server_down``, ...) act on a plant served over a wire:
 they belong in the simulator's own run, not in an in-process one, and are refused here. In a
@@ -64,12 +64,10 @@ from runtime.config.loader import ConfigError, Document, Issue, load_yaml
 from drivers.point_config import suggest
 from runtime.config.validate import Config, _show
 from runtime.scan import Command
+from runtime.scenario_format import LOOP_ACTIONS, ScenarioError, ScenarioEvent, scenario_from_data
 
 __all__ = ["Event", "RunScenario", "SimResult", "empty_scenario", "event_scan",
            "load_scenario", "run_scenario", "schedule_device_events"]
-
-LOOP_ACTIONS = ("sp", "mode", "output", "tuning", "ack")
-
 
 @dataclass(frozen=True)
 class Event:
@@ -94,14 +92,12 @@ class Event:
 @dataclass
 class RunScenario:
     """The run scenario of a configuration: a scenario file checked against it. ``events``:
-    loop and device events in time order; ``plant``: the parsed
-    :class:`sim_plant.scenario.Scenario` (``None`` for :func:`empty_scenario`)."""
+    loop and device events in time order."""
 
     file: str | None
     description: str
     duration: float | None
     events: list[Event]
-    plant: Any = None
 
 
 def empty_scenario() -> RunScenario:
@@ -109,7 +105,7 @@ def empty_scenario() -> RunScenario:
 
 
 def _where(exc_text: str, source: str) -> str:
-    """The message of a :class:`sim_plant.scenario.ScenarioError` without its
+    """The message of a :class:`~runtime.scenario_format.ScenarioError` without its
     ``SOURCE: events[0].key:`` prefix (the position is given by the issue's mark)."""
     return re.sub(rf"^{re.escape(source)}: (events\[\d+\])?[^:]*?: ", "", exc_text, count=1)
 
@@ -121,11 +117,9 @@ def _key_path(key: str | None) -> tuple:
 def load_scenario(path: str | Path, config: Config) -> RunScenario:
     """Load and check a scenario against ``config``; :class:`ConfigError` with every issue.
 
-    Parsing is :mod:`sim_plant.scenario`'s, event by event so that every bad event is
+    Parsing is :mod:`runtime.scenario_format`'s, event by event so that every bad event is
     reported; positions (file:line:col) come from :func:`runtime.config.loader.load_yaml`.
     """
-    from sim_plant.scenario import ScenarioError, scenario_from_data
-
     doc = load_yaml(path)
     source = str(path)
     issues: list[Issue] = []
@@ -168,14 +162,11 @@ def load_scenario(path: str | Path, config: Config) -> RunScenario:
     if issues:
         raise ConfigError(issues)
     events.sort(key=lambda ev: ev.at)        # stable: file order for equal times
-    from sim_plant.scenario import Scenario as PlantScenario
-    plant = PlantScenario(tuple(sorted(parsed, key=lambda e: e.at)), top.description,
-                          top.duration, top.seed, source)
-    return RunScenario(source, top.description, top.duration, events, plant)
+    return RunScenario(source, top.description, top.duration, events)
 
 
 def _check(e, config: Config, doc: Document, issues: list[Issue]) -> Event | None:
-    """An :class:`Event` from a parsed :class:`sim_plant.scenario.ScenarioEvent`, checked
+    """An :class:`Event` from a parsed :class:`~runtime.scenario_format.ScenarioEvent`, checked
     against the loops and sim channels of ``config``."""
     p = ("events", e.index)
     if e.action in LOOP_ACTIONS:
@@ -219,9 +210,8 @@ def _check_on_devices(events: list[Event], config: Config, doc: Document,
                       issues: list[Issue]) -> None:
     """What only the device can tell (noise on a sensor without a noise model, a
     disturbance input the plant lacks, a transmitter failure without a 4-20 mA transmitter):
-    the events applied to a fresh device of each simulated plant."""
-    from sim_plant.scenario import ScenarioError
-
+    the events scheduled on a fresh device of each simulated plant (its ``simulated_plant``
+    handle's ``fresh()``)."""
     for spec in config.drivers.values():
         if spec.plant is None:
             continue
@@ -229,26 +219,24 @@ def _check_on_devices(events: list[Event], config: Config, doc: Document,
         mine = [e for e in events if e.target is not None and e.target in signals]
         if not mine:
             continue
-        dev = spec.plant.fresh().device
+        plant = spec.plant.fresh()
         for e in mine:
             try:
-                _plant_scenario([e]).apply(dev)
+                plant.schedule(_device_events([e]))
             except ScenarioError as exc:
                 msg = re.sub(r"^[^:]*: events\[\d+\] \(\w+\): ", "", str(exc))
                 _err(issues, doc, ("events", e.index, e.action), msg)
 
 
-def _plant_scenario(events: list[Event], period: float | None = None):
-    """A :class:`sim_plant.scenario.Scenario` of device ``events``, their times moved to the
-    first scan instant at or after them when ``period`` is given."""
-    from sim_plant.scenario import Scenario as PlantScenario, ScenarioEvent
-
+def _device_events(events: list[Event], period: float | None = None) -> list[ScenarioEvent]:
+    """The format's events of device ``events``, their times moved to the first scan instant
+    at or after them when ``period`` is given."""
     out = []
     for e in events:
         at = e.at if period is None else _scan_of(e.at, period) * period
         out.append(ScenarioEvent(e.index, at, e.action, e.target, e.value, dict(e.params),
                                  e.duration, e.domain, e.name))
-    return PlantScenario(tuple(out))
+    return out
 
 
 def _err(issues, doc: Document, path, msg, key=False):
@@ -292,9 +280,9 @@ def event_scan(ev: Event, period: float) -> int:
 
 def schedule_device_events(rt: Runtime, scenario: RunScenario,
                            n_total: int | None = None) -> None:
-    """Schedule the device events of ``scenario`` (those before scan ``n_total``) on the
-    :class:`~sim_plant.device.PlantDevice` of their sim driver, at the first scan instant at
-    or after their time."""
+    """Schedule the device events of ``scenario`` (those before scan ``n_total``) on the plant
+    of their sim driver (its ``simulated_plant``, :attr:`Runtime.devices`), at the first scan
+    instant at or after their time."""
     T = rt.executive.period
     by_driver: dict[str, list[Event]] = {}
     for ev in scenario.events:
@@ -304,7 +292,7 @@ def schedule_device_events(rt: Runtime, scenario: RunScenario,
             continue
         by_driver.setdefault(rt.sensors[ev.target], []).append(ev)
     for name, events in by_driver.items():
-        _plant_scenario(events, T).apply(rt.devices[name].device)
+        rt.devices[name].schedule(_device_events(events, T))
 
 
 def run_scenario(rt: Runtime, scenario: RunScenario, duration: float,

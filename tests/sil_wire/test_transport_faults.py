@@ -3,7 +3,7 @@ drivers and a loop block: CAN sensor frames stop (STALE through ``max_age``) or 
 the Modbus server goes down and comes back (BAD, then GOOD on the same port). Each time the
 loop takes its bad-PV action (``hold``) and returns to automatic after ``auto_return``.
 
-The faults come from a scenario (:mod:`sim_plant.scenario`) scheduled on the device, as
+The faults come from a scenario (:mod:`runtime.scenario_format`) scheduled on the device, as
 ``python -m sim_plant SPEC --scenario`` does. CAN runs in lockstep on the virtual bus
 (deterministic: the fault's times are simulated times); Modbus runs in real time against the
 server in a thread of this process (a server outage stops every tick, so lockstep would count
@@ -25,7 +25,7 @@ from runtime.clock import RealTimeClock
 from sim_plant.cli import apply_scenario, serve
 from sim_plant.device import Channel, PlantDevice
 from sim_plant.plants import PAPER_PLANTS, lags
-from sim_plant.scenario import parse_scenario
+from runtime.scenario_format import parse_scenario
 from sim_plant.serve_can import CanPlantNode
 from sim_plant.serve_modbus import ModbusPlantServer
 from tests.sil_wire.rig import PERIOD, can_io, can_runtime, loop_config, runtime

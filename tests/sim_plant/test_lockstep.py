@@ -16,7 +16,7 @@ from runtime.tuning import tune
 from sim_plant.actuators import Actuator
 from sim_plant.device import Channel, PlantDevice
 from sim_plant.nonlinear import mixing_tank
-from sim_plant.scenario import parse_scenario
+from runtime.scenario_format import parse_scenario
 from sim_plant.sensors import Sensor, Transmitter
 
 SCENARIO = """

@@ -4,7 +4,7 @@ import pytest
 
 from sim_plant import catalog
 from sim_plant.device import PlantDevice
-from sim_plant.scenario import ScenarioError, load_scenario, parse_scenario
+from runtime.scenario_format import ScenarioError, load_scenario, parse_scenario
 
 GOOD = """
 description: everything once
@@ -80,7 +80,7 @@ def _trace(sc, seed=0):
 def test_scenario_applies_deterministically_by_time():
     sc = parse_scenario(GOOD)
     a, b = _trace(sc), _trace(sc)
-    assert a == b          # the same Scenario applied twice: fresh fault objects each time
+    assert a == b          # the same ScenarioFile applied twice: fresh fault objects each time
     assert _trace(sc, seed=1) != a
     by_t = dict(zip([k * 0.1 for k in range(700)], a))
     assert by_t[46.0][1] == 30.0                                   # stuck at 30

@@ -1,4 +1,13 @@
-"""Scenarios: timed events for the simulated plant and commands for the runtime's loops.
+"""The scenario file format: timed events for the simulated plant and commands for the loops.
+
+One format for both ends: the runtime reads it (``smcrt sim``, :mod:`runtime.config.scenario`
+checks it against a configuration) and so does the plant simulator (``smcrt sim-plant``,
+:mod:`sim_plant.cli`). It lives here, in a leaf module of ``runtime`` that imports neither the
+scan, the blocks nor :mod:`sim_plant`, because both may import it: ``runtime/config`` must not
+import the simulator, and the simulator may use runtime modules other than the scan and the
+blocks. The format is what a file may say (loop commands, and the fault kinds with their
+parameters: :data:`FAULT_DOMAINS`, :func:`check_fault`); what a device does with an event is
+the device's (:meth:`sim_plant.device.PlantDevice.plan`).
 
 A scenario file (YAML)::
 
@@ -35,17 +44,18 @@ action           target key                      value
                                                  ``hot_temp``; CSTR: ``flow``, ``feed_temp``,
                                                  ``feed_conc``)
 ``noise``        ``sensor``                      ``true``/``false``, or a number: on with that std (EU)
-``fault``        ``sensor``/``actuator``/        a fault kind of :mod:`sim_plant.faults` with its
+``fault``        ``sensor``/``actuator``/        a fault kind of :data:`FAULT_DOMAINS` with its
                  ``transport`` (optional: all)   parameters as keys (``value``, ``rate``, ``level``,
                                                  ``ma``, ``position``, ``delay``) and ``duration``
 ===============  ==============================  =====================================================
 
 Loop events (``sp``, ``mode``, ``output``, ``tuning``, ``ack``) are **not** applied by the
-simulator: they go to the runtime through its command path. :meth:`Scenario.commands` returns
-them as :class:`LoopCommand` (``at``, ``loop``, ``action``, ``value``: the fields of
+simulator: they go to the runtime through its command path. :meth:`ScenarioFile.commands`
+returns them as :class:`LoopCommand` (``at``, ``loop``, ``action``, ``value``: the fields of
 ``runtime.scan.Command``) in time order; whoever runs the runtime submits each at its time.
-Everything else is applied to a :class:`~sim_plant.device.PlantDevice` by
-:meth:`Scenario.apply`, which schedules it on the device's step grid (see
+Everything else is applied to a device (a :class:`~sim_plant.device.PlantDevice`) by
+:func:`schedule` (:meth:`ScenarioFile.apply`; the runtime goes through its sim driver's
+``simulated_plant``), which schedules it on the device's step grid (see
 :meth:`PlantDevice.at <sim_plant.device.PlantDevice.at>`): the same scenario on the same device
 gives the same trajectory whatever reads the device and how often.
 
@@ -66,19 +76,44 @@ from typing import Any
 import yaml
 
 from drivers.point_config import suggest
-from sim_plant.faults import DOMAINS, make_fault
+from drivers.scaling import NE43_FAIL_HIGH, NE43_FAIL_LOW
 
-__all__ = ["LoopCommand", "Scenario", "ScenarioError", "ScenarioEvent", "load_scenario",
-           "parse_scenario", "scenario_from_data"]
+__all__ = ["ACTIONS", "DEVICE_ACTIONS", "FAULT_DOMAINS", "LOOP_ACTIONS", "LoopCommand",
+           "ScenarioError", "ScenarioEvent", "ScenarioFile", "check_fault", "load_scenario",
+           "parse_scenario", "scenario_from_data", "schedule"]
 
+# fault kinds by domain, kind -> {param: required} (what each does: :mod:`sim_plant.faults`)
+SENSOR_FAULTS: dict[str, dict[str, bool]] = {
+    "freeze": {},
+    "bias": {"value": True},
+    "drift": {"rate": True},
+    "spike": {"value": True},
+    "nan": {},
+    "no_value": {},
+    "transmitter_fail": {"level": False, "ma": False},
+    "clear": {},
+}
+ACTUATOR_FAULTS: dict[str, dict[str, bool]] = {"stuck": {"position": False}, "clear": {}}
+TRANSPORT_FAULTS: dict[str, dict[str, bool]] = {
+    "frames_stop": {},
+    "frames_delay": {"delay": True},
+    "server_down": {},
+    "clear": {},
+}
+FAULT_DOMAINS: dict[str, dict[str, dict[str, bool]]] = {
+    "sensor": SENSOR_FAULTS,
+    "actuator": ACTUATOR_FAULTS,
+    "transport": TRANSPORT_FAULTS,
+}
 LOOP_ACTIONS = ("sp", "mode", "output", "tuning", "ack")
 DEVICE_ACTIONS = ("load", "disturbance", "noise", "fault")
 ACTIONS = LOOP_ACTIONS + DEVICE_ACTIONS
 MODES = ("manual", "auto", "cascade")
 _TOP_KEYS = ("description", "duration", "seed", "events")
 _COMMON = ("at", "name")
-_FAULT_PARAMS = sorted({p for kinds in DOMAINS.values() for spec in kinds.values() for p in spec})
-_FAULT_KINDS = {k: d for d, kinds in DOMAINS.items() for k in kinds if k != "clear"}
+_FAULT_PARAMS = sorted({p for kinds in FAULT_DOMAINS.values() for spec in kinds.values()
+                        for p in spec})
+_FAULT_KINDS = {k: d for d, kinds in FAULT_DOMAINS.items() for k in kinds if k != "clear"}
 
 
 class ScenarioError(ValueError):
@@ -166,8 +201,8 @@ class _Lines:
 
 
 @dataclass(frozen=True)
-class Scenario:
-    """A parsed scenario (see the module docstring)."""
+class ScenarioFile:
+    """A parsed scenario file (see the module docstring)."""
 
     events: tuple[ScenarioEvent, ...]
     description: str = ""
@@ -185,44 +220,76 @@ class Scenario:
         return [e for e in self.events if e.action in DEVICE_ACTIONS]
 
     def apply(self, device) -> None:
-        """Check every device event against ``device`` and schedule it there
-        (:class:`ScenarioError` with the event index if one does not fit; nothing is
-        scheduled then)."""
-        plans = []
-        for e in self.device_events():
-            try:
-                plans.append((e.at, self._plan(e, device)))
-            except ValueError as exc:
-                raise ScenarioError(f"{self.source}: events[{e.index}] ({e.action}): {exc}",
-                                    e.index) from None
-        for at, fn in plans:
-            device.at(at, fn)
+        """:func:`schedule` the device events on ``device``."""
+        schedule(self.device_events(), device, self.source)
 
-    @staticmethod
-    def _plan(e: ScenarioEvent, device):
-        if e.action == "load":
-            device._row(e.target)
-            return lambda: device.set_load(e.target, e.value)
-        if e.action == "disturbance":
-            sim = device.simulator(e.target)
-            inputs = getattr(sim, "INPUTS", ())
-            for k in e.value:
-                if k not in inputs:
-                    raise ValueError(f"the plant behind {e.target!r} has no load input {k!r}"
-                                     + suggest(k, inputs)
-                                     + (f"; inputs: {', '.join(inputs)}" if inputs else
-                                        " (a linear plant: use load)"))
-            return lambda: [device.set_input(e.target, k, v) for k, v in e.value.items()]
-        if e.action == "noise":
-            on, std = (e.value, None) if isinstance(e.value, bool) else (True, e.value)
-            st = device._row(e.target).sensor
-            if st is None or st.sensor.noise_std == 0:
-                raise ValueError(f"sensor {e.target!r} has no noise model (noise_std > 0)")
-            return lambda: device.set_noise(e.target, on, std)
-        # fault: a fresh InjectedFault object per device (faults carry their start/end times)
-        fault = make_fault(e.domain, e.value, e.target, e.params, e.duration)  # type: ignore[arg-type]
-        device.check_fault(fault)
-        return lambda: device.inject(fault)
+
+def schedule(events, device, source: str = "<scenario>") -> None:
+    """Check every device event of ``events`` against ``device`` (its ``plan(event)``: the
+    change to make, or ``ValueError`` when it does not fit) and schedule each at its time
+    (``device.at(t, fn)``); :class:`ScenarioError` with the event index if one does not fit,
+    nothing is scheduled then. :class:`sim_plant.device.PlantDevice` is such a device."""
+    plans = []
+    for e in events:
+        try:
+            plans.append((e.at, device.plan(e)))
+        except ValueError as exc:
+            raise ScenarioError(f"{source}: events[{e.index}] ({e.action}): {exc}",
+                                e.index) from None
+    for at, fn in plans:
+        device.at(at, fn)
+
+
+def _number(where: str, v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ValueError(f"{where} must be a finite number, got {v!r}")
+    return float(v)
+
+
+def check_fault(domain: str, kind: str, target: str | None,
+                params: Mapping[str, Any] | None = None, duration: float | None = None
+                ) -> tuple[dict[str, Any], float | None]:
+    """``(params, duration)`` of a fault, checked and normalised (numbers as floats);
+    ``ValueError`` names the offending kind or parameter."""
+    if domain not in FAULT_DOMAINS:
+        raise ValueError(f"fault domain must be one of {', '.join(FAULT_DOMAINS)}, "
+                         f"got {domain!r}")
+    kinds = FAULT_DOMAINS[domain]
+    if kind not in kinds:
+        raise ValueError(f"unknown {domain} fault {kind!r}; kinds: {', '.join(kinds)}")
+    spec = kinds[kind]
+    params = dict(params or {})
+    unknown = sorted(set(params) - set(spec))
+    if unknown:
+        raise ValueError(f"{domain} fault {kind!r} takes no parameter {unknown[0]!r}"
+                         + (f" (parameters: {', '.join(spec)})" if spec else ""))
+    for p, required in spec.items():
+        if required and p not in params:
+            raise ValueError(f"{domain} fault {kind!r} needs {p!r}")
+    for p, v in params.items():
+        if p == "level":
+            if v not in ("low", "high"):
+                raise ValueError(f"fault {kind!r} level must be 'low' or 'high', got {v!r}")
+        else:
+            params[p] = _number(f"fault {kind!r} {p}", v)
+    if kind == "transmitter_fail" and "level" in params and "ma" in params:
+        raise ValueError("fault 'transmitter_fail': give level or ma, not both")
+    if kind == "transmitter_fail" and "ma" in params \
+            and not (0.0 <= params["ma"] <= NE43_FAIL_LOW or NE43_FAIL_HIGH <= params["ma"] < 30.0):
+        raise ValueError(f"fault 'transmitter_fail' ma must be in [0, {NE43_FAIL_LOW}] or "
+                         f"[{NE43_FAIL_HIGH}, 30) mA (NE 43 failure signal), got {params['ma']}")
+    if kind == "frames_delay" and not params["delay"] > 0:
+        raise ValueError(f"fault 'frames_delay' delay must be > 0 s, got {params['delay']}")
+    if duration is not None:
+        duration = _number(f"fault {kind!r} duration", duration)
+        if not duration > 0:
+            raise ValueError(f"fault {kind!r} duration must be > 0 s, got {duration}")
+        if kind == "clear":
+            raise ValueError("fault 'clear' takes no duration")
+    if domain != "transport" and target is None:
+        raise ValueError(f"{'an' if domain == 'actuator' else 'a'} {domain} fault needs its "
+                         "target signal")
+    return params, duration
 
 
 def _num(v: Any, where: str, lo: float | None = None) -> float:
@@ -350,23 +417,23 @@ def _event(i: int, ev: Any, lines: _Lines, source: str) -> ScenarioEvent:
     else:
         raise err("fault", f"unknown fault {v!r}{suggest(v, list(_FAULT_KINDS) + ['clear'])}; "
                            f"kinds: {', '.join(list(_FAULT_KINDS) + ['clear'])}")
-    spec = DOMAINS[domain][v]
+    spec = FAULT_DOMAINS[domain][v]
     check_keys(_COMMON + ("fault", domain) + (("duration",) if v != "clear" else ())
                + tuple(spec))
     tgt = target(domain) if domain in ev else None
     params = {p: ev[p] for p in spec if p in ev}
     duration = ev.get("duration")
     try:
-        f = make_fault(domain, v, tgt, params, duration)
+        params, duration = check_fault(domain, v, tgt, params, duration)
     except ValueError as exc:
         bad = next((k for k in list(params) + ["duration"] if f"{k}" in str(exc)), "fault")
         raise err(bad, str(exc)) from None
-    return ScenarioEvent(i, at, "fault", tgt, v, f.params, f.duration, domain, name)
+    return ScenarioEvent(i, at, "fault", tgt, v, params, duration, domain, name)
 
 
 def scenario_from_data(data: Any, source: str = "<scenario>", lines: _Lines | None = None
-                       ) -> Scenario:
-    """A :class:`Scenario` from already-loaded YAML data."""
+                       ) -> ScenarioFile:
+    """A :class:`ScenarioFile` from already-loaded YAML data."""
     lines = lines or _Lines(None)
 
     def top(key: str, msg: str) -> ScenarioError:
@@ -401,11 +468,11 @@ def scenario_from_data(data: Any, source: str = "<scenario>", lines: _Lines | No
                                     f"after the scenario's duration {duration:g} s",
                                     e.index, "at")
     parsed.sort(key=lambda e: e.at)   # stable: file order for equal times
-    return Scenario(tuple(parsed), desc, duration, seed, source)
+    return ScenarioFile(tuple(parsed), desc, duration, seed, source)
 
 
-def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
-    """A :class:`Scenario` from YAML text."""
+def parse_scenario(text: str, source: str = "<scenario>") -> ScenarioFile:
+    """A :class:`ScenarioFile` from YAML text."""
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
         data = yaml.safe_load(text)
@@ -419,7 +486,7 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     return scenario_from_data(data if data is not None else {}, source, lines)
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """A :class:`Scenario` from a YAML file."""
+def load_scenario(path: str | Path) -> ScenarioFile:
+    """A :class:`ScenarioFile` from a YAML file."""
     p = Path(path)
     return parse_scenario(p.read_text(encoding="utf-8"), str(p))
