@@ -14,10 +14,20 @@ from drivers.point_config import (
     ConfigModel, InputMixin, Num, OutputMixin, PointSchema, Seconds, int_to_str,
 )
 
-__all__ = ["BusChannel", "CanDriverSchema", "CanInput", "CanOutput"]
+__all__ = ["BusChannel", "CanBusSchema", "CanDriverSchema", "CanInput", "CanOutput"]
 
 BusChannel = Annotated[str, BeforeValidator(int_to_str)]
 """A python-can channel: a name (``vcan0``) or a number written as one."""
+
+
+class CanBusSchema(ConfigModel):
+    """The python-can bus of a CAN-based kind (``can``, ``canopen``): ``can.Bus(interface=...,
+    channel=..., bitrate=..., **bus_options)``."""
+
+    interface: str = "socketcan"
+    channel: BusChannel = "vcan0"
+    bitrate: Annotated[int, Field(gt=0)] | None = None
+    bus_options: dict[str, Any] = {}
 
 
 class _CanPoint(PointSchema):
@@ -51,13 +61,10 @@ class CanOutput(_CanPoint, OutputMixin):
     pass
 
 
-class CanDriverSchema(ConfigModel):
-    """``can``: analog points in CAN frames (the file ``dbc`` relative to the file naming it)."""
+class CanDriverSchema(CanBusSchema):
+    """``can``: the bus, analog points in CAN frames (the file ``dbc`` relative to the file
+    naming it)."""
 
-    interface: str = "socketcan"
-    channel: BusChannel = "vcan0"
-    bitrate: Annotated[int, Field(gt=0)] | None = None
-    bus_options: dict[str, Any] = {}
     dbc: str | None = None
     tx_mode: Literal["cyclic", "on_change"] = "cyclic"
     heartbeat: Seconds = 1.0

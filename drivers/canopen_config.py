@@ -6,11 +6,11 @@ points and the EDS."""
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 from pydantic import Field
 
-from drivers.can_config import BusChannel
+from drivers.can_config import CanBusSchema
 from drivers.point_config import ConfigModel, InputMixin, OutputMixin, PointSchema, Seconds
 
 __all__ = ["CanopenDriverSchema", "CanopenInput", "CanopenOutput", "CanopenPdoSchema"]
@@ -38,13 +38,10 @@ class CanopenOutput(_CanopenPoint, OutputMixin):
     """An analog output: sub-index ``channel`` of 0x6411 (INTEGER16)."""
 
 
-class CanopenDriverSchema(ConfigModel):
-    """``canopen``: the keys of :class:`drivers.canopen.CanopenDriver`, with its defaults."""
+class CanopenDriverSchema(CanBusSchema):
+    """``canopen``: the keys of :class:`drivers.canopen.CanopenDriver` (the bus, then the
+    node), with its defaults."""
 
-    interface: str = "socketcan"
-    channel: BusChannel = "vcan0"
-    bitrate: Annotated[int, Field(gt=0)] | None = None
-    bus_options: dict[str, Any] = {}
     node_id: Annotated[int, Field(ge=1, le=127)]
     eds: str | None = None
     tpdos: list[CanopenPdoSchema] | None = None
