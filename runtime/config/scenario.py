@@ -26,9 +26,9 @@ Each event has ``at`` (s, >= 0), an optional ``name`` and exactly one action:
 * device events on a sim channel (its ``sensor``, or its ``actuator`` for an actuator fault):
   ``load`` (the load at the plant's input, actuator units, an absolute level),
   ``disturbance`` (a nonlinear plant's load inputs), ``noise`` and ``fault`` (every sensor and
-  actuator fault of :data:`runtime.scenario_format.FAULT_DOMAINS`: ``freeze``, ``bias``, ``drift``, ``spike``,
-  ``nan``, ``no_value``, ``transmitter_fail``, ``stuck``, ``clear``, with their parameters and
-  an optional ``duration``). They take effect from the first scan instant at or after ``at``,
+  actuator fault of :data:`runtime.scenario_format.FAULT_DOMAINS`: ``freeze``, ``bias``,
+  ``drift``, ``spike``, ``nan``, ``no_value``, ``transmitter_fail``, ``stuck``, ``clear``, with
+  their parameters and an optional ``duration``). They take effect from the first scan instant at or after ``at``,
   scheduled on the plant of the sim driver through its ``simulated_plant`` handle
   (``schedule(events)``, collected by :func:`runtime.config.build.build`).
 
@@ -59,15 +59,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from drivers.point_config import suggest
 from runtime.config.build import Runtime
 from runtime.config.loader import ConfigError, Document, Issue, load_yaml
-from drivers.point_config import suggest
 from runtime.config.validate import Config, _show
 from runtime.scan import Command
 from runtime.scenario_format import LOOP_ACTIONS, ScenarioError, ScenarioEvent, scenario_from_data
 
 __all__ = ["Event", "RunScenario", "SimResult", "empty_scenario", "event_scan",
            "load_scenario", "run_scenario", "schedule_device_events"]
+
 
 @dataclass(frozen=True)
 class Event:
