@@ -42,9 +42,10 @@ Not applied by the device: the serving side (``serve_modbus``, ``serve_can``) as
 * ``server_down``: the Modbus server closes its socket and refuses connections (for CAN: the
   node goes silent, as ``frames_stop``); with ``duration``, it comes back after it.
 
-``device.transport_faults(transport=None)`` returns the active :class:`InjectedFault` objects (kind,
-target, params, start, end) whose target is ``transport`` or every transport. ``clear`` with a
-transport target ends the faults aimed at that transport; without one, every transport fault.
+``device.transport_faults(transport=None)`` returns the active :class:`InjectedFault` objects
+(kind, target, params, start, end) whose target is ``transport`` or every transport. ``clear``
+with a transport target ends the faults aimed at that transport; without one, every transport
+fault.
 """
 
 from __future__ import annotations

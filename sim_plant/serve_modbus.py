@@ -124,7 +124,8 @@ class ModbusPlantServer:
         self.ready = threading.Event()
         self.requests_with_tick = 0
         self._faults = getattr(device, "transport_faults", None)
-        self._first_seen: dict[InjectedFault, float] = {}  # lockstep: wall clock a fault was first seen
+        # lockstep: wall clock a fault was first seen
+        self._first_seen: dict[InjectedFault, float] = {}
         self._outage: asyncio.Task | None = None
         self.down = False  # the server is down (server_down fault)
         self.outages = 0

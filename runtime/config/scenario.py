@@ -28,9 +28,10 @@ Each event has ``at`` (s, >= 0), an optional ``name`` and exactly one action:
   ``disturbance`` (a nonlinear plant's load inputs), ``noise`` and ``fault`` (every sensor and
   actuator fault of :data:`runtime.scenario_format.FAULT_DOMAINS`: ``freeze``, ``bias``,
   ``drift``, ``spike``, ``nan``, ``no_value``, ``transmitter_fail``, ``stuck``, ``clear``, with
-  their parameters and an optional ``duration``). They take effect from the first scan instant at or after ``at``,
-  scheduled on the plant of the sim driver through its ``simulated_plant`` handle
-  (``schedule(events)``, collected by :func:`runtime.config.build.build`).
+  their parameters and an optional ``duration``). They take effect from the first scan
+  instant at or after ``at``, scheduled on the plant of the sim driver through its
+  ``simulated_plant`` handle (``schedule(events)``, collected by
+  :func:`runtime.config.build.build`).
 
 Transport faults (``frames_stop``, ``server_down``, ...) act on a plant served over a wire:
 they belong in the simulator's own run, not in an in-process one, and are refused here. In a
