@@ -66,15 +66,7 @@ def identify_paper_plants() -> list[dict]:
     for target in TARGETS:
         t, u, y = step_record(target.plant_key, target.t_end)
         options = {} if target.method is None else {"method": target.method}
-        try:
-            res = identify(t, u, y, target.kind, **options)
-        except ValueError as exc:       # e.g. a method this version of runtime.identify lacks
-            rows.append({"plant": target.plant_equation,
-                         "paper_model_equation": target.paper_equation,
-                         "method": f"{target.method}: not available ({exc})",
-                         "identified": None, "paper": target.paper_model.to_dict(),
-                         "difference": None, "nrmse": None, "warnings": []})
-            continue
+        res = identify(t, u, y, target.kind, **options)
         m, p = res.model, target.paper_model
         rows.append({
             "plant": target.plant_equation,

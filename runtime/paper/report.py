@@ -45,9 +45,6 @@ def identification_table(report: PaperReport) -> str:
     rows = []
     for r in report.identification:
         i, p = r["identified"], r["paper"]
-        if i is None:
-            rows.append([r["plant"], r["method"]] + ["-"] * 7)
-            continue
         rows.append([r["plant"], r["method"], i["gain"], i["tau"], i["dead_time"],
                      f"{r['paper_model_equation']}: {fmt(p['tau'])}, {fmt(p['dead_time'])}",
                      r["difference"]["tau"], r["difference"]["dead_time"], r["nrmse"]])
