@@ -23,7 +23,8 @@ It implements the duck-typed device interface of :class:`sim_plant.driver.SimDri
 ``advance_to(t)``, ``read(names)``, ``write(values)``; the serving side (Modbus, CAN) uses the
 same three calls, plus :meth:`PlantDevice.transport_faults`.
 
-Scheduling (used by :mod:`sim_plant.scenario`; times in s since the time origin, the first
+Scheduling (used by the scenarios, :mod:`runtime.scenario_format`, through
+:meth:`PlantDevice.plan`; times in s since the time origin, the first
 ``advance_to``): :meth:`PlantDevice.at` runs a callback at the start of the first internal step
 at or after the time (step index ``ceil(t/dt)``), so events land on the same step in every run
 whatever the read pattern. Loads, load inputs, noise switches and faults are all applied this
@@ -43,8 +44,9 @@ from typing import Any
 
 import numpy as np
 
+from drivers.point_config import suggest
 from sim_plant.actuators import Actuator, ActuatorState
-from sim_plant.faults import Fault, SensorFaults
+from sim_plant.faults import InjectedFault, SensorFaults, make_fault
 from sim_plant.plants import LTIPlant, TransferFunction
 from sim_plant.sensors import Sensor, SensorState
 
@@ -162,9 +164,9 @@ class PlantDevice:
             self._u[name] = act.scaling.to_raw(p)[0] if act is not None and act.scaling else p
         self._by_y = {r.channel.y: r for r in self._rows}
         self._faults: dict[str, SensorFaults] = {}
-        self._transport: list[Fault] = []
+        self._transport: list[InjectedFault] = []
         self._stuck: dict[str, float] = {}     # stuck actuators without a model
-        self._act_fault: dict[str, Fault] = {}  # the stuck fault now active per actuator
+        self._act_fault: dict[str, InjectedFault] = {}  # the stuck fault now active per actuator
         self._events: list[tuple[int, int, Callable[[], None]]] = []
         self._seq = 0
         self.steps = 0
@@ -275,7 +277,7 @@ class PlantDevice:
         """The plant simulation behind ``sensor`` (e.g. for its state or transport delay)."""
         return self._row(sensor).sim
 
-    def transport_faults(self, transport: str | None = None) -> list[Fault]:
+    def transport_faults(self, transport: str | None = None) -> list[InjectedFault]:
         """Active transport faults (see :mod:`sim_plant.faults`) for ``transport`` (a name
         such as ``modbus`` or ``can``; ``None``: all), at the device's current time. The
         serving side calls this after :meth:`advance_to` and implements them."""
@@ -332,7 +334,36 @@ class PlantDevice:
                 raise ValueError(f"noise std must be a finite number >= 0, got {std!r}")
             st.noise_std = s
 
-    def check_fault(self, fault: Fault) -> None:
+    def plan(self, e) -> Callable[[], Any]:
+        """The change a device event ``e`` of a scenario (a
+        :class:`runtime.scenario_format.ScenarioEvent`: ``load``, ``disturbance``, ``noise``
+        or ``fault``) makes on this device, checked now (``ValueError`` when it does not fit);
+        :func:`runtime.scenario_format.schedule` calls it at the event's time."""
+        if e.action == "load":
+            self._row(e.target)
+            return lambda: self.set_load(e.target, e.value)
+        if e.action == "disturbance":
+            sim = self.simulator(e.target)
+            inputs = getattr(sim, "INPUTS", ())
+            for k in e.value:
+                if k not in inputs:
+                    raise ValueError(f"the plant behind {e.target!r} has no load input {k!r}"
+                                     + suggest(k, inputs)
+                                     + (f"; inputs: {', '.join(inputs)}" if inputs else
+                                        " (a linear plant: use load)"))
+            return lambda: [self.set_input(e.target, k, v) for k, v in e.value.items()]
+        if e.action == "noise":
+            on, std = (e.value, None) if isinstance(e.value, bool) else (True, e.value)
+            st = self._row(e.target).sensor
+            if st is None or st.sensor.noise_std == 0:
+                raise ValueError(f"sensor {e.target!r} has no noise model (noise_std > 0)")
+            return lambda: self.set_noise(e.target, on, std)
+        # fault: a fresh InjectedFault object per device (faults carry their start/end times)
+        fault = make_fault(e.domain, e.value, e.target, e.params, e.duration)  # type: ignore[arg-type]
+        self.check_fault(fault)
+        return lambda: self.inject(fault)
+
+    def check_fault(self, fault: InjectedFault) -> None:
         """``ValueError`` if ``fault`` cannot apply to this device (unknown target, a
         transmitter failure on a sensor without a 4-20 mA transmitter)."""
         if fault.domain == "sensor":
@@ -345,12 +376,12 @@ class PlantDevice:
             raise ValueError(f"no actuator named {fault.target!r}; actuators: "
                              f"{', '.join(self._pos)}")
 
-    def schedule_fault(self, t: float, fault: Fault) -> None:
+    def schedule_fault(self, t: float, fault: InjectedFault) -> None:
         """Apply ``fault`` at time ``t`` (s since the origin); checked now."""
         self.check_fault(fault)
         self.at(t, lambda: self.inject(fault))
 
-    def inject(self, fault: Fault) -> None:
+    def inject(self, fault: InjectedFault) -> None:
         """Apply ``fault`` now (its ``duration``, if any, counts from now)."""
         self.check_fault(fault)
         fault.start = self.t
@@ -374,7 +405,7 @@ class PlantDevice:
             else:
                 self._transport.append(fault)
 
-    def _actuator_fault(self, fault: Fault) -> None:
+    def _actuator_fault(self, fault: InjectedFault) -> None:
         name: str = fault.target  # type: ignore[assignment]
         act = self._acts.get(name)
         if fault.kind == "clear":
@@ -394,13 +425,13 @@ class PlantDevice:
             self._stuck[name] = p
             self._pos[name] = p
 
-    def _end(self, fault: Fault) -> None:
+    def _end(self, fault: InjectedFault) -> None:
         if fault.domain == "sensor":
             f = self._faults.get(fault.target)  # type: ignore[arg-type]
             if f is not None:
                 f.remove(fault)
         elif fault.domain == "actuator":
             if self._act_fault.get(fault.target) is fault:  # type: ignore[arg-type]
-                self.inject(Fault("actuator", "clear", fault.target))
+                self.inject(InjectedFault("actuator", "clear", fault.target))
         elif fault in self._transport:
             self._transport.remove(fault)
