@@ -353,12 +353,15 @@ def test_real_time_run_of_the_issue_reproduction_fsyncs_a_few_times(tmp_path):
     assert state["loops"]["tic1"]["op"] != 0.0
 
 
-def test_real_time_sp_change_is_on_disk_within_min_interval_plus_one_scan(tmp_path):
-    """(d) in real time: an SP set through the control socket is in the file within
-    min_interval (1 s) + one scan (+ scheduling slack on a loaded machine)."""
+def test_real_time_sp_change_is_saved_on_change_not_at_the_period(tmp_path):
+    """(d) in real time: an SP set through the control socket is saved because it changed,
+    not at the next periodic save (period 60 s here). The exact bound, min_interval + one
+    scan, is checked in lockstep above; here a wall-clock bound far below the period (10 s)
+    tells the two apart without depending on the machine's load."""
     path, sock = tmp_path / "retain.json", tmp_path / "ctl.sock"
     p = smcrt_process("run", str(PAPER_41), "--set", f"retain.path={path}", "--set",
-                      "loops.tic1.initial_sp=1.0", "--status-every", "0", "--socket", str(sock))
+                      "retain.period=60", "--set", "loops.tic1.initial_sp=1.0",
+                      "--status-every", "0", "--socket", str(sock))
     try:
         deadline = time.monotonic() + 60
         while not path.exists() and time.monotonic() < deadline:
@@ -369,14 +372,14 @@ def test_real_time_sp_change_is_on_disk_within_min_interval_plus_one_scan(tmp_pa
                              text=True, timeout=60)
         t_set = time.monotonic()
         assert out.returncode == 0, out.stderr
-        while time.monotonic() < t_set + 10:
+        while time.monotonic() < t_set + 30:
             st = RetainStore(path).load()
             if st and st["loops"]["tic1"]["sp"] == 1.7:
                 break
             time.sleep(0.01)
         latency = time.monotonic() - t_set
         assert st["loops"]["tic1"]["sp"] == 1.7
-        assert latency <= 1.0 + 0.05 + 0.5, latency
+        assert latency < 10.0, latency
     finally:
         p.send_signal(signal.SIGTERM)
         _, err = p.communicate(timeout=30)
