@@ -1,7 +1,7 @@
 """Drivers chosen by name, as python-can chooses an interface (``can/interfaces/__init__.py``).
 
-``DRIVERS`` maps a config ``kind`` to ``(module, class)``; a module is imported only when a
-driver of that kind is created, so a missing optional dependency (pyserial for Modbus RTU on a
+``DRIVERS`` maps a config ``kind`` to ``"module:Class"`` (an entry point's form); a module is
+imported only when a driver of that kind is created, so a missing optional dependency (pyserial for Modbus RTU on a
 serial line, a vendor CAN library) only matters to the configs that use it. Third-party drivers
 register through the entry-point group ``smc_runtime.drivers``::
 
@@ -32,13 +32,13 @@ from drivers.base import Driver, DriverContext, DriverInitializationError
 
 __all__ = ["DRIVERS", "ENTRY_POINT_GROUP", "create_driver", "driver_class", "known_kinds"]
 
-DRIVERS: dict[str, tuple[str, str]] = {
-    "modbus_tcp": ("drivers.modbus", "ModbusTcpDriver"),
-    "modbus_rtu": ("drivers.modbus", "ModbusRtuDriver"),  # serial line (needs pyserial)
-    "modbus_rtu_tcp": ("drivers.modbus", "ModbusRtuOverTcpDriver"),  # RTU frames over TCP
-    "can": ("drivers.can", "CanDriver"),
-    "canopen": ("drivers.canopen", "CanopenDriver"),  # CiA 401 analog I/O node (canopen package)
-    "sim": ("sim_plant.driver", "SimDriver"),  # in-process simulated plant (sim_plant/driver.py)
+DRIVERS: dict[str, str] = {
+    "modbus_tcp": "drivers.modbus:ModbusTcpDriver",
+    "modbus_rtu": "drivers.modbus:ModbusRtuDriver",  # serial line (needs pyserial)
+    "modbus_rtu_tcp": "drivers.modbus:ModbusRtuOverTcpDriver",  # RTU frames over TCP
+    "can": "drivers.can:CanDriver",
+    "canopen": "drivers.canopen:CanopenDriver",  # CiA 401 analog I/O node (canopen package)
+    "sim": "sim_plant.driver:SimDriver",  # in-process simulated plant (sim_plant/driver.py)
 }
 
 ENTRY_POINT_GROUP = "smc_runtime.drivers"
@@ -59,13 +59,10 @@ def driver_class(kind: str) -> type[Driver]:
     An import failure of the driver's module is a :class:`DriverInitializationError` naming
     the kind (typically a missing optional package).
     """
-    if kind in DRIVERS:
-        module, cls = DRIVERS[kind]
-    else:
-        plugins = _plugins()
-        if kind not in plugins:
-            raise ValueError(f"unknown driver kind {kind!r}; known: {', '.join(known_kinds())}")
-        module, _, cls = plugins[kind].partition(":")
+    target = DRIVERS.get(kind) or _plugins().get(kind)
+    if target is None:
+        raise ValueError(f"unknown driver kind {kind!r}; known: {', '.join(known_kinds())}")
+    module, _, cls = target.partition(":")
     try:
         found = getattr(importlib.import_module(module), cls)
     except (ImportError, AttributeError) as exc:

@@ -1,7 +1,7 @@
 """The operator interfaces' side of the scan: a registry of interface kinds, snapshots,
 command completion, start and stop.
 
-* :data:`INTERFACES`, the registry: a key under ``interfaces:`` -> ``(module, class)``,
+* :data:`INTERFACES`, the registry: a key under ``interfaces:`` -> ``"module:Class"``,
   imported only when used; plug-ins register through the entry-point group
   ``smc_runtime.interfaces``. Each class is an :class:`Interface`: it declares its
   ``config_schema`` (a pydantic model beside its code), its semantic checks and the loops it
@@ -49,15 +49,16 @@ __all__ = ["ENTRY_POINT_GROUP", "INTERFACES", "Interface", "InterfaceContext", "
 
 
 # ------------------------------------------------------------------------------ registry
-INTERFACES: dict[str, tuple[str, str]] = {
+INTERFACES: dict[str, str] = {
     # systemd first: its notifier is up before the servers and closed after them
-    "systemd": ("runtime.notify", "SystemdNotifier"),
-    "control_socket": ("runtime.control", "ControlServer"),
-    "opcua": ("runtime.opcua_server", "OpcUaServer"),
-    "modbus_view": ("runtime.modbus_view", "ModbusView"),
+    "systemd": "runtime.notify:SystemdNotifier",
+    "control_socket": "runtime.control:ControlServer",
+    "opcua": "runtime.opcua_server:OpcUaServer",
+    "modbus_view": "runtime.modbus_view:ModbusView",
 }
-"""Interface kinds: the key under ``interfaces:`` -> ``(module, class)``. The order is the
-order of start (stop is the reverse) and of the READY status text; plug-ins come after."""
+"""Interface kinds: the key under ``interfaces:`` -> ``"module:Class"`` (an entry point's
+form). The order is the order of start (stop is the reverse) and of the READY status text;
+plug-ins come after."""
 
 ENTRY_POINT_GROUP = "smc_runtime.interfaces"
 """Third-party interface kinds::
@@ -82,13 +83,10 @@ def interface_class(kind: str) -> type[Interface]:
     ``ValueError`` for an unknown kind; ``ImportError`` naming the kind when its module
     cannot be loaded (a missing optional package); ``TypeError`` when it is no Interface or
     has no ``config_schema``."""
-    if kind in INTERFACES:
-        module, name = INTERFACES[kind]
-    else:
-        plugins = _plugins()
-        if kind not in plugins:
-            raise ValueError(f"unknown interface {kind!r}; known: {', '.join(known_kinds())}")
-        module, _, name = plugins[kind].partition(":")
+    target = INTERFACES.get(kind) or _plugins().get(kind)
+    if target is None:
+        raise ValueError(f"unknown interface {kind!r}; known: {', '.join(known_kinds())}")
+    module, _, name = target.partition(":")
     try:
         found = getattr(importlib.import_module(module), name)
     except (ImportError, AttributeError) as exc:

@@ -216,8 +216,8 @@ class LooseDriver(ProbeDriver):
 
 @pytest.fixture
 def plugins(monkeypatch):
-    monkeypatch.setitem(registry.DRIVERS, "probe", (__name__, "ProbeDriver"))
-    monkeypatch.setitem(registry.DRIVERS, "loose", (__name__, "LooseDriver"))
+    monkeypatch.setitem(registry.DRIVERS, "probe", f"{__name__}:ProbeDriver")
+    monkeypatch.setitem(registry.DRIVERS, "loose", f"{__name__}:LooseDriver")
 
 
 PROBE = SCAN + """drivers:

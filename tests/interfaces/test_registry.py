@@ -77,7 +77,7 @@ class Probe(Interface):
 
 @pytest.fixture
 def probe(monkeypatch):
-    monkeypatch.setitem(INTERFACES, "probe", (__name__, "Probe"))
+    monkeypatch.setitem(INTERFACES, "probe", f"{__name__}:Probe")
     monkeypatch.delenv("NOTIFY_SOCKET", raising=False)
 
 
@@ -177,13 +177,13 @@ def test_registry_errors(tmp_path, monkeypatch, caplog):
     monkeypatch.delenv("NOTIFY_SOCKET", raising=False)
     with pytest.raises(ValueError, match="unknown interface 'nope'; known: systemd, "):
         interface_class("nope")
-    monkeypatch.setitem(INTERFACES, "schema_only", (__name__, "ProbeSchema"))
+    monkeypatch.setitem(INTERFACES, "schema_only", f"{__name__}:ProbeSchema")
     with pytest.raises(TypeError, match="is not an Interface"):
         interface_class("schema_only")
-    monkeypatch.setitem(INTERFACES, "no_schema", (__name__, "Interface"))
+    monkeypatch.setitem(INTERFACES, "no_schema", f"{__name__}:Interface")
     with pytest.raises(TypeError, match="declares no config_schema"):
         interface_class("no_schema")
-    monkeypatch.setitem(INTERFACES, "broken", ("tests.interfaces.no_such_module", "X"))
+    monkeypatch.setitem(INTERFACES, "broken", "tests.interfaces.no_such_module:X")
     p = _write(tmp_path, "  broken: {}\n")
     [issue] = _issues(p)
     assert issue.startswith(f"{p}:{FIRST}:3: interfaces.broken: interface 'broken': cannot "
