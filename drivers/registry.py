@@ -1,8 +1,9 @@
 """Drivers chosen by name, as python-can chooses an interface (``can/interfaces/__init__.py``).
 
 ``DRIVERS`` maps a config ``kind`` to ``"module:Class"`` (an entry point's form); a module is
-imported only when a driver of that kind is created, so a missing optional dependency (pyserial for Modbus RTU on a
-serial line, a vendor CAN library) only matters to the configs that use it. Third-party drivers
+imported only when a driver of that kind is created, so a missing optional dependency
+(pyserial for Modbus RTU on a serial line, a vendor CAN library) only matters to the configs
+that use it. Third-party drivers
 register through the entry-point group ``smc_runtime.drivers``::
 
     [project.entry-points."smc_runtime.drivers"]
