@@ -441,11 +441,10 @@ class CanDriver(Driver):
         lockstep = kw.pop("lockstep", None)
         if lockstep is None:
             return cls(**kw, name=name, clock=clock)
-        from drivers.lockstep import in_lockstep, lockstep_errors  # stdlib-only protocol
+        from drivers.lockstep import configured_in_lockstep  # stdlib-only protocol
 
-        ConfigKeyError.raise_all(e.within("lockstep") for e in lockstep_errors(
-            lockstep, context.scan_period, can_ids=True))
-        return in_lockstep(cls, lockstep=lockstep, name=name, clock=clock, **kw)
+        return configured_in_lockstep(cls, lockstep, context.scan_period, can_ids=True,
+                                      name=name, clock=clock, **kw)
 
     @property
     def received_frames(self) -> dict[tuple[int, bool], int]:

@@ -135,6 +135,7 @@ __all__ = [
     "decode_ack",
     "fd_length",
     "decode_tick",
+    "configured_in_lockstep",
     "in_lockstep",
     "lockstep_class",
     "lockstep_errors",
@@ -756,6 +757,16 @@ def in_lockstep(field_class: type, *, lockstep: Mapping[str, Any], **config: Any
     """A driver of ``field_class`` built from ``config`` (its constructor's keywords), in
     lockstep with a simulated plant; ``lockstep``: the driver's ``lockstep`` mapping."""
     return lockstep_class(field_class)(lockstep=lockstep, **config)
+
+
+def configured_in_lockstep(field_class: type, lockstep: Mapping[str, Any], scan_period: float, *,
+                           can_ids: bool, **config: Any) -> Any:
+    """:func:`in_lockstep` for a configuration's driver: the ``lockstep`` section checked
+    first against the scan period (:func:`lockstep_errors`, all of them raised together, their
+    paths under ``lockstep``); ``can_ids``: the section names CAN ids (tick_id/ack_id)."""
+    ConfigKeyError.raise_all(e.within("lockstep") for e in lockstep_errors(
+        lockstep, scan_period, can_ids=can_ids))
+    return in_lockstep(field_class, lockstep=lockstep, **config)
 
 
 # ------------------------------------------------------------------------- simulator side
