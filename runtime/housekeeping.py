@@ -121,12 +121,14 @@ class RetainHook:
             self._not_before = t + self.retry
             return
         blocks = ex.blocks
-        key = [b.retained_key() for b in blocks.values()]
         since = t - self._last_sync
-        if since >= self.period or (since >= self.min_interval and key != self._key):
-            if self._save(blocks, t, sync=True):
-                self._key = key
-        elif t - self._last_save >= self.op_interval:
+        if since >= self.min_interval:      # the settings are compared only when a save may come
+            key = [b.retained_key() for b in blocks.values()]
+            if since >= self.period or key != self._key:
+                if self._save(blocks, t, sync=True):
+                    self._key = key
+                return
+        if t - self._last_save >= self.op_interval:
             if [(b.op, b.sp_target) for b in blocks.values()] != self._auto:
                 self._save(blocks, t, sync=False)
 
