@@ -80,7 +80,8 @@ class PtyPair:
         self.ends = {"near": _End(d / "near"), "far": _End(d / "far")}
         self.gap, self.gap_every = gap, max(1, gap_every)
         self.bytes_to_far = self.bytes_to_near = 0
-        #: called on the relay thread after each chunk is delivered: (``"to_far"``/``"to_near"``, bytes)
+        #: called on the relay thread for each chunk read, before it is delivered (so a time
+        #: taken there is never later than the receiver's): (``"to_far"``/``"to_near"``, bytes)
         self.on_bytes: Callable[[str, bytes], None] | None = None
         self._lock = threading.Lock()
         self._wake_r, self._wake_w = os.pipe()
@@ -149,14 +150,15 @@ class PtyPair:
                         data = os.read(src.master, 4096)
                     except (BlockingIOError, OSError):
                         continue
+                    # before delivery: a time taken there is never later than the receiver's
+                    if self.on_bytes is not None:
+                        self.on_bytes("to_far" if src is near else "to_near", data)
                     if dst.plugged:
                         self._forward(dst.master, data, gapped=src is far)
                     if src is near:
                         self.bytes_to_far += len(data)
                     else:
                         self.bytes_to_near += len(data)
-                    if self.on_bytes is not None:
-                        self.on_bytes("to_far" if src is near else "to_near", data)
             # bytes for an unplugged end are lost, as on a cable with nothing at its end
 
     def _forward(self, fd: int, data: bytes, gapped: bool) -> None:
