@@ -1,9 +1,11 @@
-"""Modbus TCP server view of the loops for PLCs and legacy SCADA (pymodbus 3.16).
+"""Modbus TCP server view of the loops for PLCs and legacy SCADA.
 
-A pymodbus ``SimDevice`` holding one block of registers, served by a ``ModbusTcpServer`` in its
-own thread and event loop. Holding registers (FC3) and input registers (FC4) are the same
-registers. Values are written into the device by the server's loop from the scan thread's
-snapshots (:class:`runtime.interfaces.ScanBridge`) with ``server.async_setValues``; this thread
+One table of registers served by :class:`runtime.modbus_tcp.ModbusTcpServer` (protocol,
+exception responses, unit ids, idle timeout and connection limit are described there) in its
+own thread and event loop. Holding registers (FC 3) and input registers (FC 4) are the same
+registers; FC 6 and FC 16 write; no other function is served (coils, discrete inputs and the
+serial-line functions are answered with exception 01). The table is replaced by the server's
+loop from the scan thread's snapshots (:class:`runtime.interfaces.ScanBridge`); this thread
 never reads a block.
 
 Register map (``docs/operator-interfaces.md`` has the table). Float32 values are IEEE 754 in
@@ -30,16 +32,18 @@ scan that applied it: a normal response when applied; exception 03 (ILLEGAL DATA
 value outside the loop's limits, a non-finite float or an unknown mode code (nothing
 applied); 04 (SERVER DEVICE FAILURE) when the loop's state refused it (OP outside MANUAL, SP
 in CASCADE); 06 (SERVER DEVICE BUSY) when the scan did not apply it within ``write_timeout``
-(it stays queued).
+(it is withdrawn: never applied later).
 
 Modbus has no authentication: connections from addresses outside ``allow`` (addresses or
 networks, default 127.0.0.1) are closed as soon as they are accepted, before any request is
 read. The server binds to 127.0.0.1 unless configured otherwise.
+
+Unit ids: ``device_id`` and, with ``accept_unit_ff`` (default), 0xFF, the Modbus TCP unit id of
+"this device"; any other is answered with exception 0x0B.
 """
 
 from __future__ import annotations
 
-import contextvars
 import ipaddress
 import logging
 from typing import Annotated, Literal
@@ -51,6 +55,10 @@ from drivers.scaling import DecodeError, RegisterFormat
 from runtime.config.schema import Name
 from runtime.interfaces import (
     InterfaceSchema, InterfaceThread, Port, Seconds, refusal_is_out_of_range,
+)
+from runtime.modbus_tcp import (
+    DEVICE_BUSY, DEVICE_FAILURE, ILLEGAL_ADDRESS, ILLEGAL_VALUE, UNIT_THIS_DEVICE,
+    ModbusTcpServer,
 )
 
 log = logging.getLogger("runtime.modbus_view")
@@ -81,10 +89,6 @@ LOOP_FIELDS = {"pv": (0, "float32", None), "sp": (2, "float32", "sp"),
                "op_high": (20, "float32", None)}
 WRITABLE = ("sp", "mode", "output")
 
-_CLIENT: contextvars.ContextVar[str | None] = contextvars.ContextVar("modbus_client",
-                                                                     default=None)
-
-
 def loop_base(index: int) -> int:
     """First register of the loop at position ``index`` (configuration order)."""
     return LOOP_BASE + LOOP_STRIDE * index
@@ -97,11 +101,14 @@ class ModbusViewSchema(InterfaceSchema):
     host: str = "127.0.0.1"
     port: Port = 5020
     device_id: Annotated[int, Field(ge=1, le=247)] = 1
+    accept_unit_ff: bool = True
     allow: list[str] = ["127.0.0.1"]
     writable: dict[Name, list[Literal["sp", "mode", "output"]]] = {}
     word_order: Literal["big", "little"] = "big"
     publish_interval: Seconds = 0.5
     write_timeout: Seconds = 2.0
+    idle_timeout: Seconds = 60.0
+    max_connections: Annotated[int, Field(ge=1, le=1024)] = 16
 
 
 def _networks(allow) -> list:
@@ -138,18 +145,23 @@ class ModbusView(InterfaceThread):
         bridge: a :class:`~runtime.interfaces.ScanBridge` (one is made at ``publish_interval``).
         host, port: listening address (default 127.0.0.1:5020; 502 needs
             ``CAP_NET_BIND_SERVICE``).
-        device_id: the unit id served (requests to other unit ids are answered with exception
-            04, SERVER DEVICE FAILURE, by pymodbus).
+        device_id: the unit id served.
+        accept_unit_ff: serve unit id 0xFF too ("this device" on Modbus TCP); other unit ids
+            are answered with exception 0x0B (GATEWAY TARGET DEVICE FAILED TO RESPOND).
         allow: client addresses or networks allowed to connect (``"10.0.0.0/24"``).
         writable: ``{loop: ["sp", "mode", "output"]}``: the registers clients may write.
         word_order: ``big`` (ABCD) or ``little`` (CDAB) for 32-bit values.
         write_timeout: seconds a write waits for the scan to apply it.
+        idle_timeout: seconds without a request after which a connection is closed.
+        max_connections: connections served at once; a new one beyond closes the longest
+            idle connection (:class:`~runtime.modbus_tcp.ModbusTcpServer`).
     """
 
     def __init__(self, executive, bridge=None, *, host: str = "127.0.0.1", port: int = 5020,
                  device_id: int = 1, allow=("127.0.0.1",), writable: dict | None = None,
                  word_order: str = "big", publish_interval: float = 0.5,
-                 write_timeout: float = 2.0):
+                 write_timeout: float = 2.0, accept_unit_ff: bool = True,
+                 idle_timeout: float = 60.0, max_connections: int = 16):
         if not 0 <= port <= 65535:
             raise ValueError(f"port must be in 0..65535, got {port!r}")
         if not 1 <= device_id <= 247:
@@ -157,6 +169,7 @@ class ModbusView(InterfaceThread):
         self.allow = _networks(allow)
         super().__init__(executive, bridge, publish_interval, write_timeout)
         self.host, self.port, self.device_id = host, int(port), device_id
+        self.unit_ids = (device_id, UNIT_THIS_DEVICE) if accept_unit_ff else (device_id,)
         self.f32 = RegisterFormat("float32", word_order)
         self.u32 = RegisterFormat("uint32", word_order)
         self.u16 = RegisterFormat("uint16")
@@ -178,8 +191,11 @@ class ModbusView(InterfaceThread):
                     n = 2 if enc == "float32" else 1
                     for r in range(n):
                         self._write_map[loop_base(i) + off + r] = (loop, fname)
-        self._server = None
-        self.refused_connections = 0
+        self.registers = [0] * self.size
+        self.server = ModbusTcpServer(self.registers, self._write, host=host, port=self.port,
+                                      unit_ids=self.unit_ids, allowed=self.allowed,
+                                      idle_timeout=idle_timeout,
+                                      max_connections=max_connections)
 
     thread_name = "modbus-view"
     config_schema = ModbusViewSchema
@@ -198,7 +214,9 @@ class ModbusView(InterfaceThread):
                    device_id=section.device_id, allow=section.allow,
                    writable=section.writable, word_order=section.word_order,
                    publish_interval=section.publish_interval,
-                   write_timeout=section.write_timeout)
+                   write_timeout=section.write_timeout,
+                   accept_unit_ff=section.accept_unit_ff, idle_timeout=section.idle_timeout,
+                   max_connections=section.max_connections)
 
     def describe(self) -> str:
         return f"Modbus {self.host}:{self.port}"
@@ -254,96 +272,55 @@ class ModbusView(InterfaceThread):
             a = a.ipv4_mapped
         return any(a in net for net in self.allow)
 
+    @property
+    def refused_connections(self) -> int:
+        """Connections closed because their address is not in ``allow``."""
+        return self.server.refused
+
     async def _setup(self) -> None:
-        from pymodbus.server import ModbusTcpServer
-        from pymodbus.server.requesthandler import ServerRequestHandler
-        from pymodbus.simulator import DataType, SimData, SimDevice
-
-        view = self
-
-        class Handler(ServerRequestHandler):
-            """One client connection: refused unless its address is allowed."""
-
-            peer_ip: str | None = None
-
-            def connection_made(self, transport):
-                peer = transport.get_extra_info("peername")
-                ip = peer[0] if peer else ""
-                if not view.allowed(ip):
-                    view.refused_connections += 1
-                    log.warning("Modbus view: refused a connection from %s (not in allow)", ip)
-                    self.transport = transport
-                    self.close()
-                    return
-                self.peer_ip = ip
-                super().connection_made(transport)
-
-            async def handle_request(self):
-                _CLIENT.set(self.peer_ip)        # seen by the device action of this request
-                await super().handle_request()
-
-        class Server(ModbusTcpServer):
-            def callback_new_connection(self):
-                return Handler(self, self.trace_packet, self.trace_pdu, self.trace_connect)
-
-        device = SimDevice(id=self.device_id,
-                           simdata=[SimData(address=0, count=self.size, values=0,
-                                            datatype=DataType.REGISTERS)],
-                           action=self._action)
-        self._server = Server(device, address=(self.host, self.port))
-        await self._server.serve_forever(background=True)
-        sock = self._server.transport.sockets[0] if self._server.transport else None
-        if sock is not None and self.port == 0:
-            self.port = sock.getsockname()[1]
-        log.info("Modbus view on %s:%d, unit %d, %d loop(s), allow %s", self.host, self.port,
-                 self.device_id, len(self.loops), ", ".join(map(str, self.allow)))
+        await self.server.start()
+        self.port = self.server.port
+        log.info("Modbus view on %s:%d, unit(s) %s, %d loop(s), allow %s", self.host,
+                 self.port, ", ".join(map(str, self.unit_ids)), len(self.loops),
+                 ", ".join(map(str, self.allow)))
 
     async def _teardown(self) -> None:
-        if self._server is not None:
-            await self._server.shutdown()
-            self._server = None
+        await self.server.close()
 
     # -- values from the scan thread -----------------------------------------------------------
     async def _apply(self, snap: dict) -> None:
-        # internal update: no client in the context, so the action lets it through
-        await self._server.async_setValues(self.device_id, 16, 0, self.image(snap))
+        self.registers[:] = self.image(snap)
 
     # -- writes from clients -----------------------------------------------------------------
-    async def _action(self, function_code, start_address, address, count, registers,
-                      set_values):
-        from pymodbus.constants import ExcCodes
-        if set_values is None:
-            return None
-        client = _CLIENT.get()
-        if client is None:
-            return None                  # our own update from a snapshot
-        fields = {self._write_map.get(a) for a in range(address, address + count)}
+    async def _write(self, address: int, values: list[int], client: str) -> int | None:
+        """A client's write of ``values`` at ``address`` (inside the table): ``None`` once the
+        scan applied it, else the exception code (module docstring)."""
+        fields = {self._write_map.get(a) for a in range(address, address + len(values))}
         if None in fields or len(fields) != 1:
-            log.warning("Modbus view: %s wrote %d register(s) at %d: not one writable value",
-                        client, count, address)
-            return ExcCodes.ILLEGAL_ADDRESS
+            self.server.warn.warning("write", "Modbus view: %s wrote %d register(s) at %d: "
+                                     "not one writable value", client, len(values), address)
+            return ILLEGAL_ADDRESS
         loop_name, fname = fields.pop()
         off, enc, action = LOOP_FIELDS[fname]
         base = loop_base(self.loops.index(loop_name))
         n = 2 if enc == "float32" else 1
-        if address != base + off or count != n:
-            return ExcCodes.ILLEGAL_ADDRESS
-        vals = [int(v) for v in set_values]
+        if address != base + off or len(values) != n:
+            return ILLEGAL_ADDRESS
         if action == "mode":
-            code = vals[0]
+            code = values[0]
             if not 0 <= code < len(MODES):
-                return ExcCodes.ILLEGAL_VALUE
+                return ILLEGAL_VALUE
             value = MODES[code]
         else:
             try:
-                value = self.f32.decode(vals)
+                value = self.f32.decode(values)
             except DecodeError:
-                return ExcCodes.ILLEGAL_VALUE
+                return ILLEGAL_VALUE
         cmd = await self.command(loop_name, action, value, f"modbus:{client}")
         if cmd is None:
-            return ExcCodes.DEVICE_BUSY
+            return DEVICE_BUSY
         if cmd.ok:
             return None
         if refusal_is_out_of_range(self._configs[loop_name], action, value):
-            return ExcCodes.ILLEGAL_VALUE
-        return ExcCodes.DEVICE_FAILURE
+            return ILLEGAL_VALUE
+        return DEVICE_FAILURE
