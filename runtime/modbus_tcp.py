@@ -29,11 +29,11 @@ DEVICE FAILED TO RESPOND: nothing behind that unit id), so a misconfigured clien
 once instead of timing out.
 
 Connections: from addresses ``allowed(ip)`` refuses, closed at once; one that completes no
-request within ``idle_timeout`` s is closed; at most ``max_connections``. A new connection when
-all slots are taken closes the connection that is least likely to be a client in use: one
-that has never completed a request before one that has, the longest idle first; a connection
-waiting for a write's answer is never closed for another. When every slot waits for a write,
-the new connection is closed instead. Warnings for refused, evicted, malformed or idle
+request within ``idle_timeout`` s, or takes no response within that time, is closed; at most
+``max_connections``. A new connection when all slots are taken closes the connection that is
+least likely to be a client in use: one that has never completed a request before one that
+has, the longest idle first; a connection waiting for a write's answer is never closed for
+another. When every slot waits for a write, the new connection is closed instead. Warnings for refused, evicted, malformed or idle
 connections are rate-limited (:class:`RateLimitedLog`).
 """
 
@@ -275,7 +275,15 @@ class ModbusTcpServer:
                 c.busy = False
             c.writer.write(tid + b"\x00\x00" + (len(response) + 1).to_bytes(2, "big")
                            + bytes((unit,)) + response)
-            await c.writer.drain()
+            try:
+                async with asyncio.timeout(self.idle_timeout):
+                    await c.writer.drain()         # a client that sends but never reads
+            except TimeoutError:
+                self.timed_out += 1
+                self.warn.warning("idle", "Modbus view: closed the connection from %s: it "
+                                  "read no response for %g s (idle_timeout)", c.ip,
+                                  self.idle_timeout)
+                return
             c.served += 1
             c.since = time.monotonic()
 

@@ -284,3 +284,24 @@ def test_protocol_keys_in_the_configuration(tmp_path):
                                   use_config_trend=False))["modbus_view"]
     assert (view.server.idle_timeout, view.server.max_connections, view.unit_ids) == \
         (7.5, 3, (4,))
+
+
+def test_a_client_that_never_reads_its_responses_is_closed():
+    from tests.sil import rig
+    with ModbusView(rig().executive, port=0, idle_timeout=0.5) as v:
+        s = socket.socket()
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        s.connect(("127.0.0.1", v.port))
+        s.settimeout(0.2)
+        request, t0 = frame(read(3, 0, 125)), time.monotonic()
+        try:                                 # until the server stops reading, or it closed
+            while time.monotonic() - t0 < 10:
+                s.sendall(request * 10)
+        except (TimeoutError, ConnectionError):
+            pass
+        for _ in range(100):
+            if v.server.timed_out:
+                break
+            time.sleep(0.05)
+        assert v.server.timed_out == 1 and not v.server.connections
+        s.close()
