@@ -24,7 +24,16 @@ def view():
     with running_rig() as r:
         v = ModbusView(r.executive, port=0, writable={"tic1": ["mode"]}, publish_interval=0.05)
         with v:
-            yield v
+            yield first_snapshot(v)
+
+
+def first_snapshot(v: ModbusView) -> ModbusView:
+    """``v`` once it serves a snapshot (register 0, the map version, is 1)."""
+    for _ in range(500):
+        if v.registers[0] == 1:
+            return v
+        time.sleep(0.01)
+    raise AssertionError("no snapshot served within 5 s")
 
 
 def frame(pdu: bytes, unit: int = 1, tid: int = 0x1234, pid: int = 0) -> bytes:
@@ -144,7 +153,9 @@ def test_unit_ids(view):
 
 def test_unit_ff_can_be_refused():
     with running_rig() as r:
-        with ModbusView(r.executive, port=0, device_id=9, accept_unit_ff=False) as v:
+        with ModbusView(r.executive, port=0, device_id=9, accept_unit_ff=False,
+                        publish_interval=0.05) as v:
+            first_snapshot(v)
             assert ask(v, read(3, 0, 1), unit=9) == frame(b"\x03\x02\x00\x01", 9)
             assert ask(v, read(3, 0, 1), unit=0xFF) == exc(3, 0x0B, 0xFF)
             assert ask(v, read(3, 0, 1), unit=1) == exc(3, 0x0B, 1)
