@@ -33,8 +33,8 @@ request within ``idle_timeout`` s, or takes no response within that time, is clo
 ``max_connections``. A new connection when all slots are taken closes the connection that is
 least likely to be a client in use: one that has never completed a request before one that
 has, the longest idle first; a connection waiting for a write's answer is never closed for
-another. When every slot waits for a write, the new connection is closed instead. Warnings for refused, evicted, malformed or idle
-connections are rate-limited (:class:`RateLimitedLog`).
+another. When every slot waits for a write, the new connection is closed instead. Warnings
+for refused, evicted, malformed or idle connections are rate-limited (:class:`RateLimitedLog`).
 """
 
 from __future__ import annotations
