@@ -89,6 +89,7 @@ LOOP_FIELDS = {"pv": (0, "float32", None), "sp": (2, "float32", "sp"),
                "op_high": (20, "float32", None)}
 WRITABLE = ("sp", "mode", "output")
 
+
 def loop_base(index: int) -> int:
     """First register of the loop at position ``index`` (configuration order)."""
     return LOOP_BASE + LOOP_STRIDE * index
