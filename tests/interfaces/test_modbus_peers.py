@@ -6,13 +6,12 @@ libmodbus) and a C client on libmodbus built here with ``cc``
 from __future__ import annotations
 
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
 
-from runtime.modbus_view import ModbusView
 from tests.interfaces.helpers import running_rig
+from tests.interfaces.test_modbus_protocol import first_snapshot, view_of
 from tests.peers import build_with_libmodbus, peer_program
 
 HERE = Path(__file__).resolve().parent
@@ -21,12 +20,8 @@ HERE = Path(__file__).resolve().parent
 @pytest.fixture(scope="module")
 def view():
     with running_rig() as r:
-        with ModbusView(r.executive, port=0, writable={"tic1": ["sp", "mode"]},
-                        publish_interval=0.05) as v:
-            for _ in range(200):                       # until the first snapshot is served
-                if v.registers[0] == 1:
-                    break
-                time.sleep(0.02)
+        with view_of(r.executive, writable={"tic1": ["sp", "mode"]}) as v:
+            first_snapshot(v)
             yield r, v
 
 

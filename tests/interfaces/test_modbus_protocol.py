@@ -22,9 +22,13 @@ MODE = loop_base(0) + LOOP_FIELDS["mode"][0]
 @pytest.fixture(scope="module")
 def view():
     with running_rig() as r:
-        v = ModbusView(r.executive, port=0, writable={"tic1": ["mode"]}, publish_interval=0.05)
-        with v:
+        with view_of(r.executive, writable={"tic1": ["mode"]}) as v:
             yield first_snapshot(v)
+
+
+def view_of(executive, **kw) -> ModbusView:
+    """A view of ``executive``'s loops on a free port, publishing every 0.05 s."""
+    return ModbusView(executive, port=0, publish_interval=0.05, **kw)
 
 
 def first_snapshot(v: ModbusView) -> ModbusView:
@@ -153,8 +157,7 @@ def test_unit_ids(view):
 
 def test_unit_ff_can_be_refused():
     with running_rig() as r:
-        with ModbusView(r.executive, port=0, device_id=9, accept_unit_ff=False,
-                        publish_interval=0.05) as v:
+        with view_of(r.executive, device_id=9, accept_unit_ff=False) as v:
             first_snapshot(v)
             assert ask(v, read(3, 0, 1), unit=9) == frame(b"\x03\x02\x00\x01", 9)
             assert ask(v, read(3, 0, 1), unit=0xFF) == exc(3, 0x0B, 0xFF)
@@ -199,7 +202,7 @@ def test_malformed_frame_closes_the_connection(view, raw):
 def test_a_flood_of_bad_frames_is_logged_rate_limited(caplog):
     from tests.sil import rig
     caplog.set_level(logging.WARNING, logger="runtime.modbus_view")
-    with ModbusView(rig().executive, port=0) as v:
+    with view_of(rig().executive) as v:
         for _ in range(50):
             with connect(v) as s:
                 s.sendall(struct.pack(">HHHB", 1, 0, 0, 1))
@@ -212,7 +215,7 @@ def test_a_flood_of_bad_frames_is_logged_rate_limited(caplog):
 # -- idle timeout and connection limit --------------------------------------------------------
 def test_idle_connections_are_closed():
     with running_rig() as r:
-        with ModbusView(r.executive, port=0, idle_timeout=0.5) as v:
+        with view_of(r.executive, idle_timeout=0.5) as v:
             with connect(v) as idle, connect(v) as busy:
                 t0 = time.monotonic()
                 while time.monotonic() - t0 < 1.5:                # polled every 0.1 s
@@ -229,7 +232,7 @@ def test_half_open_connections_do_not_lock_a_client_out():
     """200 connections that send nothing, with max_connections 8: a client that connects
     after them is served at once, and stays served while 200 more arrive."""
     with running_rig() as r:
-        with ModbusView(r.executive, port=0, max_connections=8) as v:
+        with view_of(r.executive, max_connections=8) as v:
             flood = [connect(v) for _ in range(200)]
             try:
                 with connect(v) as client:
@@ -254,8 +257,8 @@ def test_a_full_server_of_pending_writes_closes_a_new_connection(tmp_path):
     write_timeout)."""
     from tests.sil import rig
     r = rig()
-    with ModbusView(r.executive, port=0, max_connections=1, writable={"tic1": ["mode"]},
-                    write_timeout=1.5) as v:
+    with view_of(r.executive, max_connections=1, writable={"tic1": ["mode"]},
+                 write_timeout=1.5) as v:
         with connect(v) as writer:
             writer.sendall(frame(struct.pack(">BHH", 6, MODE, 0)))
             time.sleep(0.3)
@@ -299,7 +302,7 @@ def test_protocol_keys_in_the_configuration(tmp_path):
 
 def test_a_client_that_never_reads_its_responses_is_closed():
     from tests.sil import rig
-    with ModbusView(rig().executive, port=0, idle_timeout=0.5) as v:
+    with view_of(rig().executive, idle_timeout=0.5) as v:
         s = socket.socket()
         s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
         s.connect(("127.0.0.1", v.port))
