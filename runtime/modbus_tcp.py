@@ -18,7 +18,9 @@ Requests (``fc``: function code; every check in the order of the specification's
   with 01 (ILLEGAL FUNCTION).
 
 A write is answered after ``write(address, values, client)`` (a coroutine; ``None`` for a
-normal response, or an exception code) returns; the table is updated only then.
+normal response, or an exception code) returns; the table is updated only then. A request
+that fails inside the server (a bug, not the client's fault) is answered with 04 (SERVER
+DEVICE FAILURE) and logged with its traceback (rate-limited).
 
 Framing: a request whose MBAP length is outside 2..254 (a unit id, a function code and at most
 252 data bytes), or whose PDU is not the size its function code defines, leaves the stream
@@ -85,7 +87,7 @@ class RateLimitedLog:
         self._last: dict[str, float] = {}
         self._left_out: dict[str, int] = {}
 
-    def warning(self, kind: str, msg: str, *args) -> None:
+    def warning(self, kind: str, msg: str, *args, exc_info: bool = False) -> None:
         t = self.now()
         last = self._last.get(kind)
         if last is not None and t - last < self.interval:
@@ -94,7 +96,7 @@ class RateLimitedLog:
         n = self._left_out.pop(kind, 0)
         self._last[kind] = t
         self.logger.warning(msg + (f" ({n} more of these in the last {t - last:.0f} s)"
-                                   if n else ""), *args)
+                                   if n else ""), *args, exc_info=exc_info)
 
 
 def _exception(fc: int, code: int) -> bytes:
@@ -271,6 +273,10 @@ class ModbusTcpServer:
                     response = await handle_pdu(pdu, self.registers, self.write, c.ip)
             except FrameError as exc:
                 return self._malformed(c, str(exc))
+            except Exception:                          # a fault of ours, not of the client
+                self.warn.warning("failure", "Modbus view: request from %s failed", c.ip,
+                                  exc_info=True)
+                response = _exception(pdu[0], DEVICE_FAILURE)
             finally:
                 c.busy = False
             c.writer.write(tid + b"\x00\x00" + (len(response) + 1).to_bytes(2, "big")

@@ -199,6 +199,19 @@ def test_malformed_frame_closes_the_connection(view, raw):
     assert ask(view, read(3, 0, 1)) == frame(b"\x03\x02\x00\x01")      # the server lives on
 
 
+def test_a_failure_inside_the_server_answers_04(caplog):
+    from tests.sil import rig
+
+    async def broken(address, values, client):
+        raise RuntimeError("a bug in the view")
+    with view_of(rig().executive, writable={"tic1": ["mode"]}) as v:
+        v.server.write = broken
+        assert ask(v, struct.pack(">BHH", 6, MODE, 1)) == exc(6, 0x04)
+        assert ask(v, struct.pack(">BHH", 6, MODE, 1)) == exc(6, 0x04)      # serves on
+    failed = [r for r in caplog.records if "failed" in r.getMessage()]
+    assert len(failed) == 1 and "a bug in the view" in str(failed[0].exc_info[1])
+
+
 def test_a_flood_of_bad_frames_is_logged_rate_limited(caplog):
     from tests.sil import rig
     caplog.set_level(logging.WARNING, logger="runtime.modbus_view")
