@@ -332,3 +332,17 @@ def test_a_client_that_never_reads_its_responses_is_closed():
             time.sleep(0.05)
         assert v.server.timed_out == 1 and not v.server.connections
         s.close()
+
+
+def test_rate_limited_log_counts_what_it_left_out(caplog):
+    from runtime.modbus_tcp import RateLimitedLog
+    now = [0.0]
+    warn = RateLimitedLog(logging.getLogger("test.ratelimit"), interval=10.0, now=lambda: now[0])
+    with caplog.at_level(logging.WARNING, logger="test.ratelimit"):
+        for t in (0.0, 1.0, 2.0, 9.9, 10.0, 10.5, 25.0):
+            now[0] = t
+            warn.warning("a", "bad frame from %s", "x")
+        warn.warning("b", "other kind")
+    assert [r.getMessage() for r in caplog.records] == [
+        "bad frame from x", "bad frame from x (3 more of these in the last 10 s)",
+        "bad frame from x (1 more of these in the last 15 s)", "other kind"]
