@@ -22,6 +22,14 @@ The ``vcan`` marker (design and figures: docs/vcan.md)
 ``SMCRT_VCAN`` selects the policy: ``auto`` (default, as above), ``require`` (CI: no route to
 a vcan0 is a failure, not a skip), ``off`` (skip them). ``SMCRT_VCAN_TIMEOUT`` is the guest
 watchdog in seconds (default 300).
+
+The ``opcua_interop`` marker (harness: tests/interop/node_client.py)
+--------------------------------------------------------------------
+``@pytest.mark.opcua_interop`` marks a test that talks to the OPC UA server with node-opcua
+(``node`` and the node-opcua-client install of ``.ci/opcua-interop.sh``). Where either is
+missing the tests are skipped with the reason; ``SMCRT_OPCUA_INTEROP`` selects the policy the
+same way: ``auto`` (default), ``require`` (CI, set by ``.ci/run`` after a successful install:
+missing is a failure), ``off`` (skip them).
 """
 
 from __future__ import annotations
@@ -62,6 +70,25 @@ def pytest_configure(config: pytest.Config) -> None:
         "markers",
         "vcan: needs SocketCAN vcan0; runs natively when vcan0 exists, else in a QEMU guest "
         "(scripts/vcan-qemu), else skipped (docs/vcan.md)")
+    policy = os.environ.get("SMCRT_OPCUA_INTEROP", "auto")
+    if policy not in ("auto", "require", "off"):
+        raise pytest.UsageError(f"SMCRT_OPCUA_INTEROP={policy!r}: expected auto, require or off")
+
+
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """``opcua_interop`` tests: skipped (or failed, under ``require``) without node-opcua."""
+    if item.get_closest_marker("opcua_interop") is None:
+        return
+    policy = os.environ.get("SMCRT_OPCUA_INTEROP", "auto")
+    if policy == "off":
+        pytest.skip("SMCRT_OPCUA_INTEROP=off")
+    from tests.interop.node_client import unavailable_reason
+    why = unavailable_reason()
+    if why is None:
+        return
+    if policy == "require":
+        pytest.fail(f"SMCRT_OPCUA_INTEROP=require but {why}", pytrace=False)
+    pytest.skip(f"no node-opcua client: {why}")
 
 
 @pytest.hookimpl(trylast=True)  # after -k/-m deselection: only what will actually run
