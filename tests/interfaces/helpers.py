@@ -5,6 +5,7 @@ from __future__ import annotations
 import socket
 import threading
 from contextlib import contextmanager
+from pathlib import Path
 
 from runtime.block import AlarmLimits, LoopConfig
 from runtime.clock import RealTimeClock
@@ -36,3 +37,21 @@ def running_rig(period: float = 0.01, **kw):
     finally:
         r.executive.stop()
         t.join(10)
+
+
+@contextmanager
+def running_opcua(directory, **server_kw):
+    """:func:`running_rig` with an OPC UA server on 127.0.0.1 (an ephemeral port) whose users
+    file, written in ``directory``, holds ``alice`` with password ``correct horse``; yields
+    (rig, server)."""
+    from runtime.opcua_server import OpcUaServer, PasswordFile
+    users = Path(directory) / "users"
+    PasswordFile.set_entry(users, "alice", "correct horse")
+    with running_rig() as r:
+        srv = OpcUaServer(r.executive, host="127.0.0.1", port=free_port(), users=users,
+                          **{"publish_interval": 0.05, **server_kw})
+        srv.start()
+        try:
+            yield r, srv
+        finally:
+            srv.stop()
