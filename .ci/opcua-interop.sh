@@ -44,6 +44,10 @@ cp "$src/package.json" "$src/package-lock.json" "$tmp/"
 # --ignore-scripts: no package of this lock needs an install script
 npm ci --prefix "$tmp" --no-audit --no-fund --ignore-scripts --loglevel=error >"$log" 2>&1 \
   || { rm -rf "$tmp"; fail "npm ci of $src/package-lock.json failed"; }
+# The lock's packages declare node >= 20 (@peculiar/x509, @ster5/global-mutex): check that
+# this node loads them rather than let every test fail on it.
+NODE_PATH="$tmp/node_modules" node -e 'require("node-opcua-client")' >"$log" 2>&1 \
+  || { rm -rf "$tmp"; fail "node-opcua-client does not load with node $(node --version)"; }
 echo "$want" >"$tmp/.installed-lock.sha256"
 rm -rf "$dest"
 mv "$tmp" "$dest"
