@@ -81,6 +81,19 @@ const { readCertificate, readPrivateKey } = require("node-opcua-crypto");
 
 class ProgramError extends Error {}
 
+const temporaryFolders = [];
+
+function temporaryFolder() {
+  // A certificate store for this process only, removed at exit.
+  const folder = fs.mkdtempSync(path.join(os.tmpdir(), "node-opcua-pki-"));
+  temporaryFolders.push(folder);
+  return folder;
+}
+
+process.on("exit", () => {
+  for (const folder of temporaryFolders) fs.rmSync(folder, { recursive: true, force: true });
+});
+
 const NAN = "\u0000NaN\u0000";
 
 function plain(v) {
@@ -212,7 +225,7 @@ class Runner {
     const policy = SecurityPolicy[sec.policy || (mode === MessageSecurityMode.None ? "None" : "Basic256Sha256")];
     if (policy === undefined) throw new ProgramError(`security.policy: unknown ${JSON.stringify(sec.policy)}`);
     if (!this.certificates) {
-      this.pki = p.pki || fs.mkdtempSync(path.join(os.tmpdir(), "node-opcua-pki-"));
+      this.pki = p.pki || temporaryFolder();
       this.certificates = new OPCUACertificateManager({ rootFolder: this.pki, automaticallyAcceptUnknownCertificate: true });
       await this.certificates.initialize();
     }
@@ -282,11 +295,9 @@ class Runner {
   }
 
   async operations(ops) {
-    if (!Array.isArray(ops)) throw new ProgramError(`operations must be a list, got ${JSON.stringify(ops)}`);
     const results = [];
     for (const op of ops) {
-      const fn = OPERATIONS[op && op.op];
-      if (!fn) throw new ProgramError(`unknown operation ${JSON.stringify(op && op.op)} (known: ${Object.keys(OPERATIONS).join(", ")})`);
+      const fn = OPERATIONS[op.op];        // checked by checkProgram
       const t0 = Date.now();
       let r;
       try {
@@ -566,6 +577,24 @@ function drop(client) {
   socket.destroy();
 }
 
+function checkProgram(program, where = "program") {
+  // Catch a malformed program before any connection: exit status 2, no partial run.
+  if (program === null || typeof program !== "object" || Array.isArray(program)) throw new ProgramError(`${where} must be a JSON object`);
+  if (typeof program.endpoint !== "string") throw new ProgramError(`${where}: "endpoint" must be an opc.tcp:// URL`);
+  const walk = (ops, at) => {
+    if (!Array.isArray(ops)) throw new ProgramError(`${at} must be a list, got ${JSON.stringify(ops)}`);
+    ops.forEach((op, i) => {
+      if (!op || !Object.prototype.hasOwnProperty.call(OPERATIONS, op.op)) {
+        throw new ProgramError(`${at}[${i}]: unknown operation ${JSON.stringify(op && op.op)} (known: ${Object.keys(OPERATIONS).join(", ")})`);
+      }
+      for (const key of ["during", "operations"]) {
+        if (key in op) walk(op[key], `${at}[${i}].${key}`);
+      }
+    });
+  };
+  walk(program.operations || [], `${where}.operations`);
+}
+
 function finalize(result) {
   // JSON text with NaN/Infinity as the JSON extension literals Python's json reads.
   return JSON.stringify(result).replace(/"\\u0000(NaN|Infinity|-Infinity)\\u0000"/g, "$1");
@@ -579,12 +608,12 @@ async function main() {
   } catch (err) {
     throw new ProgramError(`the program is not JSON: ${err.message}`);
   }
-  if (program === null || typeof program !== "object") throw new ProgramError("the program must be a JSON object");
   let result;
-  if (Array.isArray(program.clients)) {
+  if (program && Array.isArray(program.clients)) {
+    program.clients.forEach((p, i) => checkProgram(p, `clients[${i}]`));
     result = { clients: await Promise.all(program.clients.map((p) => new Runner(p).run())) };
   } else {
-    if (typeof program.endpoint !== "string") throw new ProgramError(`"endpoint" must be an opc.tcp:// URL`);
+    checkProgram(program);
     result = await new Runner(program).run();
   }
   process.stdout.write(finalize(result) + "\n", () => process.exit(0));
