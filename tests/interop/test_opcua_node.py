@@ -1,6 +1,7 @@
 """The OPC UA server seen by node-opcua, a client that is not asyncua: the browse structure,
-reads with their status codes, refused anonymous writes, and an authenticated user's writes
-through the command path with the status code of each refusal.
+reads with their status codes, refused anonymous writes, an authenticated user's writes
+through the command path with the status code of each refusal, and a subscription that sees
+the applied set point.
 
 One node process runs the whole program (node-opcua takes seconds to load); the tests check
 parts of its result against the running executive."""
@@ -57,12 +58,13 @@ def interop(tmp_path_factory):
                 {"op": "browse", "node": NS + "SMCRuntime", "depth": 3},
                 _read([f"tic1.{t}" for t in TAGS] + ["Scan.Scans", "tic1.Alarms"]),
                 _write("tic1.SP", 2.0),
-                {"op": "session", "user": ALICE, "operations": [
-                    _write("tic1.SP", 1.75),
-                    _read(["tic1.SP"]),
-                    *[_write(node, v, dt) for _, node, v, dt in REFUSED],
-                    _read(["tic1.SP", "tic1.Mode"]),
-                ]},
+                {"op": "monitor", "nodes": [NS + "tic1.SP"], "seconds": 1.0, "during": [
+                    {"op": "session", "user": ALICE, "operations": [
+                        _write("tic1.SP", 1.75),
+                        _read(["tic1.SP"]),
+                        *[_write(node, v, dt) for _, node, v, dt in REFUSED],
+                        _read(["tic1.SP", "tic1.Mode"]),
+                    ]}]},
                 {"op": "session", "user": {"name": "alice", "password": "wrong"}},
                 _read(["tic1.SP"]),
             ],
@@ -128,7 +130,7 @@ def test_anonymous_write_refused(interop):
 
 def test_authenticated_write_applied_and_refusals(interop):
     r, log, res = interop
-    alice = res["results"][3]
+    alice = res["results"][3]["during"][0]
     assert alice["session"]["status"] == "Good", alice
     ops = alice["results"]
     assert ops[0]["status"] == "Good", ops[0]
@@ -153,3 +155,12 @@ def test_wrong_password_refused(interop):
     assert wrong["session"]["status"] == "BadUserAccessDenied", wrong
     assert wrong["results"] == []
     assert res["results"][5]["values"][0]["value"] == 1.75   # anonymous session still served
+
+
+def test_subscription_sees_the_applied_set_point(interop):
+    _, _, res = interop
+    monitor = res["results"][3]
+    assert "error" not in monitor, monitor
+    values = [c["value"] for c in monitor["changes"]]
+    assert all(c["status"] == "Good" for c in monitor["changes"])
+    assert values[0] == 1.0 and values[-1] == 1.75 and set(values) == {1.0, 1.75}
