@@ -1,7 +1,7 @@
 """The OPC UA server seen by node-opcua, a client that is not asyncua: the browse structure,
 reads with their status codes, refused anonymous writes, an authenticated user's writes
 through the command path with the status code of each refusal, and a subscription that sees
-the applied set point.
+the applied set point, while a second client polls.
 
 One node process runs the whole program (node-opcua takes seconds to load); the tests check
 parts of its result against the running executive."""
@@ -45,14 +45,15 @@ def _write(node, value, data_type="Double"):
 
 @pytest.fixture(scope="module")
 def interop(tmp_path_factory):
-    """Run the program against a live server; (rig, the commands it logged, result)."""
+    """Run the program against a live server; (rig, the commands it logged, the main
+    client's result with the polling client's under "poller")."""
     with running_opcua(tmp_path_factory.mktemp("opcua")) as (r, srv):
         deadline = time.monotonic() + 10
         while r.executive.scans < 5 and time.monotonic() < deadline:
             time.sleep(0.02)
         time.sleep(0.2)                              # a few snapshots published
         before = len(r.executive.command_log)
-        program = {
+        program = {"clients": [{
             "endpoint": srv.endpoint,
             "operations": [
                 {"op": "browse", "node": NS + "SMCRuntime", "depth": 3},
@@ -68,8 +69,13 @@ def interop(tmp_path_factory):
                 {"op": "session", "user": {"name": "alice", "password": "wrong"}},
                 _read(["tic1.SP"]),
             ],
-        }
-        result = run_node_client(program)
+        }, {                                        # meanwhile, a second client polls
+            "endpoint": srv.endpoint,
+            "operations": [{"op": "poll", "nodes": [NS + "tic1.PV", NS + "Scan.Scans"],
+                            "seconds": 1.0, "interval": 0.05}],
+        }]}
+        main, poller = run_node_client(program)["clients"]
+        result = {**main, "poller": poller}
         yield r, list(r.executive.command_log)[before:], result
 
 
@@ -164,3 +170,11 @@ def test_subscription_sees_the_applied_set_point(interop):
     values = [c["value"] for c in monitor["changes"]]
     assert all(c["status"] == "Good" for c in monitor["changes"])
     assert values[0] == 1.0 and values[-1] == 1.75 and set(values) == {1.0, 1.75}
+
+
+def test_concurrent_client_polls(interop):
+    _, _, res = interop
+    poll = res["poller"]["results"][0]
+    assert "error" not in poll and poll["errors"] == {}, poll
+    n = len(poll["latencies_ms"])
+    assert n >= 5 and poll["statuses"] == {"Good": 2 * n}

@@ -38,6 +38,9 @@
 //     {"op": "monitor", "nodes": [id, ...], "seconds", "samplingInterval": 50,
 //         "during": [operations]} -> {"changes": [{node, value, status, sourceTimestamp,
 //         serverTimestamp}], "during": [results]}
+//     {"op": "poll", "nodes": [id, ...], "seconds", "interval": 0.1}
+//         -> {"latencies_ms": [per Read], "statuses": {status: count}, "errors": {error:
+//            count}}: a well-behaved client reading the nodes every "interval" seconds
 //     {"op": "session", "user": {...} | null, "operations": [...], "security", "certificate",
 //         "private_key"} -> {"session", "namespaces", "results"} (or "connect"): another
 //            session with that identity on a connection of its own, runs the operations,
@@ -48,16 +51,22 @@
 //            one after the other (Create + Activate), each closed again when it succeeded
 //     {"op": "open_sessions", "count", "user": {...} | null, "then": "drop" | "close",
 //         "stop_on_error": true} -> {"opened", "errors": {status: count}}: on a second
-//            connection, "count" sessions; "drop" then cuts that connection with its
-//            sessions open (a crashed client), "close" closes them and it
+//            connection, "count" sessions (stopping at the first refusal unless
+//            "stop_on_error" is false); "drop" then cuts that connection with its sessions
+//            open (a crashed client), "close" closes them and it
 //     {"op": "sleep", "seconds"} -> {}
 //   Every result has "op" and "ms" (its duration); a failed operation has "error" (the
 //   message) and "status" (the OPC UA status code name, when the failure carries one).
+// Result: {"session": {"status", "ms"} (or {"error", "status", "ms"} when refused: no
+// operations ran), "namespaces": the server's NamespaceArray, "results": [...]}, or
+// {"connect": {"error", "status"}, "results": []} when no connection could be made.
 // Node ids: the OPC UA string forms ("ns=2;s=tic1.PV", "i=2253") and "nsu=<uri>;s=..." (the
 // namespace by URI, looked up in the server's NamespaceArray). Values: JSON numbers, strings,
 // booleans; NaN and infinities as the JSON extensions NaN/Infinity/-Infinity (Python's json
 // reads them; in a program, a Double or Float value may be the string "NaN", "Infinity" or
-// "-Infinity"); ByteString as base64; 64-bit integers as numbers; DateTime as ISO 8601.
+// "-Infinity"); ByteString as base64; 64-bit integers as numbers; DateTime as ISO 8601;
+// NodeId as its string form ("ns=0;i=2041"); LocalizedText as {"locale", "text"};
+// QualifiedName as {"namespaceIndex", "name"}; status codes by name ("BadOutOfRange").
 
 "use strict";
 
@@ -498,6 +507,33 @@ const OPERATIONS = {
       }
     });
     return { changes, ...r };
+  },
+
+  async poll(op) {
+    // A well-behaved client: one Read of op.nodes every op.interval seconds for op.seconds.
+    if (!Array.isArray(op.nodes)) throw new ProgramError(`poll: "nodes" must be a list of node ids`);
+    const nodesToRead = op.nodes.map((n) => ({ nodeId: this.nodeId(n), attributeId: AttributeIds.Value }));
+    const interval = 1000 * (op.interval ?? 0.1);
+    const end = Date.now() + 1000 * seconds(op);
+    const latencies = [];
+    const statuses = {};
+    const errors = {};
+    while (Date.now() < end) {
+      const t0 = process.hrtime.bigint();
+      try {
+        for (const dv of await this.session.read(nodesToRead)) {
+          const name = statusName(dv.statusCode);
+          statuses[name] = (statuses[name] || 0) + 1;
+        }
+        latencies.push(Number(process.hrtime.bigint() - t0) / 1e6);
+      } catch (err) {
+        const s = statusOfError(err) || errorResult(err).error;
+        errors[s] = (errors[s] || 0) + 1;
+      }
+      const left = interval - Number(process.hrtime.bigint() - t0) / 1e6;
+      if (left > 0) await sleep(left);
+    }
+    return { latencies_ms: latencies, statuses, errors };
   },
 
   async session(op) {
