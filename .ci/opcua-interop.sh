@@ -20,14 +20,10 @@ fail() {
   exit 1
 }
 
+# nodejs/npm may come from another repository than Debian's (node >= 20, see below): install
+# the Debian packages only when the commands are missing.
 if ! command -v node >/dev/null || ! command -v npm >/dev/null; then
-  if (( EUID != 0 )); then
-    echo "opcua-interop: installing the Debian packages nodejs and npm needs root" >&2
-    exit 1
-  fi
-  export DEBIAN_FRONTEND=noninteractive
-  { apt-get update -qq && apt-get install -y -qq --no-install-recommends nodejs npm; } >"$log" 2>&1 \
-    || fail "apt-get failed installing nodejs npm"
+  bash "$(dirname "$0")/debian-packages.sh" opcua-interop nodejs npm
 fi
 
 want="$(sha256sum "$src/package-lock.json" | cut -d' ' -f1)"
