@@ -1,26 +1,27 @@
-"""The operator interfaces' side of the scan: a registry of interface kinds, snapshots,
-command completion, start and stop.
+"""The operator interfaces: a registry of interface kinds, snapshots, start and stop.
 
 * :data:`INTERFACES`, the registry: a key under ``interfaces:`` -> ``"module:Class"``,
   imported only when used; plug-ins register through the entry-point group
   ``smc_runtime.interfaces``. Each class is an :class:`Interface`: it declares its
   ``config_schema`` (a pydantic model beside its code), its semantic checks and the loops it
-  names, builds itself from its validated section (:meth:`Interface.from_config`) and has the
-  same hooks as every other kind (``start``, ``stop``, ``describe``, ``ready``, ``stopping``).
-* :class:`ScanBridge`, a housekeeping hook run by the scan thread at the end of a scan (so
-  nothing outside that thread ever reads a block; cheap and non-blocking): a *light* snapshot
-  of the executive (every loop's :meth:`~runtime.block.LoopBlock.status` and the scan
-  counters, no percentiles: sorting the statistics rings belongs to ``smcrt status``, not to a
-  periodic publisher) handed to subscribers every ``interval`` seconds of scan time and right
-  after a scan that applied an interface's command; and the completion of those commands (a
-  callback per command, from the scan thread, after the scan that applied it). The interface
-  kinds that declare ``snapshots`` (OPC UA, the Modbus view) share one.
+  names, where it runs (``process``), builds itself from its validated section
+  (:meth:`Interface.from_config`) and has the same hooks as every other kind (``start``,
+  ``stop``, ``describe``, ``ready``, ``stopping``).
+* :func:`light_status`, the snapshot the scan thread publishes to the interface process: every
+  loop's :meth:`~runtime.block.LoopBlock.status`, the scan counters and the runtime alarms, no
+  percentiles (sorting the statistics rings belongs to ``smcrt status``, not to a periodic
+  publisher).
 * :class:`InterfaceThread`, the base of a network interface served by asyncio in a thread of
-  its own (:mod:`runtime.opcua_server`, :mod:`runtime.modbus_view`).
-* :class:`Interfaces`, the interfaces of one runtime, by kind, started and stopped together.
+  its own in the interface process (:mod:`runtime.opcua_server`, :mod:`runtime.modbus_view`):
+  it reads the scan only through a :class:`~runtime.interface_channel.ScanLink` (snapshots
+  and commands over the channel of :mod:`runtime.interface_channel`).
+* :class:`Interfaces`, the interfaces of one process, by kind, started and stopped together.
 
-The control socket (:mod:`runtime.control`) takes full status snapshots on demand instead
-(``smcrt status`` wants the percentiles); both snapshots are taken by the scan thread.
+The kinds with ``process = "scan"`` (the control socket, systemd) run beside the scan; those
+with ``process = "interface"`` run in the interface process, which
+:class:`runtime.interface_process.InterfaceProcess` starts and supervises. The control socket
+(:mod:`runtime.control`) takes full status snapshots on demand instead (``smcrt status``
+wants the percentiles); both snapshots are taken by the scan thread.
 """
 
 from __future__ import annotations
@@ -30,21 +31,23 @@ import importlib
 import logging
 import math
 import threading
-from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
-from typing import Annotated, ClassVar
+from typing import TYPE_CHECKING, Annotated, ClassVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from runtime.scan import Command, Executive
+from runtime.scan import Executive
+
+if TYPE_CHECKING:
+    from runtime.interface_channel import Completion, ScanLink
 
 log = logging.getLogger("runtime.interfaces")
 
 __all__ = ["ENTRY_POINT_GROUP", "INTERFACES", "Interface", "InterfaceContext", "InterfaceSchema",
-           "InterfaceThread", "Interfaces", "Port", "ScanBridge", "Seconds", "interface_class",
+           "InterfaceThread", "Interfaces", "Port", "Seconds", "interface_class",
            "known_kinds", "light_status", "refusal_is_out_of_range"]
 
 
@@ -118,12 +121,13 @@ class InterfaceContext:
 
     ``resolve(path_within_section, value)``: a file name written in the section, relative to
     the file holding it; ``socket_path``: the command line's control socket
-    (``smcrt run --socket``), ``None`` without one; ``bridge``: the shared
-    :class:`ScanBridge` for a kind that declares ``snapshots`` (``None`` otherwise)."""
+    (``smcrt run --socket``), ``None`` without one; ``scan``: the
+    :class:`~runtime.interface_channel.ScanLink` of a kind that runs in the interface process
+    (``None`` for the others)."""
 
     resolve: Callable[[tuple, str], Path]
     socket_path: Path | None = None
-    bridge: ScanBridge | None = None
+    scan: ScanLink | None = None
 
 
 class Interface:
@@ -132,11 +136,12 @@ class Interface:
 
     Class attributes:
         config_schema: the pydantic model of its section (an :class:`InterfaceSchema`).
-        snapshots: it reads the scan through the shared :class:`ScanBridge`; its schema then
-            has ``publish_interval`` (s), and the bridge runs at the smallest of them.
-        process: where it belongs: ``"scan"`` (beside the scan: the control socket, systemd)
-            or ``"interface"`` (OPC UA, the Modbus view: served from snapshots and commands
-            alone). Declared only: today every interface runs in the scan's process.
+        process: where it runs: ``"scan"`` (in the scan's process, given the executive: the
+            control socket, systemd) or ``"interface"`` (in the interface process, given a
+            :class:`~runtime.interface_channel.ScanLink` as ``context.scan`` and no executive:
+            OPC UA, the Modbus view). An ``"interface"`` kind's schema has
+            ``publish_interval`` (s; snapshots come at the smallest of them) and
+            ``write_timeout`` (s).
 
     Life cycle (:class:`Interfaces`): :meth:`from_config` (nothing opened), :meth:`start`,
     :meth:`ready` with the status line made of every :meth:`describe`, :meth:`stopping`
@@ -144,7 +149,6 @@ class Interface:
     """
 
     config_schema: ClassVar[type[BaseModel]]
-    snapshots: ClassVar[bool] = False
     process: ClassVar[str] = "scan"
 
     # -- configuration (class side) ----------------------------------------------------------
@@ -165,10 +169,10 @@ class Interface:
         return None
 
     @classmethod
-    def from_config(cls, section: BaseModel, *, executive: Executive,
+    def from_config(cls, section: BaseModel, *, executive: Executive | None,
                     context: InterfaceContext) -> Interface | None:
         """Build (never start) from the validated ``section``; ``None`` when the section
-        asks for nothing to run."""
+        asks for nothing to run. ``executive`` is ``None`` in the interface process."""
         raise NotImplementedError
 
     # -- life cycle --------------------------------------------------------------------------
@@ -213,9 +217,10 @@ def refusal_is_out_of_range(config, action: str, value) -> bool:
 def light_status(ex: Executive, t: float) -> dict:
     """A snapshot cheap enough for the scan thread to take often (no percentiles).
 
-    ``loops``: :meth:`LoopBlock.status` of each loop plus its ``manual_op``; ``scan``: counters of the base scan and
-    of every task (executions, overruns, skipped periods, maximum start latency and execution
-    time in microseconds).
+    ``loops``: :meth:`LoopBlock.status` of each loop plus its ``manual_op``; ``scan``:
+    counters of the base scan and of every task (executions, overruns, skipped periods,
+    maximum start latency and execution time in microseconds); ``alarms``: the runtime-level
+    alarms (:attr:`Executive.alarms`, e.g. ``interface_process``) as ``Alarm.to_dict``.
     """
     tasks = {}
     for name, st in ex.stats.items():
@@ -231,70 +236,8 @@ def light_status(ex: Executive, t: float) -> dict:
                  "watchdog_trips": ex.watchdog.trips if ex.watchdog else 0,
                  "commands": len(ex.command_log), "tasks": tasks},
         "loops": {n: {**b.status(), "manual_op": b.manual_op} for n, b in ex.blocks.items()},
+        "alarms": ex.alarms.to_dict(),
     }
-
-
-class ScanBridge:
-    """Housekeeping hook between the scan thread and interface threads (see module docstring).
-
-    Args:
-        executive: the executive; the bridge appends itself to its housekeeping hooks.
-        interval: seconds of scan time between snapshots (> 0).
-
-    Subscribers (:meth:`subscribe`) are called in the scan thread with each snapshot; they
-    must not block (an asyncio interface uses ``loop.call_soon_threadsafe``). The snapshot is
-    never mutated after it is handed out.
-    """
-
-    def __init__(self, executive: Executive, interval: float = 0.5):
-        if not interval > 0:
-            raise ValueError(f"interval must be > 0 s, got {interval!r}")
-        self.executive = executive
-        self.interval = float(interval)
-        self._subscribers: list[Callable[[dict], None]] = []
-        self._pending: deque = deque()
-        self._next_t = None
-        self.latest: dict | None = None
-        executive.housekeeping.append(self)
-
-    def subscribe(self, fn: Callable[[dict], None]) -> None:
-        self._subscribers.append(fn)
-
-    def unsubscribe(self, fn: Callable[[dict], None]) -> None:
-        try:
-            self._subscribers.remove(fn)
-        except ValueError:
-            pass
-
-    def submit(self, command: Command, on_done: Callable[[Command], None] | None = None) -> Command:
-        """Queue ``command`` on the executive (thread-safe); ``on_done(command)`` is called
-        from the scan thread at the end of the scan that applied it."""
-        if on_done is not None:
-            self._pending.append((command, on_done))
-        return self.executive.submit(command)
-
-    def __call__(self, ex: Executive, t: float) -> None:
-        pend = self._pending
-        completed = False
-        for _ in range(len(pend)):
-            item = pend.popleft()
-            if item[0].done.is_set():
-                completed = True
-                try:
-                    item[1](item[0])
-                except Exception:
-                    log.exception("command completion callback failed")
-            else:
-                pend.append(item)
-        if completed or self._next_t is None or t + 1e-9 >= self._next_t:
-            self._next_t = t + self.interval
-            snap = light_status(ex, t)
-            self.latest = snap
-            for fn in list(self._subscribers):
-                try:
-                    fn(snap)
-                except Exception:
-                    log.exception("snapshot subscriber %r failed", fn)
 
 
 # ------------------------------------------------------------------------------ together
@@ -304,10 +247,11 @@ class Interfaces(Mapping):
 
     Made by :func:`runtime.config.build.build_interfaces` from the ``interfaces`` section, or
     by hand: ``Interfaces(executive, {"control_socket": ControlServer(...), ...})``; members
-    start in the mapping's order and stop in reverse.
+    start in the mapping's order and stop in reverse. In the interface process
+    ``executive`` is ``None`` (no :meth:`status` line there).
     """
 
-    def __init__(self, executive: Executive, members: Mapping[str, Interface] | None = None):
+    def __init__(self, executive: Executive | None, members: Mapping[str, Interface] | None = None):
         self.executive = executive
         self._members = dict(members or {})
         self._started: list[Interface] = []
@@ -359,27 +303,25 @@ class Interfaces(Mapping):
 
 # ------------------------------------------------------------------------------ base
 class InterfaceThread(Interface):
-    """Base of a network interface served by asyncio in its own thread and event loop.
+    """Base of a network interface served by asyncio in its own thread and event loop, in the
+    interface process.
 
     Subclasses implement ``async _setup()`` (bind and build; runs in the interface's loop),
     ``async _teardown()`` and ``async _apply(snapshot)`` (values into the served image).
-    Snapshots arrive from the scan thread through the :class:`ScanBridge`; a backlog is
-    coalesced to the newest one, so a slow client never makes the scan wait.
+    Snapshots arrive from the scan through ``scan`` (a
+    :class:`~runtime.interface_channel.ScanLink`); a backlog is coalesced to the newest one.
+    Static facts: ``self._configs`` (loop -> :class:`~runtime.block.LoopConfig`).
     """
 
     thread_name = "interface"
-    snapshots = True
     process = "interface"
 
-    def __init__(self, executive: Executive, bridge: ScanBridge | None, publish_interval: float,
-                 write_timeout: float):
+    def __init__(self, scan: ScanLink, write_timeout: float):
         if not write_timeout > 0:
             raise ValueError(f"write_timeout must be > 0 s, got {write_timeout!r}")
-        self.executive = executive
-        self.bridge = bridge if bridge is not None else ScanBridge(executive, publish_interval)
+        self.scan = scan
         self.write_timeout = float(write_timeout)
-        # static per-loop facts, read once here (LoopConfig is immutable)
-        self._configs = {n: b.config for n, b in executive.blocks.items()}
+        self._configs = dict(scan.configs)
         self._thread: threading.Thread | None = None
         self._ready = threading.Event()
         self._error: BaseException | None = None
@@ -399,7 +341,7 @@ class InterfaceThread(Interface):
             raise self._error
 
     def stop(self, timeout: float = 10.0) -> None:
-        self.bridge.unsubscribe(self._on_snapshot)
+        self.scan.unsubscribe(self._on_snapshot)
         loop, ev = self._loop, self._stop_async
         if loop is not None and ev is not None and not loop.is_closed():
             try:
@@ -416,6 +358,19 @@ class InterfaceThread(Interface):
 
     def __exit__(self, *exc):
         self.stop()
+
+    def responsive(self, timeout: float) -> bool:
+        """Whether the event loop runs a callback within ``timeout`` s (any thread but the
+        loop's own): the interface process's heartbeat."""
+        loop = self._loop
+        if loop is None or loop.is_closed():
+            return False
+        done = threading.Event()
+        try:
+            loop.call_soon_threadsafe(done.set)
+        except RuntimeError:
+            return False
+        return done.wait(timeout)
 
     def _thread_main(self) -> None:
         loop = asyncio.new_event_loop()
@@ -435,9 +390,9 @@ class InterfaceThread(Interface):
         await self._setup()
         try:
             self._stop_async = asyncio.Event()
-            self.bridge.subscribe(self._on_snapshot)
-            if self.bridge.latest is not None:
-                await self._apply(self.bridge.latest)
+            self.scan.subscribe(self._on_snapshot)
+            if self.scan.latest is not None:
+                await self._apply(self.scan.latest)
             self._ready.set()
             await self._stop_async.wait()
         finally:
@@ -452,9 +407,9 @@ class InterfaceThread(Interface):
     async def _apply(self, snapshot: dict) -> None:
         raise NotImplementedError
 
-    # -- scan thread -> loop ---------------------------------------------------------------------
+    # -- link reader thread -> loop --------------------------------------------------------------
     def _on_snapshot(self, snap: dict) -> None:
-        """Called in the scan thread: hand the snapshot over without waiting."""
+        """Called in the link's reader thread: hand the snapshot over without waiting."""
         loop = self._loop
         first = self._pending_snap is None
         self._pending_snap = snap
@@ -469,32 +424,15 @@ class InterfaceThread(Interface):
         if snap is not None:
             asyncio.ensure_future(self._apply(snap))
 
-    async def command(self, loop_name: str, action: str, value, source: str) -> Command | None:
-        """Submit a command and wait (without blocking the loop) for the scan that applies
-        it; the command, or ``None`` when no scan took it within ``write_timeout`` (it is then
-        withdrawn: never applied, :meth:`Command.cancel`)."""
+    async def command(self, loop_name: str, action: str, value, source: str) -> Completion | None:
+        """Send a command to the scan and wait (without blocking the loop) for the scan that
+        applies it: its outcome (``.ok``, ``.message``), or ``None`` when the channel is full
+        or no scan took it within ``write_timeout`` (it is then withdrawn by the scan: never
+        applied later)."""
         self.writes += 1
-        aloop = asyncio.get_running_loop()
-        fut = aloop.create_future()
-
-        def done(_cmd):                     # scan thread
-            aloop.call_soon_threadsafe(lambda: fut.done() or fut.set_result(None))
-
-        cmd = self.bridge.submit(Command(loop_name, action, value, source=source), done)
-        try:
-            await asyncio.wait_for(asyncio.shield(fut), self.write_timeout)
-        except (asyncio.TimeoutError, TimeoutError):
-            if cmd.cancel(f"no scan took it within {self.write_timeout:g} s"):
-                log.warning("%s: %s %s=%r from %s not taken by a scan within %.1f s: withdrawn, "
-                            "never applied", self.thread_name, loop_name, action, value, source,
-                            self.write_timeout)
-                return None
-            # a scan took it as the wait ended: its outcome comes at the end of that scan
-            try:
-                await asyncio.wait_for(fut, self.write_timeout)
-            except (asyncio.TimeoutError, TimeoutError):
-                log.error("%s: %s %s=%r from %s taken by a scan that has not finished within "
-                          "%.1f s", self.thread_name, loop_name, action, value, source,
-                          self.write_timeout)
-                return None
-        return cmd
+        done = await self.scan.command(loop_name, action, value, source, self.write_timeout)
+        if done is None:
+            log.warning("%s: %s %s=%r from %s not taken by a scan within %.1f s: withdrawn, "
+                        "never applied", self.thread_name, loop_name, action, value, source,
+                        self.write_timeout)
+        return done

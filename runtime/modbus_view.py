@@ -2,9 +2,9 @@
 
 A pymodbus ``SimDevice`` holding one block of registers, served by a ``ModbusTcpServer`` in its
 own thread and event loop. Holding registers (FC3) and input registers (FC4) are the same
-registers. Values are written into the device by the server's loop from the scan thread's
-snapshots (:class:`runtime.interfaces.ScanBridge`) with ``server.async_setValues``; this thread
-never reads a block.
+registers. It runs in the interface process: values are written into the device by the
+server's loop from the scan thread's snapshots with ``server.async_setValues``, writes go to
+the scan as commands, both over the channel (:class:`runtime.interface_channel.ScanLink`).
 
 Register map (``docs/operator-interfaces.md`` has the table). Float32 values are IEEE 754 in
 two registers, most significant word first ("ABCD", ``word_order: big``, the default) or least
@@ -127,15 +127,14 @@ def _bits(names, table) -> int:
 
 
 class ModbusView(InterfaceThread):
-    """Serve the register map of ``executive``'s loops over Modbus TCP; the ``modbus_view``
+    """Serve the register map of the scan's loops over Modbus TCP; the ``modbus_view``
     interface kind.
 
     ``start()`` returns once the server listens (``port`` 0 picks a free port, then
     :attr:`port` holds it); ``stop()`` closes it.
 
     Args:
-        executive: the executive.
-        bridge: a :class:`~runtime.interfaces.ScanBridge` (one is made at ``publish_interval``).
+        scan: the :class:`~runtime.interface_channel.ScanLink` (loops, snapshots, commands).
         host, port: listening address (default 127.0.0.1:5020; 502 needs
             ``CAP_NET_BIND_SERVICE``).
         device_id: the unit id served (requests to other unit ids are answered with exception
@@ -146,21 +145,20 @@ class ModbusView(InterfaceThread):
         write_timeout: seconds a write waits for the scan to apply it.
     """
 
-    def __init__(self, executive, bridge=None, *, host: str = "127.0.0.1", port: int = 5020,
+    def __init__(self, scan, *, host: str = "127.0.0.1", port: int = 5020,
                  device_id: int = 1, allow=("127.0.0.1",), writable: dict | None = None,
-                 word_order: str = "big", publish_interval: float = 0.5,
-                 write_timeout: float = 2.0):
+                 word_order: str = "big", write_timeout: float = 2.0):
         if not 0 <= port <= 65535:
             raise ValueError(f"port must be in 0..65535, got {port!r}")
         if not 1 <= device_id <= 247:
             raise ValueError(f"device_id must be in 1..247, got {device_id!r}")
         self.allow = _networks(allow)
-        super().__init__(executive, bridge, publish_interval, write_timeout)
+        super().__init__(scan, write_timeout)
         self.host, self.port, self.device_id = host, int(port), device_id
         self.f32 = RegisterFormat("float32", word_order)
         self.u32 = RegisterFormat("uint32", word_order)
         self.u16 = RegisterFormat("uint16")
-        self.loops = list(executive.blocks)
+        self.loops = list(self._configs)
         self.writable: dict[str, set[str]] = {}
         for loop, actions in (writable or {}).items():
             if loop not in self._configs:
@@ -194,10 +192,9 @@ class ModbusView(InterfaceThread):
 
     @classmethod
     def from_config(cls, section: ModbusViewSchema, *, executive, context) -> ModbusView:
-        return cls(executive, context.bridge, host=section.host, port=section.port,
+        return cls(context.scan, host=section.host, port=section.port,
                    device_id=section.device_id, allow=section.allow,
                    writable=section.writable, word_order=section.word_order,
-                   publish_interval=section.publish_interval,
                    write_timeout=section.write_timeout)
 
     def describe(self) -> str:

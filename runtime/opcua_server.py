@@ -11,8 +11,8 @@ has the full table)::
                    Quality, Limited, Fallback, Tracking, WatchdogTripped, Alarms, Law,
                    SPLow, SPHigh, OPLow, OPHigh, Tuning/<param>, TuningJSON
 
-Values come from the scan thread's snapshots (:class:`runtime.interfaces.ScanBridge`); this thread
-never reads a block. PV carries the quality of its sample as the OPC UA status code (GOOD:
+It runs in the interface process: values come from the scan thread's snapshots and writes go
+to the scan as commands, both over the channel (:class:`runtime.interface_channel.ScanLink`). PV carries the quality of its sample as the OPC UA status code (GOOD:
 Good, STALE: UncertainLastUsableValue, OUT_OF_RANGE: UncertainEngineeringUnitsExceeded, BAD:
 BadSensorFailure).
 
@@ -223,9 +223,8 @@ class OpcUaServer(_InterfaceThread):
     kind.
 
     Args:
-        executive: the running (or about to run) :class:`~runtime.scan.Executive`.
-        bridge: the :class:`~runtime.interfaces.ScanBridge` giving snapshots and command
-            completions (one is created, at ``publish_interval``, when omitted).
+        scan: the :class:`~runtime.interface_channel.ScanLink` giving the loops' configs,
+            snapshots and the command path.
         host, port: where to listen (default 127.0.0.1:4840).
         users: a :class:`PasswordFile` (or its path) of users allowed to write.
         certificate_users: ``{user name: client certificate path}``, trusted for writes
@@ -240,10 +239,10 @@ class OpcUaServer(_InterfaceThread):
             signing, the server certificate's subjectAltName must name the same URI.
     """
 
-    def __init__(self, executive, bridge=None, *, host: str = "127.0.0.1", port: int = 4840,
+    def __init__(self, scan, *, host: str = "127.0.0.1", port: int = 4840,
                  users=None, certificate_users: dict | None = None, certificate=None,
                  private_key=None, security=("none",), allow_anonymous: bool = True,
-                 publish_interval: float = 0.5, write_timeout: float = 2.0,
+                 write_timeout: float = 2.0,
                  namespace: str = "urn:smc-runtime", application_uri: str = "urn:smc-runtime:server"):
         if not 0 <= port <= 65535:
             raise ValueError(f"port must be in 0..65535, got {port!r}")
@@ -252,7 +251,7 @@ class OpcUaServer(_InterfaceThread):
             raise ValueError(f"security must be a non-empty list of none, sign, sign_encrypt; "
                              f"got {list(security)!r}")
         _check_keys(security, certificate, private_key, certificate_users)
-        super().__init__(executive, bridge, publish_interval, write_timeout)
+        super().__init__(scan, write_timeout)
         self.host, self.port = host, int(port)
         self.users = PasswordFile(users) if isinstance(users, (str, os.PathLike)) else users
         self.certificate_users = dict(certificate_users or {})
@@ -261,7 +260,7 @@ class OpcUaServer(_InterfaceThread):
         self.allow_anonymous = allow_anonymous
         self.namespace = namespace
         self.application_uri = str(application_uri)
-        self._tuning_keys = {n: dict(b.law_spec.tuning) for n, b in executive.blocks.items()}
+        self._tuning_keys = {n: dict(t) for n, t in scan.tuning.items()}
         self._server = None
 
     thread_name = "opcua-server"
@@ -276,14 +275,13 @@ class OpcUaServer(_InterfaceThread):
     def from_config(cls, section: OpcUaSchema, *, executive, context) -> OpcUaServer:
         def res(key, v):
             return str(context.resolve((key,), v)) if v else None
-        return cls(executive, context.bridge, host=section.host, port=section.port,
+        return cls(context.scan, host=section.host, port=section.port,
                    users=res("users_file", section.users_file),
                    certificate_users={n: str(context.resolve(("certificate_users", n), p))
                                       for n, p in section.certificate_users.items()},
                    certificate=res("certificate", section.certificate),
                    private_key=res("private_key", section.private_key),
                    security=section.security, allow_anonymous=section.allow_anonymous,
-                   publish_interval=section.publish_interval,
                    write_timeout=section.write_timeout, namespace=section.namespace,
                    application_uri=section.application_uri)
 

@@ -33,6 +33,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+import time
 from array import array
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
@@ -40,6 +41,7 @@ from dataclasses import dataclass, field
 
 from drivers.base import Driver, Sample
 from drivers.quality import Quality, Reason
+from runtime.alarms import AlarmSet
 from runtime.block import LoopBlock, Mode
 from runtime.clock import Clock, RealTimeClock, VirtualClock
 
@@ -150,13 +152,17 @@ class Command:
     A requester that stops waiting withdraws the command with :meth:`cancel`, so that what it
     tells its user is true: either the command is withdrawn and will never be applied, or a
     scan has already taken it and ``done`` is (or is about to be) set with the outcome. A
-    command is never applied after its requester was told it was not.
+    command is never applied after its requester was told it was not. A requester in another
+    process, which cannot call :meth:`cancel` in time, gives a ``deadline`` instead
+    (``time.monotonic()`` seconds, a system-wide clock): a scan that would take the command
+    after it withdraws it.
     """
 
     loop: str | None
     action: str
     value: object = None
     source: str = "api"
+    deadline: float | None = None
     done: threading.Event = field(default_factory=threading.Event, repr=False)
     ok: bool | None = None
     message: str = ""
@@ -182,8 +188,15 @@ class Command:
             return self.state == "cancelled"
 
     def take(self) -> bool:
-        """The scan's claim before applying (scan thread): False if it was cancelled."""
+        """The scan's claim before applying (scan thread): False if it was cancelled (or its
+        ``deadline`` has passed: it is withdrawn now)."""
         with self._lock:
+            if self.state == "queued" and self.deadline is not None \
+                    and time.monotonic() > self.deadline:
+                self.state = "cancelled"
+                self.ok = False
+                self.message = "not applied: its deadline passed before a scan took it"
+                self.done.set()
             if self.state != "queued":
                 return False
             self.state = "taken"
@@ -302,6 +315,8 @@ class Executive:
         self.command_log: deque = deque(maxlen=1000)
         for b in self.loops:
             b.block.alarms.events = self.events
+        #: runtime-level alarms (not a loop's: ``interface_process``), set by the scan thread
+        self.alarms = AlarmSet("runtime", self.events)
         self._commands: deque[Command] = deque()
         self._stop = threading.Event()
         self._tripped = threading.Event()
@@ -393,6 +408,7 @@ class Executive:
         if cmd.action == "ack" and cmd.loop is None:
             for b in self.blocks.values():
                 b.acknowledge(cmd.value)
+            self.alarms.acknowledge(cmd.value)
             self._tripped.clear()
             return True, "all alarms acknowledged"
         block = self.blocks.get(cmd.loop or "")
@@ -606,6 +622,7 @@ class Executive:
             "scans": self.scans,
             "virtual_clock": self.clock.virtual,
             "watchdog_trips": self.watchdog.trips if self.watchdog else 0,
+            "alarms": self.alarms.to_dict(),
             "tasks": {n: {"divisor": t.divisor, "phase": t.phase,
                           **self.stats[n].summary()} for n, t in self.tasks.items()},
             "loops": {n: b.status() for n, b in self.blocks.items()},

@@ -300,26 +300,37 @@ def interfaces_schema(config: Config) -> dict:
     return dict(config.schema.interfaces or {})
 
 
+class _Resolver:
+    """``resolve(path within the section, value)`` for the section at ``prefix`` of ``doc``:
+    a file name relative to the file holding it (picklable, for the interface process)."""
+
+    def __init__(self, doc, prefix: tuple):
+        self.doc, self.prefix = doc, prefix
+
+    def __call__(self, path, value: str) -> Path:
+        from runtime.config.validate import resolve_file
+        return resolve_file(self.doc, self.prefix + tuple(path), value)
+
+
 def build_interfaces(rt: Runtime, socket_path: str | Path | None = None):
     """The :class:`runtime.interfaces.Interfaces` of ``rt``'s ``interfaces`` section (not started).
 
     Every registered kind (:func:`runtime.interfaces.known_kinds`) with a section, or whose
     :meth:`~runtime.interfaces.Interface.implicit_section` asks to run without one (systemd
-    under ``$NOTIFY_SOCKET``, the control socket with ``socket_path``), is built by its
-    ``from_config``. The kinds that declare ``snapshots`` share one
-    :class:`~runtime.interfaces.ScanBridge` at the smallest of their ``publish_interval``.
+    under ``$NOTIFY_SOCKET``, the control socket with ``socket_path``), is taken. Those with
+    ``process = "scan"`` are built here by their ``from_config``; those with ``process =
+    "interface"`` are served by one :class:`~runtime.interface_process.InterfaceProcess`
+    (member ``interface_process``, after the scan-process kinds that come before them in
+    registry order), publishing at the smallest of their ``publish_interval``.
     ``socket_path`` overrides the control socket's path (and enables the socket).
     """
-    from dataclasses import replace
-
-    from runtime.interfaces import (
-        InterfaceContext, Interfaces, ScanBridge, interface_class, known_kinds,
-    )
+    from runtime.interfaces import InterfaceContext, Interfaces, interface_class, known_kinds
 
     config, ex = rt.config, rt.executive
     given = interfaces_schema(config)
     socket = Path(socket_path) if socket_path else None
-    chosen = []
+    members: dict = {}
+    served = []
     for kind in known_kinds():
         try:
             cls = interface_class(kind)
@@ -328,19 +339,21 @@ def build_interfaces(rt: Runtime, socket_path: str | Path | None = None):
                 raise
             log.warning("%s (not configured; skipped)", exc)
             continue
-        prefix = ("interfaces", kind)
-        ctx = InterfaceContext(resolve=lambda path, value, prefix=prefix: config.resolve(
-            prefix + tuple(path), value), socket_path=socket)
+        resolve = _Resolver(config.doc, ("interfaces", kind))
+        ctx = InterfaceContext(resolve=resolve, socket_path=socket)
         section = given[kind] if kind in given else cls.implicit_section(ctx)
-        if section is not None:
-            chosen.append((kind, cls, section, ctx))
-    intervals = [s.publish_interval for _k, cls, s, _c in chosen if cls.snapshots]
-    bridge = ScanBridge(ex, min(intervals)) if intervals else None
-    members = {}
-    for kind, cls, section, ctx in chosen:
-        if cls.snapshots:
-            ctx = replace(ctx, bridge=bridge)
+        if section is None:
+            continue
+        if cls.process == "interface":
+            from runtime.interface_process import Kind
+            served.append(Kind(kind, f"{cls.__module__}:{cls.__qualname__}", section, resolve))
+            members.setdefault("interface_process", None)    # its place in the order
+            continue
         iface = cls.from_config(section, executive=ex, context=ctx)
         if iface is not None:
             members[kind] = iface
+    if served:
+        from runtime.interface_process import InterfaceProcess
+        members["interface_process"] = InterfaceProcess(
+            ex, served, publish_interval=min(k.section.publish_interval for k in served))
     return Interfaces(ex, members)

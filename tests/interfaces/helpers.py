@@ -1,4 +1,5 @@
-"""Shared set-up for the interface tests: a real-time SIL rig running in a thread."""
+"""Shared set-up for the interface tests: a real-time SIL rig running in a thread, and the
+interface process's side of the channel hosted in the test process (:func:`scan_link`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from contextlib import contextmanager
 
 from runtime.block import AlarmLimits, LoopConfig
 from runtime.clock import RealTimeClock
+from runtime.interface_channel import ScanEnd, ScanFacts, ScanLink, channel
 from tests.sil import rig
 
 LIMITS = dict(op_low=-2.0, op_high=3.0, sp_low=-5.0, sp_high=5.0)
@@ -36,3 +38,15 @@ def running_rig(period: float = 0.01, **kw):
     finally:
         r.executive.stop()
         t.join(10)
+
+
+def scan_link(executive, interval: float = 0.5) -> ScanLink:
+    """The scan as an interface sees it: a real channel (socket pair), its scan end a
+    housekeeping hook of ``executive`` publishing every ``interval`` s, its interface end
+    read by a thread of this process (the interface process's code, hosted here)."""
+    scan_sock, iface_sock = channel()
+    end = ScanEnd(executive, interval)
+    end.attach(scan_sock)
+    link = ScanLink(iface_sock, ScanFacts.of(executive))
+    link.end = end                  # for tests that look at the scan side
+    return link

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import socket
 import subprocess
 import sys
@@ -16,7 +17,8 @@ import pytest
 from runtime.config.build import build, build_interfaces, interfaces_schema
 from runtime.config.loader import ConfigError
 from runtime.config.validate import load_config
-from tests.interfaces.helpers import free_port
+from runtime.interface_process import build_served
+from tests.interfaces.helpers import free_port, scan_link
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "config" / "examples" / "paper-4.1-imsmc.yaml"
@@ -58,8 +60,12 @@ def test_deploy_example_builds_its_interfaces(tmp_path, monkeypatch):
     rt = build(cfg, use_retain=False, use_config_trend=False)
     ifaces = build_interfaces(rt)
     assert ifaces["control_socket"].path == tmp_path / "run" / "control.sock"
-    assert ifaces["opcua"].host == "127.0.0.1" and ifaces["opcua"].users.path == users
-    assert ifaces["modbus_view"].writable == {"tic101": {"sp"}} and "systemd" in ifaces
+    assert "systemd" in ifaces and "opcua" not in ifaces          # served by the child
+    kinds = pickle.loads(pickle.dumps(ifaces["interface_process"].kinds))   # as it gets them
+    served = build_served(kinds, scan_link(rt.executive))       # the child's build, here
+    assert list(served) == ["opcua", "modbus_view"]
+    assert served["opcua"].host == "127.0.0.1" and served["opcua"].users.path == users
+    assert served["modbus_view"].writable == {"tic101": {"sp"}}
 
 
 def test_smcrt_run_serves_the_interfaces_and_notifies_systemd(tmp_path):

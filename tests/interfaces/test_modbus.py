@@ -12,7 +12,7 @@ from pymodbus.exceptions import ModbusIOException
 
 from runtime.modbus_view import (
     ALARM_BITS, LOOP_FIELDS, MODES, QUALITIES, ModbusView, loop_base)
-from tests.interfaces.helpers import running_rig
+from tests.interfaces.helpers import running_rig, scan_link
 
 F32 = AsyncModbusTcpClient.DATATYPE.FLOAT32
 U32 = AsyncModbusTcpClient.DATATYPE.UINT32
@@ -21,8 +21,8 @@ U32 = AsyncModbusTcpClient.DATATYPE.UINT32
 @pytest.fixture(scope="module")
 def view():
     with running_rig() as r:
-        v = ModbusView(r.executive, port=0, allow=["127.0.0.1"],
-                       writable={"tic1": ["sp", "mode", "output"]}, publish_interval=0.05)
+        v = ModbusView(scan_link(r.executive, 0.05), port=0, allow=["127.0.0.1"],
+                       writable={"tic1": ["sp", "mode", "output"]})
         v.start()
         try:
             yield r, v
@@ -126,7 +126,7 @@ def test_writes_become_logged_commands(view):
 
 def test_registers_are_read_only_unless_enabled():
     with running_rig() as r:
-        v = ModbusView(r.executive, port=0, writable={"tic1": ["mode"]})
+        v = ModbusView(scan_link(r.executive), port=0, writable={"tic1": ["mode"]})
         with v:
             async def go():
                 c = await _client(v)
@@ -164,20 +164,20 @@ def test_address_outside_the_allow_list_is_refused(view):
 
 def test_networks_in_the_allow_list():
     with running_rig() as r:
-        v = ModbusView(r.executive, allow=["127.0.0.0/30", "::1"])
+        v = ModbusView(scan_link(r.executive), allow=["127.0.0.0/30", "::1"])
     assert v.allowed("127.0.0.2") and v.allowed("::ffff:127.0.0.1") and v.allowed("::1")
     assert not v.allowed("127.0.0.5") and not v.allowed("not-an-ip")
     with pytest.raises(ValueError, match="not an address or network") as exc:
-        ModbusView(r.executive, allow=["127.0.0.1", "300.1.1.1"])
+        ModbusView(scan_link(r.executive), allow=["127.0.0.1", "300.1.1.1"])
     assert exc.value.path == ("allow", 1)
     with pytest.raises(ValueError, match="unknown loop"):
-        ModbusView(r.executive, writable={"nope": ["sp"]})
+        ModbusView(scan_link(r.executive), writable={"nope": ["sp"]})
 
 
 def test_word_order_little_swaps_the_words():
     with running_rig() as r:
-        big = ModbusView(r.executive)
-        little = ModbusView(r.executive, word_order="little")
+        big = ModbusView(scan_link(r.executive))
+        little = ModbusView(scan_link(r.executive), word_order="little")
         snap = r.executive.status()
     snap = {"t": 1.0, "scan": {"period": 0.01, "scans": 70000, "overruns": 0,
                                "skipped_periods": 0, "watchdog_trips": 0, "commands": 0},
@@ -196,7 +196,7 @@ def test_status_word_shows_the_start_up_grace():
 
     r = rig(config=loop_config(startup_grace=5.0))
     r.device.override["y"] = None
-    v = ModbusView(r.executive, port=0, allow=["127.0.0.1"], publish_interval=0.05)
+    v = ModbusView(scan_link(r.executive, 0.05), port=0, allow=["127.0.0.1"])
 
     async def status_word():
         c = await _client(v)

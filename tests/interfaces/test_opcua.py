@@ -15,7 +15,7 @@ from asyncua import Client, ua  # noqa: E402
 
 from runtime.opcua_server import (  # noqa: E402
     OpcUaServer, PasswordFile, hash_password, verify_password)
-from tests.interfaces.helpers import free_port, running_rig  # noqa: E402
+from tests.interfaces.helpers import free_port, running_rig, scan_link  # noqa: E402
 
 NS = "urn:smc-runtime"
 
@@ -26,8 +26,8 @@ def server(tmp_path_factory):
     users = d / "users"
     PasswordFile.set_entry(users, "alice", "correct horse")
     with running_rig() as r:
-        srv = OpcUaServer(r.executive, host="127.0.0.1", port=free_port(), users=users,
-                          publish_interval=0.05)
+        srv = OpcUaServer(scan_link(r.executive, 0.05), host="127.0.0.1", port=free_port(),
+                          users=users)
         srv.start()
         try:
             yield r, srv

@@ -24,7 +24,7 @@ from cryptography.hazmat.primitives.serialization import Encoding  # noqa: E402
 from cryptography.x509.oid import ExtendedKeyUsageOID  # noqa: E402
 
 from runtime.opcua_server import OpcUaServer, PasswordFile  # noqa: E402
-from tests.interfaces.helpers import free_port, running_rig  # noqa: E402
+from tests.interfaces.helpers import free_port, running_rig, scan_link  # noqa: E402
 
 NS = "urn:smc-runtime"
 # OpcUaServer's default application URI; the server certificate names it
@@ -75,10 +75,10 @@ def server(request, pki, tmp_path_factory):
     users = tmp_path_factory.mktemp("opcua-users") / "users"
     PasswordFile.set_entry(users, "alice", "correct horse")
     with running_rig() as r:
-        srv = OpcUaServer(r.executive, host="127.0.0.1", port=free_port(), users=users,
-                          certificate=str(pki.server), private_key=str(pki.server_key),
-                          security=[request.param], certificate_users={"eng": str(pki.eng)},
-                          publish_interval=0.05)
+        srv = OpcUaServer(scan_link(r.executive, 0.05), host="127.0.0.1", port=free_port(),
+                          users=users, certificate=str(pki.server),
+                          private_key=str(pki.server_key), security=[request.param],
+                          certificate_users={"eng": str(pki.eng)})
         srv.start()
         try:
             yield r, srv, MODES[request.param]

@@ -15,7 +15,7 @@ from runtime.config.loader import ConfigError
 from runtime.config.validate import load_config
 from runtime.interfaces import (
     ENTRY_POINT_GROUP, INTERFACES, Interface, InterfaceContext, Interfaces, InterfaceSchema,
-    Seconds, interface_class, known_kinds,
+    interface_class, known_kinds,
 )
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -29,14 +29,13 @@ class ProbeSchema(InterfaceSchema):
     greeting: str
     watch: list[str] = []
     log_file: str | None = None
-    publish_interval: Seconds = 0.5
 
 
 class Probe(Interface):
-    """A test interface kind: records what the life cycle did to it in ``events``."""
+    """A test interface kind (in the scan's process): records what the life cycle did to it
+    in ``events``."""
 
     config_schema = ProbeSchema
-    snapshots = True
 
     @classmethod
     def check_config(cls, section):
@@ -52,7 +51,7 @@ class Probe(Interface):
         return cls(section, executive, context)
 
     def __init__(self, section, executive, context):
-        self.greeting, self.executive, self.bridge = section.greeting, executive, context.bridge
+        self.greeting, self.executive = section.greeting, executive
         self.log_file = context.resolve(("log_file",), section.log_file) \
             if section.log_file else None
         self.events = []
@@ -118,23 +117,23 @@ def test_an_unknown_interface_is_refused_at_its_key(tmp_path):
 
 
 def test_a_registered_kind_is_built_started_and_stopped_with_the_others(tmp_path, probe):
-    p = _write(tmp_path, "  probe: {greeting: hi, log_file: logs/probe.log, "
-                         "publish_interval: 0.2}\n"
-                         "  modbus_view: {port: 0}\n")
+    p = _write(tmp_path, "  probe: {greeting: hi, log_file: logs/probe.log}\n"
+                         "  modbus_view: {port: 0, publish_interval: 0.2}\n")
     rt = build(load_config(p), use_retain=False, use_config_trend=False)
     ifaces = build_interfaces(rt)
-    assert list(ifaces) == ["modbus_view", "probe"]           # registry order
-    pr, mv = ifaces["probe"], ifaces["modbus_view"]
+    assert list(ifaces) == ["interface_process", "probe"]     # registry order (modbus_view's)
+    pr, child = ifaces["probe"], ifaces["interface_process"]
     assert pr.log_file == tmp_path / "logs" / "probe.log"     # relative to the config file
-    assert pr.bridge is mv.bridge and pr.bridge.interval == 0.2   # one bridge, the smallest
+    assert [k.kind for k in child.kinds] == ["modbus_view"] and child.publish_interval == 0.2
     ifaces.start()
     try:
         ifaces.ready()
         ifaces.stopping()
+        [served] = child.descriptions                         # from the child, once it serves
     finally:
         ifaces.stop()
-    status = f"running: 1 loop(s), Modbus 127.0.0.1:{mv.port}, probe hi"
-    assert mv.port != 0
+    assert served.startswith("Modbus 127.0.0.1:") and not served.endswith(":0")
+    status = f"running: 1 loop(s), {served}, probe hi"
     assert pr.events == ["start", ("ready", status), "stopping", "stop"]
 
 
@@ -168,9 +167,9 @@ def test_socket_option_and_notify_socket_rules(tmp_path, monkeypatch):
 
 
 def test_kinds_declare_where_they_belong():
-    where = {k: (interface_class(k).process, interface_class(k).snapshots) for k in INTERFACES}
-    assert where == {"systemd": ("scan", False), "control_socket": ("scan", False),
-                     "opcua": ("interface", True), "modbus_view": ("interface", True)}
+    where = {k: interface_class(k).process for k in INTERFACES}
+    assert where == {"systemd": "scan", "control_socket": "scan", "opcua": "interface",
+                     "modbus_view": "interface"}
 
 
 def test_registry_errors(tmp_path, monkeypatch, caplog):

@@ -24,9 +24,9 @@ from pymodbus.client import AsyncModbusTcpClient  # noqa: E402
 
 from runtime.control import ControlServer, request  # noqa: E402
 from runtime.modbus_view import LOOP_FIELDS, MODES, ModbusView, loop_base  # noqa: E402
-from runtime.interfaces import Interfaces, ScanBridge  # noqa: E402
+from runtime.interfaces import Interfaces  # noqa: E402
 from runtime.opcua_server import OpcUaServer, PasswordFile  # noqa: E402
-from tests.interfaces.helpers import free_port, running_rig  # noqa: E402
+from tests.interfaces.helpers import free_port, running_rig, scan_link  # noqa: E402
 
 PERIOD = 0.02
 PER_CLIENT = 40
@@ -77,12 +77,12 @@ def test_command_storm_is_logged_once_per_command_and_changes_nothing_unlogged(t
                         changes.append((t, k, v))
                     last[k] = v
         ex.housekeeping.append(watch)
-        bridge = ScanBridge(ex, 0.05)
+        link = scan_link(ex, 0.05)
         sock = tmp_path / "ctl" / "control.sock"
         ifaces = Interfaces(ex, {
             "control_socket": ControlServer(ex, sock),
-            "opcua": OpcUaServer(ex, bridge, port=free_port(), users=users),
-            "modbus_view": ModbusView(ex, bridge, port=0,
+            "opcua": OpcUaServer(link, port=free_port(), users=users),
+            "modbus_view": ModbusView(link, port=0,
                                       writable={"tic1": ["sp", "mode", "output"]})})
         ifaces.start()
         try:

@@ -15,7 +15,7 @@ from runtime.clock import RealTimeClock
 from runtime.control import ControlServer, request
 from runtime.modbus_view import ModbusView, loop_base
 from runtime.scan import Command
-from tests.interfaces.helpers import loop_config
+from tests.interfaces.helpers import loop_config, scan_link
 from tests.sil import rig
 
 F32 = AsyncModbusTcpClient.DATATYPE.FLOAT32
@@ -85,8 +85,8 @@ def test_control_socket_withdraws_a_command_no_scan_took(tmp_path):
 
 def test_modbus_view_answers_busy_and_withdraws(tmp_path):
     r = rig(config=loop_config())
-    view = ModbusView(r.executive, port=0, allow=["127.0.0.1"], writable={"tic1": ["sp"]},
-                      write_timeout=0.3)
+    view = ModbusView(scan_link(r.executive), port=0, allow=["127.0.0.1"],
+                      writable={"tic1": ["sp"]}, write_timeout=0.3)
 
     async def write():
         c = AsyncModbusTcpClient("127.0.0.1", port=view.port, timeout=3, retries=0)
@@ -100,7 +100,31 @@ def test_modbus_view_answers_busy_and_withdraws(tmp_path):
     with view:
         res = asyncio.run(write())
     assert res.isError() and res.exception_code == 6      # SERVER DEVICE BUSY
-    r.executive.scan_once()
+    r.executive.scan_once()         # its end reads the command from the channel ...
+    r.executive.scan_once()         # ... and this scan finds its deadline passed
     assert r.block.sp_target == 1.0
     entry = r.executive.command_log[-1]
     assert entry["source"] == "modbus:127.0.0.1" and entry["ok"] is False
+    assert "deadline passed" in entry["message"]
+
+
+def test_a_command_read_in_time_but_held_past_its_deadline_is_withdrawn():
+    """The scan reads the command before its deadline, then is held (the scan after it
+    starts late): that scan withdraws it, and the requester gets the refusal, not a
+    success."""
+    r = rig(config=loop_config())
+    link = scan_link(r.executive)
+    out = {}
+    th = threading.Thread(target=lambda: out.setdefault(
+        "done", asyncio.run(link.command("tic1", "sp", 2.0, "test:held", 0.2))))
+    th.start()
+    time.sleep(0.05)                # the command is in the channel
+    r.executive.scan_once()         # read and submitted before its deadline
+    assert not any(e["source"] == "test:held" for e in r.executive.command_log)
+    time.sleep(0.3)                 # the scan is held past the deadline
+    r.executive.scan_once()
+    th.join(5)
+    assert r.block.sp_target == 1.0
+    assert out["done"].ok is False and "deadline passed" in out["done"].message
+    entry = r.executive.command_log[-1]
+    assert (entry["source"], entry["ok"]) == ("test:held", False)

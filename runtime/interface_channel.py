@@ -1,0 +1,292 @@
+"""The channel between the scan and the operator interfaces served by the interface process.
+
+One ``AF_UNIX`` ``SOCK_SEQPACKET`` socket pair (message boundaries kept, no framing), one
+end in each process (:mod:`runtime.interface_process` starts the other process):
+
+* scan -> interfaces: ``("snap", snapshot)`` (:func:`runtime.interfaces.light_status`) and
+  ``("done", id, ok, message)``, the outcome of a command, after the scan that applied it.
+  Encoded with :mod:`marshal` (plain data only: the cheapest encoding for the scan thread,
+  ``bench/ipc.py``).
+* interfaces -> scan: ``["cmd", id, loop, action, value, source, deadline]`` in JSON: the
+  scan process never unpickles or unmarshals what a process facing the network sent.
+  ``deadline`` is ``time.monotonic()`` seconds (a system-wide clock): a scan that would take
+  the command later withdraws it (:class:`runtime.scan.Command`), so a requester that has
+  answered "timeout" is never contradicted by a late write.
+
+:class:`ScanEnd` is the scan's side, a housekeeping hook (scan thread, non-blocking, bounded
+work per scan); :class:`ScanLink` the interfaces' side (a reader thread; asyncio callers).
+Neither side ever waits for the other: a full socket drops the snapshot (counted, the next
+one carries the newest state) or answers the command "busy" (``None``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import json
+import logging
+import marshal
+import socket
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from runtime.interfaces import light_status
+from runtime.scan import Command, Executive
+
+log = logging.getLogger("runtime.interfaces")
+
+__all__ = ["COMMANDS_PER_SCAN", "COMPLETION_GRACE", "Completion", "ScanEnd", "ScanFacts",
+           "ScanLink", "channel"]
+
+MAX_MESSAGE = 1 << 20
+"""Largest message read (bytes); a snapshot of 16 loops is about 3 kB."""
+
+COMMANDS_PER_SCAN = 16
+"""Commands the scan thread reads from the channel per scan at most (the socket's buffer is
+the bounded queue behind them)."""
+
+COMPLETION_GRACE = 1.0
+"""Seconds a requester waits beyond a command's deadline for its outcome: a scan that took it
+just before the deadline finishes and sends it."""
+
+
+def channel() -> tuple[socket.socket, socket.socket]:
+    """A new socket pair ``(scan end, interface end)``, both blocking and non-inheritable."""
+    return socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+
+
+@dataclass(frozen=True)
+class ScanFacts:
+    """What the interfaces know of the scan that never changes while it runs: ``configs``
+    (loop -> :class:`~runtime.block.LoopConfig`), ``tuning`` (loop -> its law's tuning at
+    start, for the parameter names), ``period`` (s)."""
+
+    configs: dict
+    tuning: dict
+    period: float
+
+    @classmethod
+    def of(cls, executive: Executive) -> ScanFacts:
+        return cls({n: b.config for n, b in executive.blocks.items()},
+                   {n: dict(b.law_spec.tuning) for n, b in executive.blocks.items()},
+                   executive.period)
+
+
+@dataclass(frozen=True)
+class Completion:
+    """The outcome of a command as its requester gets it: ``ok`` (applied), ``message``."""
+
+    ok: bool
+    message: str
+
+
+class ScanEnd:
+    """The scan's side of the channel: a housekeeping hook of ``executive``.
+
+    Each scan it reads at most :data:`COMMANDS_PER_SCAN` commands and submits them (source and
+    deadline kept), sends the outcome of those a scan completed, and every ``interval``
+    seconds of scan time (and right after a scan that completed a command) a snapshot; the
+    newest is kept in :attr:`latest` for a restarted interface process. :meth:`attach` and
+    :meth:`detach` (any thread) switch the socket; commands of a detached socket still run,
+    their outcomes go nowhere. ``fault`` (any thread): a message raises the runtime alarm
+    ``interface_process`` with it at the next scan, ``None`` clears it.
+
+    Counters: ``drops`` (snapshots not sent: socket full), ``bad`` (messages refused).
+    """
+
+    ALARM = "interface_process"
+
+    def __init__(self, executive: Executive, interval: float = 0.5):
+        if not interval > 0:
+            raise ValueError(f"interval must be > 0 s, got {interval!r}")
+        self.executive = executive
+        self.interval = float(interval)
+        self.latest: dict | None = None
+        self.fault: str | None = None
+        self.drops = 0
+        self.bad = 0
+        self._sock: socket.socket | None = None
+        self._pending: deque = deque()          # (socket, id, Command)
+        self._outbox: deque = deque(maxlen=4096)  # (socket, bytes): outcomes not sent yet
+        self._next_t: float | None = None
+        self._shown: str | None = None
+        executive.add_housekeeping(self)
+
+    def attach(self, sock: socket.socket) -> None:
+        sock.setblocking(False)
+        self._next_t = None                     # a snapshot at the next scan
+        self._sock = sock
+
+    def detach(self) -> None:
+        self._sock = None
+
+    def close(self) -> None:
+        self.detach()
+        self.executive.remove_housekeeping(self)
+
+    # -- scan thread ---------------------------------------------------------------------
+    def __call__(self, ex: Executive, t: float) -> None:
+        sock = self._sock
+        if sock is not None:
+            self._receive(sock, ex)
+        completed = self._complete()
+        if self.fault != self._shown:
+            self._shown = self.fault
+            ex.alarms.set(self.ALARM, self.fault is not None, t, self.fault or "")
+        self._flush(sock)
+        if completed or self._next_t is None or t + 1e-9 >= self._next_t:
+            self._next_t = t + self.interval
+            snap = light_status(ex, t)
+            self.latest = snap
+            if sock is not None and not self._send(sock, marshal.dumps(("snap", snap))):
+                self.drops += 1
+
+    def _receive(self, sock: socket.socket, ex: Executive) -> None:
+        for _ in range(COMMANDS_PER_SCAN):
+            try:
+                data = sock.recv(MAX_MESSAGE)
+            except OSError:                     # nothing waiting, or the peer is gone
+                return
+            if not data:
+                return
+            try:
+                kind, cid, loop, action, value, source, deadline = json.loads(data)
+                if kind != "cmd" or not isinstance(cid, int):
+                    raise ValueError(f"not a command: {kind!r}")
+                cmd = Command(loop, str(action), value, source=str(source),
+                              deadline=float(deadline))
+            except (ValueError, TypeError) as exc:
+                self.bad += 1
+                log.warning("interface channel: message refused: %s", exc)
+                continue
+            self._pending.append((sock, cid, ex.submit(cmd)))
+
+    def _complete(self) -> bool:
+        done = False
+        for _ in range(len(self._pending)):
+            item = self._pending.popleft()
+            sock, cid, cmd = item
+            if not cmd.done.is_set():
+                self._pending.append(item)
+                continue
+            done = True
+            self._outbox.append((sock, marshal.dumps(("done", cid, bool(cmd.ok),
+                                                      str(cmd.message)))))
+        return done
+
+    def _flush(self, current: socket.socket | None) -> None:
+        while self._outbox:
+            sock, data = self._outbox[0]
+            if sock is current and not self._send(sock, data):
+                return                          # full: the rest at the next scan
+            self._outbox.popleft()
+
+    @staticmethod
+    def _send(sock: socket.socket, data: bytes) -> bool:
+        try:
+            sock.send(data)
+        except BlockingIOError:
+            return False
+        except OSError:                         # the peer is gone: the supervisor sees it
+            return True
+        return True
+
+
+class ScanLink:
+    """The interfaces' side of the channel: the scan as an interface process sees it.
+
+    ``facts``: :class:`ScanFacts`; ``snapshot``: the newest one known at start. A reader
+    thread takes snapshots (:attr:`latest`, then every subscriber, called in that thread:
+    they must not block) and outcomes; :attr:`closed` is set when the scan's end is gone.
+    """
+
+    def __init__(self, sock: socket.socket, facts: ScanFacts, snapshot: dict | None = None):
+        self.configs = dict(facts.configs)
+        self.tuning = {n: dict(t) for n, t in facts.tuning.items()}
+        self.period = facts.period
+        self.latest = snapshot
+        self.closed = threading.Event()
+        self._sock = sock
+        self._subscribers: list[Callable[[dict], None]] = []
+        self._waiting: dict[int, tuple[asyncio.AbstractEventLoop, asyncio.Future]] = {}
+        self._ids = itertools.count(1)
+        self._thread = threading.Thread(target=self._read, name="scan-link", daemon=True)
+        self._thread.start()
+
+    def subscribe(self, fn: Callable[[dict], None]) -> None:
+        self._subscribers.append(fn)
+
+    def unsubscribe(self, fn: Callable[[dict], None]) -> None:
+        try:
+            self._subscribers.remove(fn)
+        except ValueError:
+            pass
+
+    def close(self) -> None:
+        try:
+            self._sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        self._thread.join(5)
+        self._sock.close()
+
+    def _read(self) -> None:
+        try:
+            while True:
+                try:
+                    data = self._sock.recv(MAX_MESSAGE)
+                except OSError:
+                    return
+                if not data:
+                    return
+                msg = marshal.loads(data)
+                if msg[0] == "snap":
+                    self.latest = msg[1]
+                    for fn in list(self._subscribers):
+                        try:
+                            fn(msg[1])
+                        except Exception:
+                            log.exception("snapshot subscriber %r failed", fn)
+                elif msg[0] == "done":
+                    waiting = self._waiting.pop(msg[1], None)
+                    if waiting is not None:
+                        aloop, fut = waiting
+                        done = Completion(msg[2], msg[3])
+                        try:
+                            aloop.call_soon_threadsafe(
+                                lambda f=fut, d=done: f.done() or f.set_result(d))
+                        except RuntimeError:    # that interface's loop has closed
+                            pass
+        finally:
+            self.closed.set()
+
+    async def command(self, loop: str, action: str, value, source: str,
+                      timeout: float) -> Completion | None:
+        """Send a command and wait (without blocking the event loop) for its outcome; ``None``
+        when the channel is full (busy) or no scan took it within ``timeout`` s (it is then
+        withdrawn by the scan: never applied later)."""
+        cid = next(self._ids)
+        deadline = time.monotonic() + timeout
+        try:
+            data = json.dumps(["cmd", cid, loop, action, value, source, deadline]).encode()
+        except (TypeError, ValueError) as exc:
+            return Completion(False, f"not a plain value: {exc}")
+        aloop = asyncio.get_running_loop()
+        fut = aloop.create_future()
+        self._waiting[cid] = (aloop, fut)
+        try:
+            try:
+                self._sock.send(data, socket.MSG_DONTWAIT)
+            except OSError as exc:              # full (busy), or the scan's end is gone
+                log.warning("interface channel: %s %s=%r from %s not sent: %s", loop, action,
+                            value, source, exc)
+                return None
+            try:
+                return await asyncio.wait_for(fut, timeout + COMPLETION_GRACE)
+            except (asyncio.TimeoutError, TimeoutError):
+                return None
+        finally:
+            self._waiting.pop(cid, None)
