@@ -42,7 +42,10 @@ __all__ = ["COMMANDS_PER_SCAN", "COMPLETION_GRACE", "Completion", "ScanEnd", "Sc
            "ScanLink", "channel"]
 
 MAX_MESSAGE = 1 << 20
-"""Largest message read (bytes); a snapshot of 16 loops is about 3 kB."""
+"""Largest snapshot read (bytes); one of 16 loops is about 4 kB."""
+
+MAX_COMMAND = 1 << 16
+"""Largest command read (bytes); a longer one is truncated and refused."""
 
 COMMANDS_PER_SCAN = 16
 """Commands the scan thread reads from the channel per scan at most (the socket's buffer is
@@ -113,6 +116,7 @@ class ScanEnd:
         self._outbox: deque = deque(maxlen=4096)  # (socket, bytes): outcomes not sent yet
         self._next_t: float | None = None
         self._shown: str | None = None
+        self._buf = bytearray(MAX_COMMAND)     # recv_into: no allocation per scan
         executive.add_housekeeping(self)
 
     def attach(self, sock: socket.socket) -> None:
@@ -147,13 +151,13 @@ class ScanEnd:
     def _receive(self, sock: socket.socket, ex: Executive) -> None:
         for _ in range(COMMANDS_PER_SCAN):
             try:
-                data = sock.recv(MAX_MESSAGE)
+                n = sock.recv_into(self._buf)
             except OSError:                     # nothing waiting, or the peer is gone
                 return
-            if not data:
+            if not n:
                 return
             try:
-                kind, cid, loop, action, value, source, deadline = json.loads(data)
+                kind, cid, loop, action, value, source, deadline = json.loads(self._buf[:n])
                 if kind != "cmd" or not isinstance(cid, int):
                     raise ValueError(f"not a command: {kind!r}")
                 cmd = Command(loop, str(action), value, source=str(source),
@@ -234,15 +238,17 @@ class ScanLink:
         self._sock.close()
 
     def _read(self) -> None:
+        buf = bytearray(MAX_MESSAGE)
+        view = memoryview(buf)
         try:
             while True:
                 try:
-                    data = self._sock.recv(MAX_MESSAGE)
+                    n = self._sock.recv_into(buf)
                 except OSError:
                     return
-                if not data:
+                if not n:
                     return
-                msg = marshal.loads(data)
+                msg = marshal.loads(view[:n])
                 if msg[0] == "snap":
                     self.latest = msg[1]
                     for fn in list(self._subscribers):

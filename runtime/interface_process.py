@@ -150,7 +150,7 @@ class InterfaceProcess(Interface):
                     return
             if error is None:
                 if self.end.fault is not None:
-                    log.warning("interface process %d serves again (%s): alarm %s cleared",
+                    log.info("interface process %d serves again (%s): alarm %s cleared",
                                 self.pid, ", ".join(self.descriptions), ScanEnd.ALARM)
                 self.end.fault = None
                 reason = self._watch()

@@ -45,6 +45,9 @@ def _print_status(st: dict) -> None:
     print(f"time {st['time']:.3f} s, period {st['period'] * 1e3:.3f} ms, scans {st['scans']}, "
           f"{'lockstep' if st.get('virtual_clock') else 'real time'}, "
           f"watchdog trips {st.get('watchdog_trips', 0)}")
+    for name, a in st.get("alarms", {}).items():        # runtime-level alarms
+        if a["active"]:
+            print(f"ALARM {name}: {a['message']}")
     cols = ["loop", "mode", "sp", "pv", "op", "quality", "limited", "alarms"]
     rows = [[name, lp["mode"] + (f" ({lp['fallback']})" if lp.get("fallback") else "")
              + (" (awaiting PV)" if lp.get("awaiting_pv") else ""),
