@@ -40,12 +40,12 @@ import time
 from dataclasses import dataclass
 
 from runtime.interface_channel import ScanEnd, ScanFacts, ScanLink, channel
-from runtime.interfaces import Interface, InterfaceContext, Interfaces
+from runtime.interfaces import Interface, InterfaceContext, Interfaces, InterfaceSchema, Seconds
 
 log = logging.getLogger("runtime.interfaces")
 
-__all__ = ["HEALTHY", "HEARTBEAT_TIMEOUT", "InterfaceProcess", "Kind", "RESTART_MAX",
-           "RESTART_MIN", "build_served", "main"]
+__all__ = ["HEALTHY", "HEARTBEAT_TIMEOUT", "InterfaceProcess", "InterfaceProcessSchema", "Kind",
+           "RESTART_MAX", "RESTART_MIN", "build_served", "main"]
 
 HEARTBEAT_TIMEOUT = 5.0
 """Seconds without a heartbeat after which the child is taken as hung (killed, restarted)."""
@@ -69,6 +69,13 @@ class Kind:
     resolve: object
 
 
+class InterfaceProcessSchema(InterfaceSchema):
+    """``interfaces.interface_process`` (optional): supervision of the interface process."""
+
+    heartbeat_timeout: Seconds = HEARTBEAT_TIMEOUT
+    restart_max: Seconds = RESTART_MAX
+
+
 @dataclass(frozen=True)
 class _Facts:
     kinds: tuple
@@ -88,10 +95,25 @@ class InterfaceProcess(Interface):
 
     :meth:`start` returns once the first child serves and raises its error (``RuntimeError``:
     a port in use, a missing password file) when it cannot; later failures are restarts.
-    Not registered as a kind: :func:`runtime.config.build.build_interfaces` adds it.
+    The ``interface_process`` kind: built whenever a kind with ``process = "interface"`` is
+    configured (its section only tunes the supervision).
     """
 
     process = "scan"
+    config_schema = InterfaceProcessSchema
+
+    @classmethod
+    def implicit_section(cls, context) -> InterfaceProcessSchema:
+        return InterfaceProcessSchema()
+
+    @classmethod
+    def from_config(cls, section: InterfaceProcessSchema, *, executive,
+                    context) -> InterfaceProcess | None:
+        if not context.served:
+            return None
+        return cls(executive, context.served,
+                   publish_interval=min(k.section.publish_interval for k in context.served),
+                   heartbeat_timeout=section.heartbeat_timeout, restart_max=section.restart_max)
 
     def __init__(self, executive, kinds, *, publish_interval: float = 0.5,
                  heartbeat_timeout: float = HEARTBEAT_TIMEOUT, restart_max: float = RESTART_MAX):

@@ -56,6 +56,8 @@ INTERFACES: dict[str, str] = {
     # systemd first: its notifier is up before the servers and closed after them
     "systemd": "runtime.notify:SystemdNotifier",
     "control_socket": "runtime.control:ControlServer",
+    # the supervisor of the interface process, serving every kind with process "interface"
+    "interface_process": "runtime.interface_process:InterfaceProcess",
     "opcua": "runtime.opcua_server:OpcUaServer",
     "modbus_view": "runtime.modbus_view:ModbusView",
 }
@@ -123,11 +125,13 @@ class InterfaceContext:
     the file holding it; ``socket_path``: the command line's control socket
     (``smcrt run --socket``), ``None`` without one; ``scan``: the
     :class:`~runtime.interface_channel.ScanLink` of a kind that runs in the interface process
-    (``None`` for the others)."""
+    (``None`` for the others); ``served``: the kinds that run in the interface process
+    (:class:`runtime.interface_process.Kind`, for the ``interface_process`` kind)."""
 
     resolve: Callable[[tuple, str], Path]
     socket_path: Path | None = None
     scan: ScanLink | None = None
+    served: tuple = ()
 
 
 class Interface:

@@ -319,18 +319,17 @@ def build_interfaces(rt: Runtime, socket_path: str | Path | None = None):
     :meth:`~runtime.interfaces.Interface.implicit_section` asks to run without one (systemd
     under ``$NOTIFY_SOCKET``, the control socket with ``socket_path``), is taken. Those with
     ``process = "scan"`` are built here by their ``from_config``; those with ``process =
-    "interface"`` are served by one :class:`~runtime.interface_process.InterfaceProcess`
-    (member ``interface_process``, after the scan-process kinds that come before them in
-    registry order), publishing at the smallest of their ``publish_interval``.
-    ``socket_path`` overrides the control socket's path (and enables the socket).
+    "interface"`` are handed (as :class:`~runtime.interface_process.Kind`, in
+    ``context.served``) to the ``interface_process`` kind, which serves them in the interface
+    process. ``socket_path`` overrides the control socket's path (and enables the socket).
     """
+    from runtime.interface_process import Kind
     from runtime.interfaces import InterfaceContext, Interfaces, interface_class, known_kinds
 
     config, ex = rt.config, rt.executive
     given = interfaces_schema(config)
     socket = Path(socket_path) if socket_path else None
-    members: dict = {}
-    served = []
+    chosen, served = [], []
     for kind in known_kinds():
         try:
             cls = interface_class(kind)
@@ -345,15 +344,12 @@ def build_interfaces(rt: Runtime, socket_path: str | Path | None = None):
         if section is None:
             continue
         if cls.process == "interface":
-            from runtime.interface_process import Kind
             served.append(Kind(kind, f"{cls.__module__}:{cls.__qualname__}", section, resolve))
-            members.setdefault("interface_process", None)    # its place in the order
-            continue
-        iface = cls.from_config(section, executive=ex, context=ctx)
+        else:
+            chosen.append((kind, cls, section, ctx))
+    members = {}
+    for kind, cls, section, ctx in chosen:
+        iface = cls.from_config(section, executive=ex, context=replace(ctx, served=tuple(served)))
         if iface is not None:
             members[kind] = iface
-    if served:
-        from runtime.interface_process import InterfaceProcess
-        members["interface_process"] = InterfaceProcess(
-            ex, served, publish_interval=min(k.section.publish_interval for k in served))
     return Interfaces(ex, members)

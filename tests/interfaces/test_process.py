@@ -20,7 +20,6 @@ from pymodbus.client import ModbusTcpClient
 
 from runtime.cli.control_cmds import _print_status
 from runtime.interface_channel import ScanEnd, channel
-from runtime.interface_process import HEARTBEAT_TIMEOUT
 from runtime.modbus_view import loop_base
 from tests.interfaces.helpers import free_port, loop_config
 from tests.sil import rig
@@ -28,6 +27,7 @@ from tests.sil import rig
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "config" / "examples" / "paper-4.1-imsmc.yaml"
 F32 = ModbusTcpClient.DATATYPE.FLOAT32
+HEARTBEAT_TIMEOUT = 3.0
 
 
 def _children(pid: int) -> list[int]:
@@ -89,14 +89,16 @@ def _write_sp(port: int, value: float) -> bool:
 @pytest.fixture
 def runtime_run(tmp_path):
     """``smcrt run`` of the paper's loop (50 ms) with the control socket and the Modbus view
-    (SP writable, snapshots every 50 ms); yields (process, socket, Modbus port)."""
+    (SP writable, snapshots every 50 ms), heartbeat timeout 3 s; yields (process, socket,
+    Modbus port, stderr lines)."""
     sock = tmp_path / "control.sock"
     port = free_port()
     p = tmp_path / "cfg.yaml"
     p.write_text(PAPER.read_text().split("\nsim:")[0] + "\ninterfaces:\n"
                  f"  control_socket: {{path: {sock}}}\n"
                  f"  modbus_view: {{port: {port}, writable: {{tic1: [sp]}}, "
-                 "publish_interval: 0.05}\n")
+                 "publish_interval: 0.05}\n"
+                 f"  interface_process: {{heartbeat_timeout: {HEARTBEAT_TIMEOUT}}}\n")
     env = {k: v for k, v in os.environ.items() if k != "NOTIFY_SOCKET"}
     proc = subprocess.Popen([sys.executable, "-m", "runtime.cli.main", "run", str(p),
                              "--duration", "120", "--status-every", "0"], env=env,
@@ -166,6 +168,19 @@ def test_a_stopped_interface_process_is_killed_and_restarted(runtime_run):
     _until(lambda: not _alarm(_status(sock)), 10)
     _scan_kept_running(st0, _status(sock), time.monotonic() - t0)
     assert "sent no heartbeat for %g s (hung): killed" % HEARTBEAT_TIMEOUT in "".join(err)
+
+
+def test_the_supervision_section_is_checked_like_every_other(tmp_path):
+    p = tmp_path / "cfg.yaml"
+    head = PAPER.read_text().split("\nsim:")[0] + "\ninterfaces:\n"
+    line = head.count("\n") + 1
+    p.write_text(head + "  interface_process: {heartbeat_timout: 2, restart_max: -1}\n")
+    out = subprocess.run([sys.executable, "-m", "runtime.cli.main", "validate", str(p)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert f"{p}:{line}:23: interfaces.interface_process.heartbeat_timout: unknown key (did " \
+           "you mean 'heartbeat_timeout'?)" in out.stderr
+    assert f"{p}:{line}:57: interfaces.interface_process.restart_max:" in out.stderr
 
 
 def test_the_scan_never_blocks_on_a_channel_nobody_reads():

@@ -168,8 +168,8 @@ def test_socket_option_and_notify_socket_rules(tmp_path, monkeypatch):
 
 def test_kinds_declare_where_they_belong():
     where = {k: interface_class(k).process for k in INTERFACES}
-    assert where == {"systemd": "scan", "control_socket": "scan", "opcua": "interface",
-                     "modbus_view": "interface"}
+    assert where == {"systemd": "scan", "control_socket": "scan", "interface_process": "scan",
+                     "opcua": "interface", "modbus_view": "interface"}
 
 
 def test_registry_errors(tmp_path, monkeypatch, caplog):
