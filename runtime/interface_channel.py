@@ -124,12 +124,17 @@ class ScanEnd:
         self._next_t = None                     # a snapshot at the next scan
         self._sock = sock
 
-    def detach(self) -> None:
-        self._sock = None
+    def detach(self) -> socket.socket | None:
+        """Stop using the socket; returned to the caller, who closes it once the scan thread
+        is surely past it (a scan later)."""
+        sock, self._sock = self._sock, None
+        return sock
 
     def close(self) -> None:
-        self.detach()
         self.executive.remove_housekeeping(self)
+        sock = self.detach()
+        if sock is not None:
+            sock.close()
 
     # -- scan thread ---------------------------------------------------------------------
     def __call__(self, ex: Executive, t: float) -> None:

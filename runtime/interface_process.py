@@ -129,6 +129,7 @@ class InterfaceProcess(Interface):
         self.pid: int | None = None
         self._proc: subprocess.Popen | None = None
         self._ctl: socket.socket | None = None
+        self._retired: socket.socket | None = None      # the last child's data socket
         self._stop = threading.Event()
         self._first = threading.Event()
         self._first_error: str | None = None
@@ -157,6 +158,9 @@ class InterfaceProcess(Interface):
             self._thread = None
         if self.end is not None:
             self.end.close()
+        if self._retired is not None:
+            self._retired.close()
+            self._retired = None
 
     # -- supervisor thread -----------------------------------------------------------------
     def _supervise(self) -> None:
@@ -178,7 +182,7 @@ class InterfaceProcess(Interface):
                 reason = self._watch()
             else:
                 reason = f"failed to start: {error}"
-                self._reap()
+            self._reap()
             if self._stop.is_set():
                 return
             if time.monotonic() - started >= HEALTHY:
@@ -193,6 +197,9 @@ class InterfaceProcess(Interface):
 
     def _spawn(self) -> str | None:
         """Start a child and wait until it serves: ``None``, or what stopped it."""
+        if self._retired is not None:          # detached a backoff ago: no scan uses it
+            self._retired.close()
+            self._retired = None
         scan_data, child_data = channel()
         sup_ctl, child_ctl = channel()
         facts = _Facts(self.kinds, self.facts, self.end.latest, self.heartbeat_timeout / 5)
@@ -241,7 +248,7 @@ class InterfaceProcess(Interface):
             if msg:
                 last = time.monotonic()
             elif time.monotonic() - last > self.heartbeat_timeout:
-                self._reap()
+                proc.kill()
                 return (f"{proc.pid} sent no heartbeat for {self.heartbeat_timeout:g} s (hung): "
                         "killed")
         return "stopped"
@@ -264,7 +271,7 @@ class InterfaceProcess(Interface):
     def _reap(self) -> None:
         """SIGKILL the child (if alive), wait for it, close its sockets."""
         proc = self._proc
-        self.end.detach()
+        self._retired = self.end.detach() or self._retired
         if proc is not None:
             if proc.poll() is None:
                 proc.kill()
@@ -305,6 +312,7 @@ def _reset_scheduling() -> None:
 
 
 def _die_with_parent() -> None:
+    """SIGTERM when the thread that started us (the supervisor) or its process ends."""
     PR_SET_PDEATHSIG = 1
     try:
         ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)

@@ -134,9 +134,10 @@ def _run(args, cfg, rt, ex) -> int:
         log.error("cannot open the drivers: %s", exc)
         rt.shutdown()
         return 1
-    # The interfaces' threads start before the real-time options, so they keep the normal
-    # scheduling policy and every CPU: only the scan (and its watchdog) run SCHED_FIFO on the
-    # configured CPUs (a thread inherits its creator's policy and affinity).
+    # The interfaces' threads (and the interface process's supervisor, which starts OPC UA and
+    # the Modbus view in a process of their own) start before the real-time options, so they
+    # keep the normal scheduling policy and every CPU: only the scan (and its watchdog) run
+    # SCHED_FIFO on the configured CPUs (a thread inherits its creator's policy and affinity).
     try:
         ifaces = build_interfaces(rt, socket_path=getattr(args, "socket", None))
         ifaces.start()

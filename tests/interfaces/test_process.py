@@ -170,6 +170,29 @@ def test_a_stopped_interface_process_is_killed_and_restarted(runtime_run):
     assert "sent no heartbeat for %g s (hung): killed" % HEARTBEAT_TIMEOUT in "".join(err)
 
 
+def test_an_interface_process_that_cannot_start_stops_smcrt_run(tmp_path):
+    """The first start's failure (here the Modbus view's port is taken) is `smcrt run`'s
+    one-line error and exit 1, as when the interfaces ran in the scan's process."""
+    import socket
+
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    port = taken.getsockname()[1]
+    p = tmp_path / "cfg.yaml"
+    p.write_text(PAPER.read_text().split("\nsim:")[0] + "\ninterfaces:\n"
+                 f"  modbus_view: {{port: {port}}}\n")
+    try:
+        out = subprocess.run([sys.executable, "-m", "runtime.cli.main", "run", str(p),
+                              "--duration", "30"], capture_output=True, text=True, timeout=120)
+    finally:
+        taken.close()
+    assert out.returncode == 1
+    [line] = [x for x in out.stderr.splitlines() if "cannot start the operator interfaces" in x]
+    assert "ERROR runtime.config: cannot start the operator interfaces: " in line
+    assert line.endswith("Could not start listen, please check address."), line  # pymodbus
+
+
 def test_the_supervision_section_is_checked_like_every_other(tmp_path):
     p = tmp_path / "cfg.yaml"
     head = PAPER.read_text().split("\nsim:")[0] + "\ninterfaces:\n"
