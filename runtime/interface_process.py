@@ -124,7 +124,6 @@ class InterfaceProcess(Interface):
         self.restart_max = float(restart_max)
         self.facts = ScanFacts.of(executive)
         self.end: ScanEnd | None = None
-        self.restarts = 0
         self.descriptions: list[str] = []
         self.pid: int | None = None
         self._proc: subprocess.Popen | None = None
@@ -177,7 +176,7 @@ class InterfaceProcess(Interface):
             if error is None:
                 if self.end.fault is not None:
                     log.info("interface process %d serves again (%s): alarm %s cleared",
-                                self.pid, ", ".join(self.descriptions), ScanEnd.ALARM)
+                             self.pid, ", ".join(self.descriptions), ScanEnd.ALARM)
                 self.end.fault = None
                 reason = self._watch()
             else:
@@ -193,7 +192,6 @@ class InterfaceProcess(Interface):
             if self._stop.wait(backoff):
                 return
             backoff = min(backoff * 2, self.restart_max)
-            self.restarts += 1
 
     def _spawn(self) -> str | None:
         """Start a child and wait until it serves: ``None``, or what stopped it."""
