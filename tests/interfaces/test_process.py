@@ -87,10 +87,10 @@ def _write_sp(port: int, value: float) -> bool:
 
 
 @pytest.fixture
-def runtime_run(tmp_path):
+def runtime_run(request, tmp_path):
     """``smcrt run`` of the paper's loop (50 ms) with the control socket and the Modbus view
     (SP writable, snapshots every 50 ms), heartbeat timeout 3 s; yields (process, socket,
-    Modbus port, stderr lines)."""
+    Modbus port, stderr lines). An indirect parameter adds command-line arguments."""
     sock = tmp_path / "control.sock"
     port = free_port()
     p = tmp_path / "cfg.yaml"
@@ -101,7 +101,8 @@ def runtime_run(tmp_path):
                  f"  interface_process: {{heartbeat_timeout: {HEARTBEAT_TIMEOUT}}}\n")
     env = {k: v for k, v in os.environ.items() if k != "NOTIFY_SOCKET"}
     proc = subprocess.Popen([sys.executable, "-m", "runtime.cli.main", "run", str(p),
-                             "--duration", "120", "--status-every", "0"], env=env,
+                             "--duration", "120", "--status-every", "0",
+                             *getattr(request, "param", ())], env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     err: list[str] = []
     reader = threading.Thread(target=lambda: err.extend(proc.stderr), daemon=True)
@@ -150,6 +151,38 @@ def test_a_killed_interface_process_is_restarted_and_the_scan_goes_on(runtime_ru
     text = "".join(err)
     assert "interface process %d exited (killed by SIGKILL)" % child in text
     assert "serves again" in text
+
+
+def _sched(pid: int) -> tuple[int, set[int]]:
+    return os.sched_getscheduler(pid), os.sched_getaffinity(pid)
+
+
+def _can_use_fifo() -> bool:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except (AttributeError, OSError):
+        return False
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return len(os.sched_getaffinity(0)) > 1
+
+
+@pytest.mark.skipif(not _can_use_fifo(), reason="needs SCHED_FIFO and two CPUs")
+@pytest.mark.parametrize("runtime_run", [("--set", "scan.realtime.priority=10",
+                                          "--set", "scan.realtime.cpus=[0]")], indirect=True)
+def test_the_interface_process_runs_with_normal_scheduling_on_every_cpu(runtime_run):
+    """The scan thread runs SCHED_FIFO on CPU 0; the interface process, the first one and one
+    started after the real-time options, runs SCHED_OTHER on every CPU."""
+    proc, sock, port, err = runtime_run
+    every = os.sched_getaffinity(0)
+    scan = [int(t.name) for t in Path(f"/proc/{proc.pid}/task").iterdir()
+            if os.sched_getscheduler(int(t.name)) == os.SCHED_FIFO]
+    assert scan and all(os.sched_getaffinity(t) == {0} for t in scan)
+    [child] = _children(proc.pid)
+    assert _sched(child) == (os.SCHED_OTHER, every)
+    os.kill(child, signal.SIGKILL)
+    [new] = _until(lambda: [c for c in _children(proc.pid) if c != child], 15)
+    _until(lambda: _read_sp(port) is not None, 30)
+    assert _sched(new) == (os.SCHED_OTHER, every)
 
 
 def test_a_stopped_interface_process_is_killed_and_restarted(runtime_run):
