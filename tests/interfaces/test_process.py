@@ -223,7 +223,9 @@ def test_an_interface_process_that_cannot_start_stops_smcrt_run(tmp_path):
     assert out.returncode == 1
     [line] = [x for x in out.stderr.splitlines() if "cannot start the operator interfaces" in x]
     assert "ERROR runtime.config: cannot start the operator interfaces: " in line
-    assert line.endswith("Could not start listen, please check address."), line  # pymodbus
+    # the server's own words: pymodbus's, or the bind error of the view's own server
+    assert line.endswith(("Could not start listen, please check address.",
+                          "address already in use")), line
 
 
 def test_the_supervision_section_is_checked_like_every_other(tmp_path):
