@@ -1,4 +1,5 @@
-"""Shared set-up for the interface tests: a real-time SIL rig running in a thread."""
+"""Shared set-up for the interface tests: a real-time SIL rig running in a thread, and the
+interface process's side of the channel hosted in the test process (:func:`scan_link`)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from pathlib import Path
 
 from runtime.block import AlarmLimits, LoopConfig
 from runtime.clock import RealTimeClock
+from runtime.interface_channel import ScanEnd, ScanFacts, ScanLink, channel
 from tests.sil import rig
 
 LIMITS = dict(op_low=-2.0, op_high=3.0, sp_low=-5.0, sp_high=5.0)
@@ -48,10 +50,22 @@ def running_opcua(directory, **server_kw):
     users = Path(directory) / "users"
     PasswordFile.set_entry(users, "alice", "correct horse")
     with running_rig() as r:
-        srv = OpcUaServer(r.executive, host="127.0.0.1", port=free_port(), users=users,
-                          **{"publish_interval": 0.05, **server_kw})
+        link = scan_link(r.executive, server_kw.pop("publish_interval", 0.05))
+        srv = OpcUaServer(link, host="127.0.0.1", port=free_port(), users=users, **server_kw)
         srv.start()
         try:
             yield r, srv
         finally:
             srv.stop()
+
+
+def scan_link(executive, interval: float = 0.5) -> ScanLink:
+    """The scan as an interface sees it: a real channel (socket pair), its scan end a
+    housekeeping hook of ``executive`` publishing every ``interval`` s, its interface end
+    read by a thread of this process (the interface process's code, hosted here)."""
+    scan_sock, iface_sock = channel()
+    end = ScanEnd(executive, interval)
+    end.attach(scan_sock)
+    link = ScanLink(iface_sock, ScanFacts.of(executive))
+    link.end = end                  # for tests that look at the scan side
+    return link

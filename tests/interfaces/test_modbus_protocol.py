@@ -13,7 +13,7 @@ import time
 import pytest
 
 from runtime.modbus_view import LOOP_FIELDS, ModbusView, loop_base
-from tests.interfaces.helpers import running_rig
+from tests.interfaces.helpers import running_rig, scan_link
 
 SIZE = loop_base(1)                     # one loop: registers 0..131
 MODE = loop_base(0) + LOOP_FIELDS["mode"][0]
@@ -28,7 +28,7 @@ def view():
 
 def view_of(executive, **kw) -> ModbusView:
     """A view of ``executive``'s loops on a free port, publishing every 0.05 s."""
-    return ModbusView(executive, port=0, publish_interval=0.05, **kw)
+    return ModbusView(scan_link(executive, 0.05), port=0, **kw)
 
 
 def first_snapshot(v: ModbusView) -> ModbusView:
@@ -291,6 +291,7 @@ def test_protocol_keys_in_the_configuration(tmp_path):
     from runtime.config.build import build, build_interfaces, interfaces_schema
     from runtime.config.loader import ConfigError
     from runtime.config.validate import load_config
+    from runtime.interface_process import build_served
 
     paper = Path(__file__).resolve().parents[2] / "config/examples/paper-4.1-imsmc.yaml"
     head = paper.read_text().split("\nsim:")[0] + "\ninterfaces:\n  modbus_view:\n"
@@ -307,8 +308,9 @@ def test_protocol_keys_in_the_configuration(tmp_path):
     assert "max_connections" in text.split("max_conections", 1)[1]          # the suggestion
     p.write_text(head + "    port: 0\n    idle_timeout: 7.5\n    max_connections: 3\n"
                         "    accept_unit_ff: false\n    device_id: 4\n")
-    view = build_interfaces(build(load_config(p), use_retain=False,
-                                  use_config_trend=False))["modbus_view"]
+    rt = build(load_config(p), use_retain=False, use_config_trend=False)
+    kinds = build_interfaces(rt)["interface_process"].kinds
+    view = build_served(kinds, scan_link(rt.executive))["modbus_view"]
     assert (view.server.idle_timeout, view.server.max_connections, view.unit_ids) == \
         (7.5, 3, (4,))
 
