@@ -4,7 +4,7 @@ A Unix domain stream socket, created owner-only (mode 0600, in a directory the o
 controls), speaking one JSON object per line in each direction::
 
     -> {"op": "status"}
-    <- {"ok": true, "status": {...}}          # Executive.status(), taken at the end of a scan
+    <- {"ok": true, "status": {...}}          # Executive.status() as of the end of a scan
     -> {"op": "command", "loop": "tic1", "action": "sp", "value": 42.0}
     <- {"ok": true, "message": "set point 42.0"}
     -> {"op": "bumptest", "action": "start", "options": {...}}    # runtime.commission.live
@@ -12,7 +12,9 @@ controls), speaking one JSON object per line in each direction::
 
 Nothing here touches a loop directly: commands go through :meth:`Executive.submit` and are
 applied at the start of the next scan (the one command path), and status snapshots are taken
-by the scan thread itself at the end of a scan, so no reader races the scan. Every command is
+by the scan thread itself at the end of a scan, so no reader races the scan. The scan thread
+takes only :meth:`Executive.status_capture` (copies of the statistics rings, no sort); the
+percentiles are computed here, in the socket's thread (:func:`runtime.scan.summarize_status`). Every command is
 logged by the executive with its source (``socket:uid=<uid>``).
 
 Access: the socket file's permission bits stop other users from connecting; the server also
@@ -31,7 +33,7 @@ import threading
 from pathlib import Path
 
 from runtime.interfaces import Interface, InterfaceSchema
-from runtime.scan import Command, Executive
+from runtime.scan import Command, Executive, summarize_status
 from runtime.control_client import default_socket_path, request  # noqa: F401  (the client half)
 
 log = logging.getLogger("runtime.control")
@@ -93,19 +95,24 @@ class ControlServer(Interface):
     def _housekeeping(self, executive: Executive, t: float) -> None:
         if self._snapshot_wanted.is_set():
             self._snapshot_wanted.clear()
-            snap = executive.status()
+            snap = executive.status_capture()
             with self._snapshot_ready:
                 self._snapshot = snap
                 self._snapshot_seq += 1
                 self._snapshot_ready.notify_all()
 
     def snapshot(self, timeout: float = 2.0) -> dict:
-        """A status taken by the scan thread; if the scan is not running, taken directly."""
+        """A status captured by the scan thread, its percentiles computed in this thread; if
+        the scan is not running, taken directly."""
         with self._snapshot_ready:
             seq = self._snapshot_seq
             self._snapshot_wanted.set()
             if self._snapshot_ready.wait_for(lambda: self._snapshot_seq != seq, timeout):
-                return self._snapshot
+                captured = self._snapshot
+            else:
+                captured = None
+        if captured is not None:
+            return summarize_status(captured)
         self._snapshot_wanted.clear()
         status = self.executive.status()
         status["stale"] = "the scan is not running: status read outside a scan"

@@ -26,6 +26,10 @@ machine's load.
 
 Statistics per task: start latency (lateness of the scan start against its deadline) and
 execution time, p50/p99/p99.9/max over a bounded ring, executions, overruns, skipped periods.
+Reading them is cheap for the scan: :meth:`Executive.status_capture` copies the rings (one
+memcpy each) and :func:`summarize_status` computes the percentiles afterwards, in the
+reader's thread, with numpy (whose sort and partition of int64 release the GIL, so they do
+not hold the scan either; Python's ``sorted`` holds it for the whole sort).
 """
 
 from __future__ import annotations
@@ -37,6 +41,8 @@ from array import array
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from drivers.base import Driver, Sample
 from drivers.quality import Quality, Reason
@@ -85,7 +91,8 @@ class LoopBinding:
 
 
 class Ring:
-    """Bounded ring of int64 samples with percentiles on demand (no allocation per push)."""
+    """Bounded ring of int64 samples (no allocation per push); percentiles from a
+    :meth:`snapshot`."""
 
     __slots__ = ("_a", "_n", "_i", "max")
 
@@ -104,15 +111,37 @@ class Ring:
         if v > self.max:
             self.max = v
 
+    def snapshot(self) -> RingSnapshot:
+        """The samples held now (a copy: one memcpy, about 30 us for 65536 samples) and the
+        maximum ever pushed."""
+        a = self._a
+        return RingSnapshot(a[: self._n] if self._n < len(a) else a[:], self.max)
+
     def percentiles(self, qs: Iterable[float]) -> list[float]:
-        if self._n == 0:
-            return [math.nan for _ in qs]
-        data = sorted(self._a[: self._n]) if self._n < len(self._a) else sorted(self._a)
-        n = len(data)
-        return [float(data[min(n - 1, max(0, math.ceil(q / 100.0 * n) - 1))]) for q in qs]
+        return self.snapshot().percentiles(qs)
 
     def __len__(self) -> int:
         return self._n
+
+
+@dataclass(frozen=True)
+class RingSnapshot:
+    """A copy of a :class:`Ring`'s samples (``array('q')``, in no particular order) and its
+    maximum (of every sample pushed, not only those held)."""
+
+    samples: array
+    max: int
+
+    def percentiles(self, qs: Iterable[float]) -> list[float]:
+        """Nearest-rank percentiles ``qs`` (0-100: rank ``ceil(q/100 n)``) of the samples, NaN
+        when there are none. ``np.partition`` on int64 releases the GIL while it works."""
+        qs = list(qs)
+        n = len(self.samples)
+        if n == 0:
+            return [math.nan for _ in qs]
+        ranks = [min(n - 1, max(0, math.ceil(q / 100.0 * n) - 1)) for q in qs]
+        data = np.partition(np.frombuffer(self.samples, dtype=np.int64), sorted(set(ranks)))
+        return [float(data[r]) for r in ranks]
 
 
 @dataclass
@@ -123,14 +152,35 @@ class TaskStats:
     overruns: int = 0
     skipped: int = 0
 
+    def snapshot(self) -> TaskStatsSnapshot:
+        """The counters and copies of the rings, cheap enough for the scan thread."""
+        return TaskStatsSnapshot(self.latency_ns.snapshot(), self.exec_ns.snapshot(),
+                                 self.executions, self.overruns, self.skipped)
+
     def summary(self) -> dict:
-        def pct(r: Ring) -> dict:
+        return self.snapshot().summary()
+
+
+@dataclass(frozen=True)
+class TaskStatsSnapshot:
+    """:class:`TaskStats` at one instant; :meth:`summary` computes its percentiles (in the
+    caller's thread)."""
+
+    latency: RingSnapshot
+    execution: RingSnapshot
+    executions: int
+    overruns: int
+    skipped: int
+
+    def summary(self) -> dict:
+        """Counters, and start latency and execution time p50/p99/p99.9/max in us."""
+        def pct(r: RingSnapshot) -> dict:
             p50, p99, p999 = r.percentiles((50, 99, 99.9))
             return {"p50_us": p50 / 1e3, "p99_us": p99 / 1e3, "p99_9_us": p999 / 1e3,
                     "max_us": r.max / 1e3}
         return {"executions": self.executions, "overruns": self.overruns,
-                "skipped_periods": self.skipped, "start_latency": pct(self.latency_ns),
-                "execution_time": pct(self.exec_ns)}
+                "skipped_periods": self.skipped, "start_latency": pct(self.latency),
+                "execution_time": pct(self.execution)}
 
 
 def _short(value, limit: int = 80) -> str:
@@ -600,6 +650,14 @@ class Executive:
 
     # -- observation -------------------------------------------------------------------------
     def status(self) -> dict:
+        """Time, counters, per task statistics with percentiles, loops, drivers (the
+        ``smcrt status`` document)."""
+        return summarize_status(self.status_capture())
+
+    def status_capture(self) -> dict:
+        """:meth:`status` without the percentiles' work: each task's ``stats`` is a
+        :class:`TaskStatsSnapshot` (copies of its rings). Cheap enough for the scan thread,
+        which alone may read the blocks; :func:`summarize_status` finishes it in any thread."""
         return {
             "time": self.k * self.period_ns / 1e9,
             "period": self.period,
@@ -607,12 +665,20 @@ class Executive:
             "virtual_clock": self.clock.virtual,
             "watchdog_trips": self.watchdog.trips if self.watchdog else 0,
             "tasks": {n: {"divisor": t.divisor, "phase": t.phase,
-                          **self.stats[n].summary()} for n, t in self.tasks.items()},
+                          "stats": self.stats[n].snapshot()} for n, t in self.tasks.items()},
             "loops": {n: b.status() for n, b in self.blocks.items()},
             "cpu_per_loop_us": {n: (ns / 1e3 / max(1, self._block_timed[n]))
                                 for n, ns in self.block_ns.items()},
             "drivers": {n: d.stats.snapshot() for n, d in self.drivers.items()},
         }
+
+
+def summarize_status(captured: dict) -> dict:
+    """:meth:`Executive.status` from an :meth:`Executive.status_capture` (a new dict; the
+    capture is left as it is, so several readers may finish the same one)."""
+    tasks = {n: {"divisor": t["divisor"], "phase": t["phase"], **t["stats"].summary()}
+             for n, t in captured["tasks"].items()}
+    return {**captured, "tasks": tasks}
 
 
 def lockstep(period: float, drivers: Mapping[str, Driver], loops: list[LoopBinding],

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import math
 import os
+import random
 import threading
 import time
 
@@ -18,7 +20,7 @@ from runtime.clock import (
     VirtualClock,
     apply_realtime_options,
 )
-from runtime.scan import Command, Executive, LoopBinding, Ring, Task
+from runtime.scan import Command, Executive, LoopBinding, Ring, Task, summarize_status
 from sim_plant.device import Channel, PlantDevice
 from sim_plant.plants import PAPER_PLANTS
 from tests.sil import IMSMC_41, rig
@@ -223,6 +225,50 @@ def test_ring_percentiles():
         r.push(v)
     assert len(r) == 8 and r.max == 20
     assert r.percentiles((50, 100)) == [16.0, 20.0]   # the last 8 values: 13..20
+
+
+def test_ring_percentiles_are_exact_nearest_rank_values():
+    rnd = random.Random(7)
+    values = list(range(1, 1001))
+    rnd.shuffle(values)
+    r = Ring(1000)
+    assert all(math.isnan(x) for x in r.percentiles((50, 99)))
+    for v in values:
+        r.push(v)
+    # rank ceil(q/100 n) of 1..1000 is the value itself (99.9/100 * 1000 is 999.0000000000001
+    # in binary floating point: rank 1000, the estimator's figure since it was written)
+    assert r.percentiles((50, 99, 99.8, 100, 0)) == [500.0, 990.0, 998.0, 1000.0, 1.0]
+    assert r.percentiles((99.9,)) == [1000.0]
+    snap = r.snapshot()
+    r.push(-5)                          # the snapshot is a copy: later pushes do not move it
+    assert snap.percentiles((50, 99.8)) == [500.0, 998.0] and snap.max == 1000
+    assert snap.percentiles((50, 99.8)) == [500.0, 998.0]      # asking twice changes nothing
+    # a wrapped ring: the last 1000 of 2500 random samples, against a plain sort
+    r = Ring(1000)
+    pushed = [rnd.randrange(-10 ** 9, 10 ** 12) for _ in range(2500)]
+    for v in pushed:
+        r.push(v)
+    held = sorted(pushed[-1000:])
+    qs = (50, 99, 99.9, 12.5)
+    assert r.percentiles(qs) == [float(held[math.ceil(q / 100 * 1000) - 1]) for q in qs]
+    assert r.max == max(pushed)
+
+
+def test_status_capture_finished_elsewhere_is_the_status():
+    r = rig()
+    ex = r.executive
+    for _ in range(40):                 # execution times; scan_once pushes no start latency
+        ex.scan_once()
+    for v in range(1, 101):             # known start latencies: 1..100 us
+        ex.stats["main"].latency_ns.push(v * 1000)
+    captured = ex.status_capture()
+    got = summarize_status(captured)
+    assert got == ex.status()
+    assert got["tasks"]["main"]["start_latency"] == {"p50_us": 50.0, "p99_us": 99.0,
+                                                     "p99_9_us": 100.0, "max_us": 100.0}
+    assert set(got["tasks"]["main"]) == {"divisor", "phase", "executions", "overruns",
+                                         "skipped_periods", "start_latency", "execution_time"}
+    assert summarize_status(captured) == got             # the capture is not consumed
 
 
 # -- real-time options -----------------------------------------------------------------------
