@@ -5,6 +5,9 @@ controls), speaking one JSON object per line in each direction::
 
     -> {"op": "status"}
     <- {"ok": true, "status": {...}}          # Executive.status() as of the end of a scan
+    -> {"op": "stats_reset"}
+    <- {"ok": true, "status": {...}}          # as "status", then every task's statistics
+                                              # start afresh (Executive.reset_statistics)
     -> {"op": "command", "loop": "tic1", "action": "sp", "value": 42.0}
     <- {"ok": true, "message": "set point 42.0"}
     -> {"op": "bumptest", "action": "start", "options": {...}}    # runtime.commission.live
@@ -66,6 +69,7 @@ class ControlServer(Interface):
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._snapshot_wanted = threading.Event()
+        self._reset_wanted = threading.Event()
         self._snapshot_ready = threading.Condition()
         self._snapshot: dict | None = None
         self._snapshot_seq = 0
@@ -96,16 +100,23 @@ class ControlServer(Interface):
         if self._snapshot_wanted.is_set():
             self._snapshot_wanted.clear()
             snap = executive.status_capture()
+            if self._reset_wanted.is_set():
+                self._reset_wanted.clear()
+                executive.reset_statistics()
+                log.info("t=%.3f task statistics reset (control socket)", t)
             with self._snapshot_ready:
                 self._snapshot = snap
                 self._snapshot_seq += 1
                 self._snapshot_ready.notify_all()
 
-    def snapshot(self, timeout: float = 2.0) -> dict:
+    def snapshot(self, timeout: float = 2.0, reset: bool = False) -> dict:
         """A status captured by the scan thread, its percentiles computed in this thread; if
-        the scan is not running, taken directly."""
+        the scan is not running, taken directly. ``reset``: the task statistics start afresh
+        right after the capture (in the same scan)."""
         with self._snapshot_ready:
             seq = self._snapshot_seq
+            if reset:
+                self._reset_wanted.set()
             self._snapshot_wanted.set()
             if self._snapshot_ready.wait_for(lambda: self._snapshot_seq != seq, timeout):
                 captured = self._snapshot
@@ -115,6 +126,9 @@ class ControlServer(Interface):
             return summarize_status(captured)
         self._snapshot_wanted.clear()
         status = self.executive.status()
+        if reset and self._reset_wanted.is_set():
+            self._reset_wanted.clear()
+            self.executive.reset_statistics()
         status["stale"] = "the scan is not running: status read outside a scan"
         return status
 
@@ -225,8 +239,8 @@ class ControlServer(Interface):
         if not isinstance(req, dict):
             return {"ok": False, "error": "request must be a JSON object"}
         op = req.get("op")
-        if op == "status":
-            return {"ok": True, "status": self.snapshot()}
+        if op in ("status", "stats_reset"):
+            return {"ok": True, "status": self.snapshot(reset=op == "stats_reset")}
         if op == "command":
             action = req.get("action")
             if not isinstance(action, str):
@@ -246,7 +260,7 @@ class ControlServer(Interface):
                     from runtime.commission.live import LiveBumpTests
                     self._bumptests = LiveBumpTests(self.executive)
             return self._bumptests.handle(req, f"socket:uid={uid}")
-        return {"ok": False, "error": f"unknown op {op!r} (status, command, bumptest)"}
+        return {"ok": False, "error": f"unknown op {op!r} (status, stats_reset, command, bumptest)"}
 
 
 def _json_default(o):

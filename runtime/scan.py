@@ -120,6 +120,11 @@ class Ring:
     def percentiles(self, qs: Iterable[float]) -> list[float]:
         return self.snapshot().percentiles(qs)
 
+    def clear(self) -> None:
+        """Forget every sample and the maximum (O(1))."""
+        self._n = self._i = 0
+        self.max = 0
+
     def __len__(self) -> int:
         return self._n
 
@@ -159,6 +164,12 @@ class TaskStats:
 
     def summary(self) -> dict:
         return self.snapshot().summary()
+
+    def reset(self) -> None:
+        """Empty the rings (maxima too) and zero the counters (scan thread only)."""
+        for r in (self.latency_ns, self.exec_ns):
+            r.clear()
+        self.executions = self.overruns = self.skipped = 0
 
 
 @dataclass(frozen=True)
@@ -671,6 +682,15 @@ class Executive:
                                 for n, ns in self.block_ns.items()},
             "drivers": {n: d.stats.snapshot() for n, d in self.drivers.items()},
         }
+
+
+    def reset_statistics(self) -> None:
+        """Start every task's statistics (rings, maxima, executions, overruns, skipped
+        periods) afresh: what :meth:`status` reports from then on is the window since. The
+        base scan's counters (``scan_stats``, published by the operator interfaces) are left
+        as they are. Scan thread only (or while no scan runs)."""
+        for st in self.stats.values():
+            st.reset()
 
 
 def summarize_status(captured: dict) -> dict:

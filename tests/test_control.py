@@ -8,6 +8,7 @@ import stat
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 
@@ -73,6 +74,24 @@ def test_bad_requests_get_clear_errors(running):
     assert "unknown op" in request(sock, {"op": "reboot"})["error"]
     assert request(sock, {"op": "command", "loop": "zz", "action": "sp", "value": 1})[
         "ok"] is False
+
+
+def test_stats_reset_returns_the_window_and_starts_a_new_one(running):
+    r, sock = running
+    ex = r.executive
+    while ex.stats["main"].executions < 50:
+        time.sleep(0.05)
+    scans0 = ex.scans
+    ex.stats["main"].latency_ns.push(10 ** 9)          # a 1 s lateness only the old window has
+    ex.scan_stats.overruns += 7                        # base counters: never reset
+    window = request(sock, {"op": "stats_reset"})
+    assert window["ok"]
+    old = window["status"]["tasks"]["main"]
+    assert old["executions"] >= 50 and old["start_latency"]["max_us"] == 1e6
+    after = request(sock, {"op": "status"})["status"]["tasks"]["main"]
+    assert 1 <= after["executions"] < ex.scans - scans0 + 1
+    assert after["start_latency"]["max_us"] < 1e6
+    assert ex.scans >= scans0 and ex.scan_stats.overruns >= 7
 
 
 def _raw(sock, data: bytes) -> dict:
