@@ -17,6 +17,7 @@ BENCHES = {
     "scan": "real-time executive latency vs cyclictest, loops per core",
     "sil": "lockstep SIL speed in-process, over virtual CAN, over Modbus TCP",
     "startup": "start-up of smcrt --help, status --help, validate --help vs python -c pass",
+    "interfaces": "the scan under hostile OPC UA / Modbus clients vs idle (smcrt run)",
 }
 
 
