@@ -40,8 +40,11 @@ long a thread that sleeps 1 ms at a time is held while another thread computes t
 percentiles with numpy (``summarize_status``) or with Python's ``sorted`` (the previous code).
 
 Goals (reported, never asserted): start-latency p99 in every attack phase <= 1.2x the idle
-phase's; no more overruns in an attack phase than in the idle phase; no lockout; the
-well-behaved clients' read p99 <= 50 ms in every phase, with no failed read.
+phase's; no more overruns (and watchdog trips) in an attack phase than in the idle phase, the
+same length; no lockout (the fresh client of every phase connects and reads within 10 s);
+the well-behaved clients' read p99 <= 50 ms in every phase, with no failed read. The machine's
+other jobs move every figure: judge a phase against the idle phase of the same run, beside
+its load.
 
     python bench/interfaces.py [--phase 5] [--ramp 1] [--json]
 """
@@ -326,42 +329,45 @@ def _browse_params(nodes, direction, reference):
 
 async def role_browse(url: str, stop: asyncio.Event) -> dict:
     """BrowseRequests of 10,000 NodesToBrowse (the address space's nodes found from the root,
-    breadth first, repeated to 10,000), one after the other."""
+    breadth first, repeated to 10,000), one after the other; a refused connection is
+    recorded and tried again a second later."""
     from asyncua import Client, ua
     rounds = []                    # [seconds, references, error]
-    client = Client(url, timeout=300.0)
-    await client.connect()
-    try:
-        seen = [client.nodes.root.nodeid]
-        known, frontier = {seen[0].to_string()}, list(seen)
-        while frontier and len(seen) < BROWSE_NODES:
-            results = await client.uaclient.browse(_browse_params(
-                frontier, ua.BrowseDirection.Forward, ua.ObjectIds.HierarchicalReferences))
-            frontier = []
-            for r in results:
-                for ref in r.References or ():
-                    nid = ref.NodeId
-                    if nid.to_string() not in known:
-                        known.add(nid.to_string())
-                        seen.append(nid)
-                        frontier.append(nid)
-        params = _browse_params([seen[i % len(seen)] for i in range(BROWSE_NODES)],
-                                ua.BrowseDirection.Both, ua.ObjectIds.References)
-        ready()
-        while not stop.is_set():
-            t0 = time.monotonic()
-            try:
+    seen: list = []
+    while not stop.is_set():
+        client = Client(url, timeout=300.0)
+        try:
+            await client.connect()
+            seen = [client.nodes.root.nodeid]
+            known, frontier = {seen[0].to_string()}, list(seen)
+            while frontier and len(seen) < BROWSE_NODES:
+                results = await client.uaclient.browse(_browse_params(
+                    frontier, ua.BrowseDirection.Forward, ua.ObjectIds.HierarchicalReferences))
+                frontier = []
+                for r in results:
+                    for ref in r.References or ():
+                        nid = ref.NodeId
+                        if nid.to_string() not in known:
+                            known.add(nid.to_string())
+                            seen.append(nid)
+                            frontier.append(nid)
+            params = _browse_params([seen[i % len(seen)] for i in range(BROWSE_NODES)],
+                                    ua.BrowseDirection.Both, ua.ObjectIds.References)
+            ready()
+            while not stop.is_set():
+                t0 = time.monotonic()
                 done, results = await _unless_stopped(stop, client.uaclient.browse(params))
                 if not done:
                     rounds.append([time.monotonic() - t0, 0, "unanswered when the phase ended"])
                     break
                 rounds.append([time.monotonic() - t0,
                                sum(len(r.References or ()) for r in results), None])
-            except Exception as exc:
-                rounds.append([time.monotonic() - t0, 0, _err(exc)])
-                await _sleep_or_stop(stop, 0.1)
-    finally:
-        client.disconnect_socket()
+        except Exception as exc:
+            rounds.append([0.0, 0, _err(exc)])
+            ready()                 # attacking, if only by trying to connect
+            await _sleep_or_stop(stop, 1.0)
+        finally:
+            client.disconnect_socket()
     return {"nodes_in_address_space": len(seen), "rounds": rounds}
 
 
@@ -603,10 +609,11 @@ def _reads(samples: list, t0: float, t1: float) -> dict:
             "max_ms": lat[-1] if lat else math.nan}
 
 
-def _scan_figures(status: dict) -> dict:
+def _scan_figures(status: dict, trips_before: int) -> dict:
     m = status["tasks"]["main"]
     return {"scans": m["executions"], "overruns": m["overruns"],
             "skipped_periods": m["skipped_periods"],
+            "watchdog_trips": status["watchdog_trips"] - trips_before,
             "start_latency_us": m["start_latency"], "execution_time_us": m["execution_time"]}
 
 
@@ -678,7 +685,7 @@ def run(args) -> dict:
                 not_ready = [w.role for w in workers if not w.wait_ready()]
                 time.sleep(args.ramp if workers else 0.0)
                 load0 = loadavg1()
-                control(sock, "stats_reset")
+                trips = control(sock, "stats_reset")["watchdog_trips"]
                 t0 = time.monotonic()
                 time.sleep(args.phase)
                 status = control(sock, "stats_reset")
@@ -690,7 +697,7 @@ def run(args) -> dict:
                     results.setdefault(w.role, []).append(w.stop())
                 phases[name] = {"seconds": t1 - t0, "attackers_not_ready": not_ready,
                                 "loadavg1_start": load0,
-                                "loadavg1_end": load1, "scan": _scan_figures(status),
+                                "loadavg1_end": load1, "scan": _scan_figures(status, trips),
                                 "window": [t0, t1], "probe": lockout,
                                 "attacks": {r: _attack_summary(r, v) for r, v in results.items()}}
                 print(f"phase {name}: done", file=sys.stderr)
@@ -743,7 +750,10 @@ def _goals(phases: dict) -> dict:
         "no_overrun_attributable_to_a_client": {
             "idle_overruns": idle["scan"]["overruns"],
             "worst_attack_overruns": max((p["scan"]["overruns"] for p in attacks), default=0),
-            "met": all(p["scan"]["overruns"] <= idle["scan"]["overruns"] for p in attacks)},
+            "watchdog_trips_under_attack": sum(p["scan"]["watchdog_trips"] for p in attacks),
+            "met": all(p["scan"]["overruns"] <= idle["scan"]["overruns"]
+                       and p["scan"]["watchdog_trips"] <= idle["scan"]["watchdog_trips"]
+                       for p in attacks)},
         "no_lockout": {"phases_locked_out": [n for n, p in phases.items()
                                              if not (p["probe"]["opcua"]["ok"]
                                                      and p["probe"]["modbus"]["ok"])],
@@ -767,7 +777,7 @@ def _table(res: dict) -> str:
         + ", ".join(f"{k} {v['median_ms']:.1f}/{v['max_ms']:.1f} ms"
                     for k, v in c["oversleep_of_a_1ms_sleeper_ms"].items()),
         f"{res['loops']} loops at {res['period_ms']:g} ms, {res['phase_seconds']:g} s per phase",
-        "phase      load  scans overruns  lat p50   p99  p99.9    max us  p99/idle  "
+        "phase      load  scans overruns wd  lat p50   p99  p99.9    max us  p99/idle  "
         "opcua p99/max ms fail  modbus p99/max ms fail  lockout",
     ]
     for name, ph in res["phases"].items():
@@ -777,6 +787,7 @@ def _table(res: dict) -> str:
         locked = [k for k, v in ph["probe"].items() if not v["ok"]]
         lines.append(
             f"{name:9s} {ph['loadavg1_end']:5.2f} {s['scans']:6d} {s['overruns']:8d} "
+            f"{s['watchdog_trips']:2d} "
             f"{lat['p50_us']:8.1f} {lat['p99_us']:6.0f} {lat['p99_9_us']:6.0f} "
             f"{lat['max_us']:9.0f} {ratio:9.2f}  "
             f"{ua_r.get('p99_ms', math.nan):8.1f}/{ua_r.get('max_ms', math.nan):7.1f} "

@@ -31,7 +31,8 @@ def test_bench_interfaces_runs_every_phase_and_reports_json():
         assert scan["scans"] > 0, name                   # the runtime scanned in every window
         assert set(scan["start_latency_us"]) == LATENCY_KEYS
         assert set(scan["execution_time_us"]) == LATENCY_KEYS
-        assert isinstance(scan["overruns"], int) and isinstance(ph["loadavg1_end"], float)
+        assert isinstance(scan["overruns"], int) and isinstance(scan["watchdog_trips"], int)
+        assert isinstance(ph["loadavg1_end"], float)
         assert set(ph["reads"]) == {"opcua_reader", "modbus_reader"}
         assert set(ph["probe"]) == {"opcua", "modbus"}
         assert all(isinstance(p["ok"], bool) for p in ph["probe"].values())
