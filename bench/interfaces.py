@@ -159,10 +159,10 @@ class Worker:
 
     def __init__(self, role: str, d: Path, n: int, args: list[str]):
         self.role, self.out = role, d / f"{role}-{n}-{time.monotonic_ns()}.json"
-        self.proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()),
-                                      "--role", role, "--out", str(self.out), *args],
-                                     cwd=ROOT, stdin=subprocess.DEVNULL,
-                                     stderr=open(d / f"{role}-{n}.log", "ab"))
+        with open(d / f"{role}-{n}.log", "ab") as log:
+            self.proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()),
+                                          "--role", role, "--out", str(self.out), *args],
+                                         cwd=ROOT, stdin=subprocess.DEVNULL, stderr=log)
 
     def wait_ready(self, timeout: float = 120.0) -> bool:
         t_end = time.monotonic() + timeout
@@ -662,13 +662,14 @@ def run(args) -> dict:
         sock = d / "ctl" / "control.sock"
         log_path = d / "runtime.log"
         env = dict(os.environ, PYTHONUNBUFFERED="1")
-        proc = subprocess.Popen([sys.executable, "-m", "runtime.cli.main", "run", str(cfg),
-                                 "--status-every", "0"], cwd=ROOT, env=env,
-                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                stderr=open(log_path, "wb"))
+        with open(log_path, "wb") as log:
+            proc = subprocess.Popen([sys.executable, "-m", "runtime.cli.main", "run", str(cfg),
+                                     "--status-every", "0"], cwd=ROOT, env=env,
+                                    stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                    stderr=log)
         wargs = ["--url", url, "--modbus-port", str(modbus_port)]
         phases = {}
-        readers = []
+        readers, workers = [], []
         try:
             wait_until("control socket", lambda: control(sock, "status", 5.0), 120, proc,
                        log_path)
@@ -695,6 +696,7 @@ def run(args) -> dict:
                 results: dict[str, list] = {}
                 for w in workers:
                     results.setdefault(w.role, []).append(w.stop())
+                workers = []
                 phases[name] = {"seconds": t1 - t0, "attackers_not_ready": not_ready,
                                 "loadavg1_start": load0,
                                 "loadavg1_end": load1, "scan": _scan_figures(status, trips),
@@ -702,6 +704,8 @@ def run(args) -> dict:
                                 "attacks": {r: _attack_summary(r, v) for r, v in results.items()}}
                 print(f"phase {name}: done", file=sys.stderr)
         finally:
+            for w in workers:                  # a phase that failed half-way
+                w.stop()
             reader_results = [w.stop() for w in readers]
             if proc.poll() is None:
                 proc.send_signal(signal.SIGINT)

@@ -17,8 +17,8 @@ Nothing here touches a loop directly: commands go through :meth:`Executive.submi
 applied at the start of the next scan (the one command path), and status snapshots are taken
 by the scan thread itself at the end of a scan, so no reader races the scan. The scan thread
 takes only :meth:`Executive.status_capture` (copies of the statistics rings, no sort); the
-percentiles are computed here, in the socket's thread (:func:`runtime.scan.summarize_status`). Every command is
-logged by the executive with its source (``socket:uid=<uid>``).
+percentiles are computed here, in the socket's thread (:func:`runtime.scan.summarize_status`).
+Every command is logged by the executive with its source (``socket:uid=<uid>``).
 
 Access: the socket file's permission bits stop other users from connecting; the server also
 checks the peer's uid (``SO_PEERCRED``) and refuses anyone but its own user and root.
