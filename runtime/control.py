@@ -4,7 +4,10 @@ A Unix domain stream socket, created owner-only (mode 0600, in a directory the o
 controls), speaking one JSON object per line in each direction::
 
     -> {"op": "status"}
-    <- {"ok": true, "status": {...}}          # Executive.status(), taken at the end of a scan
+    <- {"ok": true, "status": {...}}          # Executive.status() as of the end of a scan
+    -> {"op": "stats_reset"}
+    <- {"ok": true, "status": {...}}          # as "status", then every task's statistics
+                                              # start afresh (Executive.reset_statistics)
     -> {"op": "command", "loop": "tic1", "action": "sp", "value": 42.0}
     <- {"ok": true, "message": "set point 42.0"}
     -> {"op": "bumptest", "action": "start", "options": {...}}    # runtime.commission.live
@@ -12,8 +15,10 @@ controls), speaking one JSON object per line in each direction::
 
 Nothing here touches a loop directly: commands go through :meth:`Executive.submit` and are
 applied at the start of the next scan (the one command path), and status snapshots are taken
-by the scan thread itself at the end of a scan, so no reader races the scan. Every command is
-logged by the executive with its source (``socket:uid=<uid>``).
+by the scan thread itself at the end of a scan, so no reader races the scan. The scan thread
+takes only :meth:`Executive.status_capture` (copies of the statistics rings, no sort); the
+percentiles are computed here, in the socket's thread (:func:`runtime.scan.summarize_status`).
+Every command is logged by the executive with its source (``socket:uid=<uid>``).
 
 Access: the socket file's permission bits stop other users from connecting; the server also
 checks the peer's uid (``SO_PEERCRED``) and refuses anyone but its own user and root.
@@ -31,7 +36,7 @@ import threading
 from pathlib import Path
 
 from runtime.interfaces import Interface, InterfaceSchema
-from runtime.scan import Command, Executive
+from runtime.scan import Command, Executive, summarize_status
 from runtime.control_client import default_socket_path, request  # noqa: F401  (the client half)
 
 log = logging.getLogger("runtime.control")
@@ -64,6 +69,7 @@ class ControlServer(Interface):
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._snapshot_wanted = threading.Event()
+        self._reset_wanted = threading.Event()
         self._snapshot_ready = threading.Condition()
         self._snapshot: dict | None = None
         self._snapshot_seq = 0
@@ -93,21 +99,36 @@ class ControlServer(Interface):
     def _housekeeping(self, executive: Executive, t: float) -> None:
         if self._snapshot_wanted.is_set():
             self._snapshot_wanted.clear()
-            snap = executive.status()
+            snap = executive.status_capture()
+            if self._reset_wanted.is_set():
+                self._reset_wanted.clear()
+                executive.reset_statistics()
+                log.info("t=%.3f task statistics reset (control socket)", t)
             with self._snapshot_ready:
                 self._snapshot = snap
                 self._snapshot_seq += 1
                 self._snapshot_ready.notify_all()
 
-    def snapshot(self, timeout: float = 2.0) -> dict:
-        """A status taken by the scan thread; if the scan is not running, taken directly."""
+    def snapshot(self, timeout: float = 2.0, reset: bool = False) -> dict:
+        """A status captured by the scan thread, its percentiles computed in this thread; if
+        the scan is not running, taken directly. ``reset``: the task statistics start afresh
+        right after the capture (in the same scan)."""
         with self._snapshot_ready:
             seq = self._snapshot_seq
+            if reset:
+                self._reset_wanted.set()
             self._snapshot_wanted.set()
             if self._snapshot_ready.wait_for(lambda: self._snapshot_seq != seq, timeout):
-                return self._snapshot
+                captured = self._snapshot
+            else:
+                captured = None
+        if captured is not None:
+            return summarize_status(captured)
         self._snapshot_wanted.clear()
         status = self.executive.status()
+        if reset and self._reset_wanted.is_set():
+            self._reset_wanted.clear()
+            self.executive.reset_statistics()
         status["stale"] = "the scan is not running: status read outside a scan"
         return status
 
@@ -218,8 +239,8 @@ class ControlServer(Interface):
         if not isinstance(req, dict):
             return {"ok": False, "error": "request must be a JSON object"}
         op = req.get("op")
-        if op == "status":
-            return {"ok": True, "status": self.snapshot()}
+        if op in ("status", "stats_reset"):
+            return {"ok": True, "status": self.snapshot(reset=op == "stats_reset")}
         if op == "command":
             action = req.get("action")
             if not isinstance(action, str):
@@ -239,7 +260,7 @@ class ControlServer(Interface):
                     from runtime.commission.live import LiveBumpTests
                     self._bumptests = LiveBumpTests(self.executive)
             return self._bumptests.handle(req, f"socket:uid={uid}")
-        return {"ok": False, "error": f"unknown op {op!r} (status, command, bumptest)"}
+        return {"ok": False, "error": f"unknown op {op!r} (status, stats_reset, command, bumptest)"}
 
 
 def _json_default(o):
