@@ -142,6 +142,10 @@ class LoopConfig:
         sp_track_pv_in_manual: in MANUAL, the set point follows the PV.
         initial_mode, initial_sp, initial_output: the cold-start state.
         alarms: alarm limits.
+        pv_unit, op_unit: engineering units of the PV and OP points (display only; ``""``:
+            none given).
+        pv_range: ``(low, high)`` engineering span of the PV point (its linear scaling), or
+            ``None`` when the point has none (display only).
     """
 
     name: str
@@ -161,6 +165,9 @@ class LoopConfig:
     initial_sp: float = 0.0
     initial_output: float = 0.0
     alarms: AlarmLimits = field(default_factory=AlarmLimits)
+    pv_unit: str = ""
+    op_unit: str = ""
+    pv_range: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "bad_pv_action", BadPVAction(self.bad_pv_action))
@@ -517,6 +524,9 @@ class LoopBlock:
 
     # -- state for status, trends and retained state ----------------------------------------
     def status(self) -> dict:
+        """Plain data: the loop's state; ``alarms`` the active alarm names, ``alarm_states``
+        every alarm raised since start (name -> active, acknowledged, since (scan s),
+        message of its last activation)."""
         return {
             "name": self.name, "mode": self.mode.value, "sp": self.sp,
             "sp_target": self.sp_target, "pv": self.pv, "op": self.op,
@@ -525,6 +535,7 @@ class LoopBlock:
             "tracking": self.tracking is not None, "watchdog_tripped": self.watchdog_tripped,
             "awaiting_pv": self.awaiting_pv,
             "alarms": self.alarms.active_names(),
+            "alarm_states": self.alarms.to_dict(),
             "law": self.law_spec.kind, "tuning": dict(self.law_spec.tuning),
             "model": self.law_spec.model.to_dict(),
         }

@@ -30,6 +30,7 @@ import importlib
 import logging
 import math
 import threading
+import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
@@ -160,6 +161,14 @@ class Interface:
         return ()
 
     @classmethod
+    def loop_name_clashes(cls, section: BaseModel,
+                          loops: Iterable[str]) -> Iterable[tuple[str, str]]:
+        """``(loop name, why)`` of every loop the interface cannot serve under its name (it
+        clashes with something the interface creates); the validator refuses them at the
+        loop's name."""
+        return ()
+
+    @classmethod
     def implicit_section(cls, context: InterfaceContext) -> BaseModel | None:
         """The section to run with when the configuration has none (``None``: not run)."""
         return None
@@ -213,9 +222,12 @@ def refusal_is_out_of_range(config, action: str, value) -> bool:
 def light_status(ex: Executive, t: float) -> dict:
     """A snapshot cheap enough for the scan thread to take often (no percentiles).
 
-    ``loops``: :meth:`LoopBlock.status` of each loop plus its ``manual_op``; ``scan``: counters of the base scan and
-    of every task (executions, overruns, skipped periods, maximum start latency and execution
-    time in microseconds).
+    ``t``: the scan time (s; virtual in lockstep); ``wall_time``: the wall clock
+    (``time.time()``, s since the epoch) read at the end of the scan whose values these are,
+    in lockstep too (the real time at which the virtual scan ran), for the interfaces' source
+    timestamps. ``loops``: :meth:`LoopBlock.status` of each loop plus its ``manual_op``;
+    ``scan``: counters of the base scan and of every task (executions, overruns, skipped
+    periods, maximum start latency and execution time in microseconds).
     """
     tasks = {}
     for name, st in ex.stats.items():
@@ -225,7 +237,7 @@ def light_status(ex: Executive, t: float) -> dict:
                        "max_execution_us": st.exec_ns.max / 1e3}
     ss = ex.scan_stats
     return {
-        "t": t,
+        "t": t, "wall_time": time.time(),
         "scan": {"period": ex.period, "scans": ex.scans, "overruns": ss.overruns,
                  "skipped_periods": ss.skipped, "max_latency_us": ss.latency_ns.max / 1e3,
                  "watchdog_trips": ex.watchdog.trips if ex.watchdog else 0,

@@ -170,16 +170,6 @@ _QUALITY_STATUS = {"good": "Good", "stale": "UncertainLastUsableValue",
                    "out_of_range": "UncertainEngineeringUnitsExceeded",
                    "bad": "BadSensorFailure"}
 
-# (tag, snapshot key, variant type name); writable tags map to command actions
-_LOOP_TAGS = [
-    ("SP", "sp_target", "Double"), ("WorkingSP", "sp", "Double"), ("PV", "pv", "Double"),
-    ("OP", "op", "Double"), ("Mode", "mode", "String"), ("Quality", "quality", "String"),
-    ("Limited", "limited", "Boolean"), ("Fallback", "fallback", "String"),
-    ("Tracking", "tracking", "Boolean"), ("WatchdogTripped", "watchdog_tripped", "Boolean"),
-    ("AwaitingPV", "awaiting_pv", "Boolean"),
-    ("Alarms", "alarms", "String"), ("Law", "law", "String"),
-]
-_WRITABLE = {"SP": "sp", "OP": "output", "Mode": "mode"}
 _SCAN_TAGS = [
     ("Period", "period", "Double"), ("Time", None, "Double"), ("Scans", "scans", "UInt64"),
     ("Overruns", "overruns", "UInt64"), ("SkippedPeriods", "skipped_periods", "UInt64"),
@@ -273,6 +263,15 @@ class OpcUaServer(_InterfaceThread):
                     section.certificate_users)
 
     @classmethod
+    def loop_name_clashes(cls, section: OpcUaSchema, loops):
+        from runtime.opcua_space import reserved_clash
+        loops = list(loops)
+        for name in loops:
+            why = reserved_clash(name, loops)
+            if why is not None:
+                yield name, why
+
+    @classmethod
     def from_config(cls, section: OpcUaSchema, *, executive, context) -> OpcUaServer:
         def res(key, v):
             return str(context.resolve((key,), v)) if v else None
@@ -344,22 +343,22 @@ class OpcUaServer(_InterfaceThread):
         handler = self
 
         class CommandWrites(AttributeService):
-            """Writes to SP/Mode/OP become commands; anything else as asyncua does it."""
+            """Clients' writes to SP/Mode/OP become commands, their other writes are refused
+            (the server's own session writes as asyncua does); reads of
+            UserAccessLevel/UserExecutable answer for the session's user."""
 
             async def write(self, params, user=None):
                 from asyncua.crypto.permission_rules import User, UserRole
-                user = user if user is not None else User(role=UserRole.Admin)
-                out = []
-                for wv in params.NodesToWrite:
-                    target = handler._targets.get(wv.NodeId)
-                    if target is None:
-                        out.extend(await super().write(
-                            ua.WriteParameters(NodesToWrite=[wv]), user))
-                    else:
-                        out.append(await handler._write(target, wv, user))
-                return out
+                if user is None or user.role == UserRole.Admin:     # the server's own session
+                    return await super().write(params, user or User(role=UserRole.Admin))
+                return [await handler._write(wv, user) for wv in params.NodesToWrite]
+
+            def read(self, params):
+                return [handler._user_attribute(rv) or dv
+                        for rv, dv in zip(params.NodesToRead, super().read(params))]
 
         server.iserver.attribute_service = CommandWrites(self._aspace)
+        server.iserver.history_manager.read_history = self._history_read
         await server.start()
         self._server = server
         log.info("OPC UA server listening on %s (security %s, anonymous %s)",
@@ -373,26 +372,76 @@ class OpcUaServer(_InterfaceThread):
 
     async def _build(self, server, idx) -> None:
         from asyncua import ua
+
+        from runtime import opcua_space as sp
+        self._aspace = server.iserver.aspace
+        await self._identify(server)
+        loop_type = await sp.create_types(server, idx)
         root = await server.nodes.objects.add_object(ua.NodeId("SMCRuntime", idx), f"{idx}:SMCRuntime")
         scan = await root.add_object(ua.NodeId("Scan", idx), f"{idx}:Scan")
         for tag, _key, vt in _SCAN_TAGS:
             await self._var(scan, idx, f"Scan.{tag}", tag, vt)
         loops = await root.add_folder(ua.NodeId("Loops", idx), f"{idx}:Loops")
+        server_node = server.get_node(ua.ObjectIds.Server)
+        self._loop_of: dict = {}        # loop object node id -> loop name
+        self._methods: dict = {}        # method node id -> command action
         for name, cfg in self._configs.items():
-            obj = await loops.add_object(ua.NodeId(name, idx), f"{idx}:{name}")
-            for tag, _key, vt in _LOOP_TAGS:
-                array = tag == "Alarms"
-                var = await self._var(obj, idx, f"{name}.{tag}", tag, vt, array=array)
-                if tag in _WRITABLE:
-                    await var.set_writable()
-                    self._targets[var.nodeid] = (name, _WRITABLE[tag])
+            obj = await sp.instantiate_loop(loops, loop_type, name, idx)
+            self._loop_of[obj.nodeid] = name
+            await obj.set_event_notifier([ua.EventNotifier.SubscribeToEvents])
+            await server_node.add_reference(obj.nodeid, ua.ObjectIds.HasNotifier)
+            ranges = sp.eu_ranges(cfg)
+            for tag, _key, vt, analog in sp.LOOP_TAGS:
+                nid = ua.NodeId(f"{name}.{tag}", idx)
+                self._nodes[nid] = [getattr(ua.VariantType, vt), None]
+                if tag in sp.LOOP_WRITABLE:
+                    self._targets[nid] = (name, sp.LOOP_WRITABLE[tag])
+                if analog:
+                    unit = cfg.op_unit if tag == "OP" else cfg.pv_unit
+                    low, high = ranges[tag]
+                    await self._property(f"{name}.{tag}.EngineeringUnits",
+                                         sp.eu_information(unit))
+                    await self._property(f"{name}.{tag}.EURange", ua.Range(Low=low, High=high))
             for tag, v in (("SPLow", cfg.sp_low), ("SPHigh", cfg.sp_high),
                            ("OPLow", cfg.op_low), ("OPHigh", cfg.op_high)):
-                await self._var(obj, idx, f"{name}.{tag}", tag, "Double", init=float(v))
-            tun = await obj.add_object(ua.NodeId(f"{name}.Tuning", idx), f"{idx}:Tuning")
+                await server.get_node(ua.NodeId(f"{name}.{tag}", idx)).write_value(float(v))
+            tun = server.get_node(ua.NodeId(f"{name}.Tuning", idx))
             for key, v in self._tuning_keys[name].items():
                 await self._var(tun, idx, f"{name}.Tuning.{key}", key, _vtype(v), init=v)
-            await self._var(obj, idx, f"{name}.TuningJSON", "TuningJSON", "String")
+            self._nodes[ua.NodeId(f"{name}.TuningJSON", idx)] = [ua.VariantType.String, None]
+        for method in sp.LOOP_METHODS:
+            for owner in (*self._configs, sp.LOOP_TYPE):
+                nid = ua.NodeId(f"{owner}.{method}", idx)
+                self._methods[nid] = method
+                server.link_method(server.get_node(nid), self._method_callback(method))
+        ack = ua.NodeId(ua.ObjectIds.AcknowledgeableConditionType_Acknowledge)
+        self._methods[ack] = "ack"
+        server.link_method(server.get_node(ack), self._acknowledge_condition)
+        self._conditions = sp.Conditions(server, idx, {n: o for o, n in self._loop_of.items()})
+
+    async def _identify(self, server) -> None:
+        """ServerArray and BuildInfo name smc-runtime (version from the package metadata)."""
+        from datetime import datetime, timezone
+        from importlib import metadata
+
+        from asyncua import ua
+        try:
+            version = metadata.version("smc-runtime")
+        except metadata.PackageNotFoundError:
+            version = "unknown"
+        await server.set_build_info(
+            product_uri="urn:smc-runtime", manufacturer_name="smc-runtime project",
+            product_name="smc-runtime", software_version=version, build_number=version,
+            build_date=datetime.fromtimestamp(
+                Path(__file__).stat().st_mtime, timezone.utc))
+        await server.get_node(ua.ObjectIds.Server_ServerArray).write_value(
+            ua.Variant([self.application_uri], ua.VariantType.String))
+
+    async def _property(self, nid: str, value) -> None:
+        from asyncua import ua
+        await self._aspace.write_attribute_value(
+            ua.NodeId(nid, self._ns), ua.AttributeIds.Value,
+            ua.DataValue(ua.Variant(value, ua.VariantType.ExtensionObject)))
 
     async def _var(self, parent, idx, nid: str, browse: str, vt: str, array: bool = False,
                    init=None):
@@ -408,36 +457,46 @@ class OpcUaServer(_InterfaceThread):
 
     # -- values from the scan thread -----------------------------------------------------------
     async def _apply(self, snap: dict) -> None:
+        from datetime import datetime, timezone
+
         from asyncua import ua
+
+        from runtime.opcua_space import LOOP_TAGS, MODES
         idx = self._ns
         sc = snap["scan"]
+        ts = datetime.fromtimestamp(snap["wall_time"], timezone.utc)
         for tag, key, _vt in _SCAN_TAGS:
-            await self._set(ua.NodeId(f"Scan.{tag}", idx), snap["t"] if key is None else sc[key])
+            await self._set(ua.NodeId(f"Scan.{tag}", idx), snap["t"] if key is None else sc[key],
+                            ts)
         for name, st in snap["loops"].items():
-            for tag, key, _vt in _LOOP_TAGS:
+            for tag, key, _vt, _analog in LOOP_TAGS:
                 v = st[key]
                 status = None
                 if tag == "PV":
                     status = _QUALITY_STATUS.get(st["quality"], "BadSensorFailure")
+                elif tag == "Mode":
+                    v = MODES.index(v)
                 if v is None:
                     v = ""
-                await self._set(ua.NodeId(f"{name}.{tag}", idx), v, status)
+                await self._set(ua.NodeId(f"{name}.{tag}", idx), v, ts, status)
             tuning = st["tuning"]
             for key, v in tuning.items():
                 nid = ua.NodeId(f"{name}.Tuning.{key}", idx)
                 if nid in self._nodes:
-                    await self._set(nid, v)
+                    await self._set(nid, v, ts)
             await self._set(ua.NodeId(f"{name}.TuningJSON", idx),
-                            json.dumps(tuning, sort_keys=True, default=str))
+                            json.dumps(tuning, sort_keys=True, default=str), ts)
+            await self._conditions.update(name, st["alarm_states"], snap["wall_time"])
 
-    async def _set(self, nid, value, status: str | None = None) -> None:
-        """Write a value into the address space (subscriptions see it) if it changed."""
+    async def _set(self, nid, value, ts, status: str | None = None) -> None:
+        """Write a value into the address space (subscriptions see it) if it or its status
+        changed; Source and Server timestamps ``ts``, the wall-clock time of its scan."""
         from asyncua import ua
         entry = self._nodes[nid]
         vtype = entry[0]
         if vtype == ua.VariantType.Double:
             value = float(value)
-        elif vtype == ua.VariantType.UInt64:
+        elif vtype in (ua.VariantType.UInt64, ua.VariantType.Int32):
             value = int(value)
         elif vtype == ua.VariantType.String and not isinstance(value, (str, list)):
             value = "" if value is None else str(value)
@@ -449,35 +508,88 @@ class OpcUaServer(_InterfaceThread):
             return
         entry[1] = key
         dv = ua.DataValue(ua.Variant(value, vtype),
-                          StatusCode_=ua.StatusCode(getattr(ua.StatusCodes, status or "Good")))
+                          StatusCode_=ua.StatusCode(getattr(ua.StatusCodes, status or "Good")),
+                          SourceTimestamp=ts, ServerTimestamp=ts)
         await self._aspace.write_attribute_value(nid, ua.AttributeIds.Value, dv)
 
-    # -- writes from clients -------------------------------------------------------------------
-    async def _write(self, target, wv, user):
+    # -- services for the session's user -------------------------------------------------------
+    def _user_attribute(self, rv):
+        """UserAccessLevel of a writable variable and UserExecutable of a method for the
+        session's user (anonymous: read only, not executable); ``None``: as stored."""
         from asyncua import ua
-        from asyncua.crypto.permission_rules import UserRole
+
+        from runtime.opcua_space import SESSION_USER, is_writer
+        if rv.AttributeId == ua.AttributeIds.UserAccessLevel and rv.NodeId in self._targets:
+            bits = ua.AccessLevel.CurrentRead.mask
+            if is_writer(SESSION_USER.get()):
+                bits |= ua.AccessLevel.CurrentWrite.mask
+            return ua.DataValue(ua.Variant(bits, ua.VariantType.Byte))
+        if rv.AttributeId == ua.AttributeIds.UserExecutable and rv.NodeId in self._methods:
+            return ua.DataValue(ua.Variant(is_writer(SESSION_USER.get()), ua.VariantType.Boolean))
+        return None
+
+    async def _history_read(self, params):
+        """No history is served: BadHistoryOperationUnsupported for every known node."""
+        from asyncua import ua
+        out = []
+        for rv in params.NodesToRead:
+            code = ("BadHistoryOperationUnsupported" if rv.NodeId in self._aspace
+                    else "BadNodeIdUnknown")
+            out.append(ua.HistoryReadResult(StatusCode=ua.StatusCode(getattr(ua.StatusCodes, code))))
+        return out
+
+    # -- writes and calls from clients ---------------------------------------------------------
+    async def _write(self, wv, user):
+        """A Write of one value: SP/Mode/OP become commands; every other node refuses."""
+        from asyncua import ua
+
+        from runtime.opcua_space import MODES, is_writer
+
+        def bad(name):
+            return ua.StatusCode(getattr(ua.StatusCodes, name))
+
+        target = self._targets.get(wv.NodeId)
+        if target is None:
+            if wv.NodeId not in self._aspace:
+                return bad("BadNodeIdUnknown")
+            if wv.AttributeId not in self._aspace.get(wv.NodeId).attributes:
+                return bad("BadAttributeIdInvalid")
+            return bad("BadNotWritable")
+        if not is_writer(user):
+            return bad("BadUserAccessDenied")
+        if wv.AttributeId != ua.AttributeIds.Value:
+            return bad("BadNotWritable")
+        if wv.IndexRange:
+            return bad("BadWriteNotSupported")
+        variant = wv.Value.Value if wv.Value is not None else None
+        vt = variant.VariantType if variant is not None else None
+        v = variant.Value if variant is not None else None
+        loop_name, action = target
+        if action == "mode":
+            if vt == ua.VariantType.Int32 and 0 <= v < len(MODES):
+                value = MODES[v]
+            elif vt == ua.VariantType.Int32:
+                return bad("BadOutOfRange")
+            elif vt == ua.VariantType.String:
+                value = v.strip().lower()       # the mode's name (documented)
+            else:
+                return bad("BadTypeMismatch")
+        elif vt != ua.VariantType.Double:
+            return bad("BadTypeMismatch")
+        else:
+            value = float(v)
+        return await self._command_status(loop_name, action, value, user)
+
+    async def _command_status(self, loop_name: str, action: str, value, user):
+        """Submit a command as ``opcua:<user>``; its outcome as a StatusCode (see the module
+        docstring)."""
+        from asyncua import ua
 
         from runtime.interfaces import refusal_is_out_of_range
 
         def bad(name):
             return ua.StatusCode(getattr(ua.StatusCodes, name))
 
-        loop_name, action = target
-        if user.role not in (UserRole.User, UserRole.Admin) or not user.name:
-            return bad("BadUserAccessDenied")
-        if wv.AttributeId != ua.AttributeIds.Value:
-            return bad("BadNotWritable")
-        if wv.IndexRange:
-            return bad("BadWriteNotSupported")
-        v = wv.Value.Value.Value if wv.Value is not None and wv.Value.Value is not None else None
-        if action == "mode":
-            if not isinstance(v, str):
-                return bad("BadTypeMismatch")
-            value = v.strip().lower()
-        else:
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                return bad("BadTypeMismatch")
-            value = float(v)
         cmd = await self.command(loop_name, action, value, f"opcua:{user.name}")
         if cmd is None:
             return bad("BadTimeout")
@@ -488,6 +600,74 @@ class OpcUaServer(_InterfaceThread):
             return bad("BadNodeIdUnknown")
         return bad("BadOutOfRange" if refusal_is_out_of_range(cfg, action, value)
                    else "BadInvalidState")
+
+    async def _call(self, method: str, parent, *args):
+        """A loop method (SetMode, SetSetpoint, SetOutput, Acknowledge) on loop object
+        ``parent``: one argument of the declared type, then the command as a write is."""
+        from asyncua import ua
+
+        from runtime.opcua_space import LOOP_METHODS, MODES, SESSION_USER, is_writer
+
+        def result(code, arg_results=()):
+            return ua.CallMethodResult(StatusCode=ua.StatusCode(getattr(ua.StatusCodes, code)),
+                                       InputArgumentResults=list(arg_results))
+
+        user = SESSION_USER.get()
+        loop_name = self._loop_of.get(parent)
+        if loop_name is None:
+            return result("BadMethodInvalid")
+        if not is_writer(user):
+            return result("BadUserAccessDenied")
+        action, _arg, vt, _doc = LOOP_METHODS[method]
+        if len(args) < 1:
+            return result("BadArgumentsMissing")
+        if len(args) > 1:
+            return result("BadTooManyArguments", ["Good"] + ["BadTooManyArguments"] * (len(args) - 1))
+        arg = args[0]
+        if arg.VariantType != getattr(ua.VariantType, vt):
+            return result("BadInvalidArgument", ["BadTypeMismatch"])
+        value = arg.Value
+        if action == "mode":
+            if not 0 <= value < len(MODES):
+                return result("BadInvalidArgument", ["BadOutOfRange"])
+            value = MODES[value]
+        elif action == "ack":
+            value = value or None              # "": every alarm of the loop
+        status = await self._command_status(loop_name, action, value, user)
+        return ua.CallMethodResult(StatusCode=status, InputArgumentResults=[ua.StatusCode()])
+
+    def _method_callback(self, method: str):
+        """asyncua's method callback for ``method`` (it passes the object, not the method)."""
+        async def callback(parent, *args):
+            return await self._call(method, parent, *args)
+        return callback
+
+    async def _acknowledge_condition(self, parent, *args):
+        """Acknowledge (AcknowledgeableConditionType) of a loop alarm's condition node
+        ``parent`` with [EventId, Comment]: the ``ack`` command of that alarm."""
+        from asyncua import ua
+
+        from runtime.opcua_space import SESSION_USER, is_writer
+
+        def code(name):
+            return ua.StatusCode(getattr(ua.StatusCodes, name))
+
+        key = self._conditions.condition_of(parent)
+        if key is None:
+            return code("BadNodeIdUnknown" if parent not in self._aspace else "BadMethodInvalid")
+        user = SESSION_USER.get()
+        if not is_writer(user):
+            return code("BadUserAccessDenied")
+        if len(args) < 2:
+            return code("BadArgumentsMissing")
+        if args[0].VariantType != ua.VariantType.ByteString:
+            return ua.CallMethodResult(StatusCode=code("BadInvalidArgument"),
+                                       InputArgumentResults=[code("BadTypeMismatch"), code("Good")])
+        if args[0].Value != self._conditions.last_event_id(key):
+            return code("BadEventIdUnknown")
+        if self._conditions.acked(key):
+            return code("BadConditionBranchAlreadyAcked")
+        return await self._command_status(key[0], "ack", key[1], user)
 
 
 def _vtype(v) -> str:
@@ -547,6 +727,9 @@ class _Rules:
 
     def check_validity(self, user, action_type_id, body) -> bool:
         from asyncua.crypto.permission_rules import UserRole
+
+        from runtime.opcua_space import SESSION_USER
+        SESSION_USER.set(user)              # for the services asyncua calls without the user
         if self._refuse_all:
             return False
         role = getattr(user, "role", UserRole.Anonymous)

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from drivers.base import Driver
+from drivers.scaling import Linear
 from runtime.block import AlarmLimits, LawSpec, LoopBlock, LoopConfig
 from runtime.clock import Clock, RealTimeClock, VirtualClock
 from runtime.config.loader import ConfigError, Issue
@@ -141,7 +142,22 @@ class Runtime:
         return failed
 
 
-def _loop_config(spec) -> LoopConfig:
+def _point_facts(drivers: dict[str, Driver], pv: str, op: str) -> dict:
+    """Units of a loop's PV and OP points and the PV point's linear engineering span."""
+    facts = {}
+    for drv in drivers.values():
+        if pv in drv.inputs:
+            point = drv.inputs[pv]
+            facts["pv_unit"] = point.unit
+            sc = point.scaling
+            if isinstance(sc, Linear):
+                facts["pv_range"] = (min(sc.eu_min, sc.eu_max), max(sc.eu_min, sc.eu_max))
+        if op in drv.outputs:
+            facts["op_unit"] = drv.outputs[op].unit
+    return facts
+
+
+def _loop_config(spec, drivers: dict[str, Driver]) -> LoopConfig:
     s = spec.schema
     inf = math.inf
     a = s.alarms
@@ -164,6 +180,7 @@ def _loop_config(spec) -> LoopConfig:
         initial_output=s.initial_output,
         alarms=AlarmLimits(pv_high=a.pv_high, pv_low=a.pv_low, deviation=a.deviation,
                            deadband=a.deadband, output_limited=a.output_limited),
+        **_point_facts(drivers, s.pv, s.op),
     )
 
 
@@ -223,7 +240,7 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
     blocks: dict[str, LoopBlock] = {}
     bindings = []
     for name, spec in config.loops.items():
-        block = LoopBlock(_loop_config(spec), LawSpec(spec.schema.law, spec.model,
+        block = LoopBlock(_loop_config(spec, drivers), LawSpec(spec.schema.law, spec.model,
                                                       dict(spec.tuning)), spec.period)
         blocks[name] = block
         bindings.append(LoopBinding(block, spec.schema.pv, spec.schema.op,

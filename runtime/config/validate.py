@@ -408,6 +408,9 @@ class _Validator:
             except ValueError as exc:
                 self.err(p + tuple(getattr(exc, "path", ())), getattr(exc, "message", str(exc)))
                 continue
+            for loop, why in cls.loop_name_clashes(s, list(loops)):
+                self.err(("loops", loop), f"loop name {loop!r} {why} (interfaces.{kind})",
+                         key=True)
             for ref, loop in cls.loop_references(s):
                 if loop not in loops:
                     self.err(p + tuple(ref), f"unknown loop {loop!r}" + suggest(loop, loops)

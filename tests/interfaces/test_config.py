@@ -104,3 +104,19 @@ def test_smcrt_run_serves_the_interfaces_and_notifies_systemd(tmp_path):
             proc.kill()
             proc.communicate()
         notify.close()
+
+
+def test_loop_name_clashing_with_an_opcua_node_is_an_error_at_the_loop(tmp_path):
+    p = _config(tmp_path, "  opcua: {port: 0}\n")
+    p.write_text(p.read_text().replace("\n  tic1:\n", "\n  Scan:\n", 1))
+    line = p.read_text().splitlines().index("  Scan:") + 1
+    out = subprocess.run([sys.executable, "-m", "runtime.cli.main", "validate", str(p)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert f"{p}:{line}:3" in out.stderr and "loops.Scan" in out.stderr
+    assert "clashes with the OPC UA server's node 'Scan'" in out.stderr
+    # without an OPC UA server the name is free
+    p.write_text(p.read_text().replace("interfaces:\n  opcua: {port: 0}\n", ""))
+    out = subprocess.run([sys.executable, "-m", "runtime.cli.main", "validate", str(p)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr

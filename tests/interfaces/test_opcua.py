@@ -98,7 +98,7 @@ def test_reads_every_tag(server):
                 "Tracking", "WatchdogTripped", "AwaitingPV", "Alarms", "Law", "SPLow", "SPHigh", "OPLow",
                 "OPHigh", "TuningJSON", "Tuning.lam", "Tuning.kd", "Tuning.delta"}
     assert expected <= set(values)
-    assert values["SP"] == 1.0 and values["Mode"] == "auto" and values["Quality"] == "good"
+    assert values["SP"] == 1.0 and values["Mode"] == 1 and values["Quality"] == "good"   # SmcMode auto
     assert values["AwaitingPV"] is False
     assert values["Law"] == "imsmc" and values["Tuning.lam"] == 0.1
     assert (values["SPLow"], values["SPHigh"], values["OPLow"], values["OPHigh"]) == \
@@ -171,7 +171,7 @@ def test_out_of_range_and_state_refusals(server):
     assert codes["mode"] == ua.StatusCodes.BadOutOfRange
     assert codes["op_in_auto"] == ua.StatusCodes.BadInvalidState
     assert codes["type"] == ua.StatusCodes.BadTypeMismatch
-    assert codes["readonly"] == ua.StatusCodes.BadUserAccessDenied
+    assert codes["readonly"] == ua.StatusCodes.BadNotWritable
     assert r.block.sp_target == sp_before and r.block.mode.value == "auto"
     refused = [e for e in r.executive.command_log if not e["ok"]]
     assert {e["value"] for e in refused if e["action"] == "sp"} >= {99.0}

@@ -152,7 +152,7 @@ def test_untrusted_certificate_reads_but_may_not_write(server, pki):
             loop_mode = await c.get_node(ua.NodeId("tic1.Mode", ns)).read_value()
             return sp, loop_mode, await _write_sp(c, ns, 2.0)
     sp, loop_mode, code = run(go())
-    assert sp == r.block.sp_target == 1.0 and loop_mode == "auto"
+    assert sp == r.block.sp_target == 1.0 and loop_mode == 1     # SmcMode auto
     assert code == ua.StatusCodes.BadUserAccessDenied
     assert len(r.executive.command_log) == before       # nothing reached the loop
 
