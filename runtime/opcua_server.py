@@ -443,13 +443,11 @@ class OpcUaServer(_InterfaceThread):
             ua.NodeId(nid, self._ns), ua.AttributeIds.Value,
             ua.DataValue(ua.Variant(value, ua.VariantType.ExtensionObject)))
 
-    async def _var(self, parent, idx, nid: str, browse: str, vt: str, array: bool = False,
-                   init=None):
+    async def _var(self, parent, idx, nid: str, browse: str, vt: str, init=None):
         from asyncua import ua
         vtype = getattr(ua.VariantType, vt)
         if init is None:
-            init = [] if array else {"Double": math.nan, "String": "", "Boolean": False,
-                                     "UInt64": 0}[vt]
+            init = {"Double": math.nan, "String": "", "Boolean": False, "UInt64": 0}[vt]
         node_id = ua.NodeId(nid, idx)
         var = await parent.add_variable(node_id, f"{idx}:{browse}", ua.Variant(init, vtype))
         self._nodes[node_id] = [vtype, None]
@@ -535,7 +533,7 @@ class OpcUaServer(_InterfaceThread):
         for rv in params.NodesToRead:
             code = ("BadHistoryOperationUnsupported" if rv.NodeId in self._aspace
                     else "BadNodeIdUnknown")
-            out.append(ua.HistoryReadResult(StatusCode=ua.StatusCode(getattr(ua.StatusCodes, code))))
+            out.append(ua.HistoryReadResult(StatusCode_=ua.StatusCode(getattr(ua.StatusCodes, code))))
         return out
 
     # -- writes and calls from clients ---------------------------------------------------------
@@ -609,8 +607,7 @@ class OpcUaServer(_InterfaceThread):
         from runtime.opcua_space import LOOP_METHODS, MODES, SESSION_USER, is_writer
 
         def result(code, arg_results=()):
-            return ua.CallMethodResult(StatusCode=ua.StatusCode(getattr(ua.StatusCodes, code)),
-                                       InputArgumentResults=list(arg_results))
+            return _call_result(code, arg_results)
 
         user = SESSION_USER.get()
         loop_name = self._loop_of.get(parent)
@@ -634,7 +631,7 @@ class OpcUaServer(_InterfaceThread):
         elif action == "ack":
             value = value or None              # "": every alarm of the loop
         status = await self._command_status(loop_name, action, value, user)
-        return ua.CallMethodResult(StatusCode=status, InputArgumentResults=[ua.StatusCode()])
+        return ua.CallMethodResult(StatusCode_=status, InputArgumentResults=[ua.StatusCode()])
 
     def _method_callback(self, method: str):
         """asyncua's method callback for ``method`` (it passes the object, not the method)."""
@@ -661,13 +658,22 @@ class OpcUaServer(_InterfaceThread):
         if len(args) < 2:
             return code("BadArgumentsMissing")
         if args[0].VariantType != ua.VariantType.ByteString:
-            return ua.CallMethodResult(StatusCode=code("BadInvalidArgument"),
-                                       InputArgumentResults=[code("BadTypeMismatch"), code("Good")])
+            return _call_result("BadInvalidArgument", ["BadTypeMismatch", "Good"])
         if args[0].Value != self._conditions.last_event_id(key):
             return code("BadEventIdUnknown")
         if self._conditions.acked(key):
             return code("BadConditionBranchAlreadyAcked")
         return await self._command_status(key[0], "ack", key[1], user)
+
+
+def _call_result(code: str, arg_results=()):
+    """A method call's result: status ``code`` and one status per input argument (names)."""
+    from asyncua import ua
+
+    def status(name):
+        return ua.StatusCode(getattr(ua.StatusCodes, name))
+    return ua.CallMethodResult(StatusCode_=status(code),
+                               InputArgumentResults=[status(c) for c in arg_results])
 
 
 def _vtype(v) -> str:

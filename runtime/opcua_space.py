@@ -20,7 +20,8 @@ import uuid
 from datetime import datetime, timezone
 
 from asyncua import ua
-from asyncua.common import event_objects
+from asyncua.common.events import get_event_obj_from_type_node
+from asyncua.common.node import Node
 from asyncua.common.instantiate_util import instantiate
 from asyncua.common.structures104 import new_enum
 
@@ -143,7 +144,8 @@ async def create_types(server, idx: int):
     returns the type's node."""
     mode = await new_enum(server, ua.NodeId(MODE_TYPE, idx), ua.QualifiedName(MODE_TYPE, idx),
                           list(MODES))
-    await mode.add_property(0, "EnumStrings", ua.Variant(
+    await mode.add_property(ua.NodeId(f"{MODE_TYPE}.EnumStrings", idx),
+                            ua.QualifiedName("EnumStrings", 0), ua.Variant(
         [ua.LocalizedText(m) for m in MODES], ua.VariantType.LocalizedText))
     base = server.get_node(ua.ObjectIds.BaseObjectType)
     t = await base.add_object_type(ua.NodeId(LOOP_TYPE, idx), f"{idx}:{LOOP_TYPE}")
@@ -188,24 +190,28 @@ def _nan() -> ua.Variant:
 
 async def _add_analog(parent, nid, bname, analog_type):
     """An AnalogItemType variable (Double) with Mandatory EngineeringUnits and EURange."""
-    var = await parent.add_variable(nid, bname, _nan())
-    await _retype(var, analog_type)
-    eu = await var.add_property(0, "EngineeringUnits", ua.Variant(
-        eu_information(""), ua.VariantType.ExtensionObject),
-        datatype=ua.NodeId(ua.ObjectIds.EUInformation))
-    rng = await var.add_property(0, "EURange", ua.Variant(
-        ua.Range(Low=float("-inf"), High=float("inf")), ua.VariantType.ExtensionObject),
-        datatype=ua.NodeId(ua.ObjectIds.Range))
-    for prop in (eu, rng):
+    from asyncua.common.node import Node
+    attrs = ua.VariableAttributes(
+        DisplayName=ua.LocalizedText(bname.split(":", 1)[1]), Value=_nan(),
+        DataType=ua.NodeId(ua.ObjectIds.Double), ValueRank=-1,
+        AccessLevel=ua.AccessLevel.CurrentRead.mask,
+        UserAccessLevel=ua.AccessLevel.CurrentRead.mask)
+    item = ua.AddNodesItem(
+        RequestedNewNodeId=nid, BrowseName=ua.QualifiedName.from_string(bname),
+        NodeClass_=ua.NodeClass.Variable, ParentNodeId=parent.nodeid,
+        ReferenceTypeId=ua.NodeId(ua.ObjectIds.HasComponent), TypeDefinition=analog_type,
+        NodeAttributes=attrs)
+    res = (await parent.session.add_nodes([item]))[0]
+    res.StatusCode.check()
+    var = Node(parent.session, res.AddedNodeId)
+    for name, value, dtype in (
+            ("EngineeringUnits", eu_information(""), ua.ObjectIds.EUInformation),
+            ("EURange", ua.Range(Low=float("-inf"), High=float("inf")), ua.ObjectIds.Range)):
+        prop = await var.add_property(
+            ua.NodeId(f"{nid.Identifier}.{name}", nid.NamespaceIndex), ua.QualifiedName(name, 0),
+            ua.Variant(value, ua.VariantType.ExtensionObject), datatype=ua.NodeId(dtype))
         await prop.set_modelling_rule(True)
     return var
-
-
-async def _retype(var, type_id) -> None:
-    """Replace a variable's HasTypeDefinition (BaseDataVariableType) by ``type_id``."""
-    await var.delete_reference(ua.NodeId(ua.ObjectIds.BaseDataVariableType),
-                               ua.ObjectIds.HasTypeDefinition)
-    await var.add_reference(type_id, ua.ObjectIds.HasTypeDefinition)
 
 
 async def instantiate_loop(parent, loop_type, name: str, idx: int):
@@ -220,6 +226,23 @@ async def instantiate_loop(parent, loop_type, name: str, idx: int):
 SEVERITY = {"watchdog": 900, "law_fault": 800, "bad_pv": 800, "cascade_source_bad": 700,
             "pv_high": 700, "pv_low": 700, "deviation": 500, "output_limited": 300}
 """OPC UA Severity (1..1000) per loop alarm; another alarm name gets 500."""
+
+
+_DERIVED = {ua.ObjectIds.UtcTime: ua.VariantType.DateTime,
+            ua.ObjectIds.Duration: ua.VariantType.Double,
+            ua.ObjectIds.LocaleId: ua.VariantType.String}
+
+
+def _variant_type(dtype: ua.NodeId) -> ua.VariantType:
+    """The variant type of a DataType node id (asyncua's event fields keep some as node
+    ids, which it cannot encode): built-in types by number, the simple derived types
+    of the event types by their base, structures as ExtensionObject."""
+    if dtype.NamespaceIndex == 0 and isinstance(dtype.Identifier, int):
+        if 1 <= dtype.Identifier <= 25:
+            return ua.VariantType(dtype.Identifier)
+        if dtype.Identifier in _DERIVED:
+            return _DERIVED[dtype.Identifier]
+    return ua.VariantType.ExtensionObject
 
 
 def _text(s: str) -> ua.LocalizedText:
@@ -243,6 +266,7 @@ class Conditions:
         self._state: dict[tuple[str, str], tuple] = {}      # (loop, alarm) -> last state key
         self._event_id: dict[tuple[str, str], bytes] = {}   # (loop, alarm) -> last EventId
         self._by_node: dict[ua.NodeId, tuple[str, str]] = {}
+        self._template = None           # an AlarmConditionType event, made at the first alarm
 
     def condition_of(self, nid: ua.NodeId) -> tuple[str, str] | None:
         """``(loop, alarm)`` of a condition node id."""
@@ -270,7 +294,7 @@ class Conditions:
         nid = ua.NodeId(f"{loop}.Alarm.{alarm}", self._idx)
         item = ua.AddNodesItem(
             RequestedNewNodeId=nid, BrowseName=ua.QualifiedName(alarm, self._idx),
-            NodeClass=ua.NodeClass.Object, ParentNodeId=self._loop_nodes[loop],
+            NodeClass_=ua.NodeClass.Object, ParentNodeId=self._loop_nodes[loop],
             ReferenceTypeId=ua.NodeId(ua.ObjectIds.HasComponent),
             TypeDefinition=ua.NodeId(ua.ObjectIds.AlarmConditionType),
             NodeAttributes=ua.ObjectAttributes(DisplayName=_text(alarm),
@@ -283,9 +307,19 @@ class Conditions:
         active, acked = state
         severity = SEVERITY.get(alarm, 500)
         source = self._loop_nodes[loop]
-        ev = event_objects.AlarmCondition(sourcenode=source, severity=severity)
-        ev.add_property("NodeId", ua.NodeId(f"{loop}.Alarm.{alarm}", self._idx),
-                        ua.VariantType.NodeId)
+        if self._template is None:
+            # the event's fields and data types as the type node declares them
+            node = Node(self._server.iserver.isession, ua.NodeId(ua.ObjectIds.AlarmConditionType))
+            self._template = await get_event_obj_from_type_node(node)
+            self._template.add_property("NodeId", None, ua.VariantType.NodeId)   # ConditionId
+            types = self._template.data_types
+            for name, dt in types.items():
+                if isinstance(dt, ua.NodeId):
+                    types[name] = _variant_type(dt)
+        ev = copy.deepcopy(self._template)
+        ev.NodeId = ua.NodeId(f"{loop}.Alarm.{alarm}", self._idx)
+        ev.SourceNode = source
+        ev.Severity = severity
         when = datetime.fromtimestamp(wall_time, timezone.utc)
         eid = uuid.uuid4().bytes
         self._event_id[(loop, alarm)] = eid

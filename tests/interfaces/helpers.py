@@ -26,8 +26,9 @@ def free_port() -> int:
 
 @contextmanager
 def running_rig(period: float = 0.01, **kw):
-    """A real-time rig (IM-SMC on the paper's eq 36 plant) scanning in a thread."""
-    r = rig(config=loop_config(), clock=RealTimeClock(), period=period,
+    """A real-time rig (IM-SMC on the paper's eq 36 plant) scanning in a thread
+    (``config``: the loop's :class:`LoopConfig`, default :func:`loop_config`)."""
+    r = rig(config=kw.pop("config", None) or loop_config(), clock=RealTimeClock(), period=period,
             watchdog_factor=kw.pop("watchdog_factor", 50.0), **kw)
     t = threading.Thread(target=lambda: r.executive.run(open_drivers=False), daemon=True)
     t.start()
