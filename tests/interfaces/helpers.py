@@ -37,3 +37,18 @@ def running_rig(period: float = 0.01, **kw):
     finally:
         r.executive.stop()
         t.join(10)
+
+
+@contextmanager
+def opcua_rig(users=None, **kw):
+    """A running rig (:func:`running_rig` with ``kw``) served by an OPC UA server on a free
+    127.0.0.1 port (password file ``users``, snapshots every 50 ms): ``(rig, server)``."""
+    from runtime.opcua_server import OpcUaServer
+    with running_rig(**kw) as r:
+        srv = OpcUaServer(r.executive, host="127.0.0.1", port=free_port(), users=users,
+                          publish_interval=0.05)
+        srv.start()
+        try:
+            yield r, srv
+        finally:
+            srv.stop()

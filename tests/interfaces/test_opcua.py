@@ -13,9 +13,8 @@ import pytest
 asyncua = pytest.importorskip("asyncua")
 from asyncua import Client, ua  # noqa: E402
 
-from runtime.opcua_server import (  # noqa: E402
-    OpcUaServer, PasswordFile, hash_password, verify_password)
-from tests.interfaces.helpers import free_port, running_rig  # noqa: E402
+from runtime.opcua_server import PasswordFile, hash_password, verify_password  # noqa: E402
+from tests.interfaces.helpers import opcua_rig  # noqa: E402
 
 NS = "urn:smc-runtime"
 
@@ -25,14 +24,8 @@ def server(tmp_path_factory):
     d = tmp_path_factory.mktemp("opcua")
     users = d / "users"
     PasswordFile.set_entry(users, "alice", "correct horse")
-    with running_rig() as r:
-        srv = OpcUaServer(r.executive, host="127.0.0.1", port=free_port(), users=users,
-                          publish_interval=0.05)
-        srv.start()
-        try:
-            yield r, srv
-        finally:
-            srv.stop()
+    with opcua_rig(users) as rig_and_server:
+        yield rig_and_server
 
 
 def run(coro):

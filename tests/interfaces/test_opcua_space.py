@@ -16,9 +16,9 @@ asyncua = pytest.importorskip("asyncua")
 from asyncua import Client, ua  # noqa: E402
 
 from runtime.block import AlarmLimits  # noqa: E402
-from runtime.opcua_server import OpcUaServer, PasswordFile  # noqa: E402
+from runtime.opcua_server import PasswordFile  # noqa: E402
 from runtime.opcua_space import eu_information  # noqa: E402
-from tests.interfaces.helpers import free_port, loop_config, running_rig  # noqa: E402
+from tests.interfaces.helpers import loop_config, opcua_rig  # noqa: E402
 
 NS = "urn:smc-runtime"
 ALICE = ("alice", "correct horse")
@@ -31,14 +31,8 @@ def server(tmp_path_factory):
     PasswordFile.set_entry(users, *ALICE)
     cfg = loop_config(pv_unit="°C", op_unit="%", pv_range=(0.0, 10.0),
                       alarms=AlarmLimits(deviation=2.0))
-    with running_rig(config=cfg) as r:
-        srv = OpcUaServer(r.executive, host="127.0.0.1", port=free_port(), users=users,
-                          publish_interval=0.05)
-        srv.start()
-        try:
-            yield r, srv
-        finally:
-            srv.stop()
+    with opcua_rig(users, config=cfg) as rig_and_server:
+        yield rig_and_server
 
 
 def run(coro):
