@@ -5,6 +5,7 @@ from __future__ import annotations
 import socket
 import threading
 from contextlib import contextmanager
+from pathlib import Path
 
 from runtime.block import AlarmLimits, LoopConfig
 from runtime.clock import RealTimeClock
@@ -40,13 +41,16 @@ def running_rig(period: float = 0.01, **kw):
 
 
 @contextmanager
-def opcua_rig(users=None, **kw):
-    """A running rig (:func:`running_rig` with ``kw``) served by an OPC UA server on a free
-    127.0.0.1 port (password file ``users``, snapshots every 50 ms): ``(rig, server)``."""
-    from runtime.opcua_server import OpcUaServer
-    with running_rig(**kw) as r:
+def running_opcua(directory, config: LoopConfig | None = None, **server_kw):
+    """:func:`running_rig` (its loop ``config``) with an OPC UA server on 127.0.0.1 (an
+    ephemeral port) whose users file, written in ``directory``, holds ``alice`` with password
+    ``correct horse``; yields (rig, server)."""
+    from runtime.opcua_server import OpcUaServer, PasswordFile
+    users = Path(directory) / "users"
+    PasswordFile.set_entry(users, "alice", "correct horse")
+    with running_rig(config=config) as r:
         srv = OpcUaServer(r.executive, host="127.0.0.1", port=free_port(), users=users,
-                          publish_interval=0.05)
+                          **{"publish_interval": 0.05, **server_kw})
         srv.start()
         try:
             yield r, srv

@@ -14,18 +14,15 @@ asyncua = pytest.importorskip("asyncua")
 from asyncua import Client, ua  # noqa: E402
 
 from runtime.opcua_server import PasswordFile, hash_password, verify_password  # noqa: E402
-from tests.interfaces.helpers import opcua_rig  # noqa: E402
+from tests.interfaces.helpers import running_opcua  # noqa: E402
 
 NS = "urn:smc-runtime"
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    d = tmp_path_factory.mktemp("opcua")
-    users = d / "users"
-    PasswordFile.set_entry(users, "alice", "correct horse")
-    with opcua_rig(users) as rig_and_server:
-        yield rig_and_server
+    with running_opcua(tmp_path_factory.mktemp("opcua")) as (r, srv):
+        yield r, srv
 
 
 def run(coro):

@@ -16,9 +16,8 @@ asyncua = pytest.importorskip("asyncua")
 from asyncua import Client, ua  # noqa: E402
 
 from runtime.block import AlarmLimits  # noqa: E402
-from runtime.opcua_server import PasswordFile  # noqa: E402
 from runtime.opcua_space import eu_information  # noqa: E402
-from tests.interfaces.helpers import loop_config, opcua_rig  # noqa: E402
+from tests.interfaces.helpers import loop_config, running_opcua  # noqa: E402
 
 NS = "urn:smc-runtime"
 ALICE = ("alice", "correct horse")
@@ -26,13 +25,10 @@ ALICE = ("alice", "correct horse")
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    d = tmp_path_factory.mktemp("opcua_space")
-    users = d / "users"
-    PasswordFile.set_entry(users, *ALICE)
     cfg = loop_config(pv_unit="°C", op_unit="%", pv_range=(0.0, 10.0),
                       alarms=AlarmLimits(deviation=2.0))
-    with opcua_rig(users, config=cfg) as rig_and_server:
-        yield rig_and_server
+    with running_opcua(tmp_path_factory.mktemp("opcua_space"), cfg) as (r, srv):
+        yield r, srv
 
 
 def run(coro):
