@@ -1,30 +1,37 @@
 """OPC UA server for operators and SCADA (asyncua), in its own thread and event loop.
 
 Address space (namespace ``urn:smc-runtime``, string node ids; ``docs/operator-interfaces.md``
-has the full table)::
+has the full table; the types are :mod:`runtime.opcua_space`)::
 
     Objects/SMCRuntime/
       Scan/        Period (s), Time (s), Scans, Overruns, SkippedPeriods, WatchdogTrips,
                    MaxLatencyUs, CommandsLogged
-      Loops/<loop>/
-                   SP (writable), WorkingSP, PV, OP (writable in MANUAL), Mode (writable),
+      Loops/<loop>/                                           (SmcLoopType)
+                   SP (writable), WorkingSP, PV, OP (writable in MANUAL)  (AnalogItemType,
+                   EngineeringUnits, EURange), Mode (SmcMode enumeration, writable),
                    Quality, Limited, Fallback, Tracking, WatchdogTripped, Alarms, Law,
-                   SPLow, SPHigh, OPLow, OPHigh, Tuning/<param>, TuningJSON
+                   SPLow, SPHigh, OPLow, OPHigh, Tuning/<param>, TuningJSON,
+                   SetMode(), SetSetpoint(), SetOutput(), Acknowledge(),
+                   <alarm> (AlarmConditionType, once raised)
 
 Values come from the scan thread's snapshots (:class:`runtime.interfaces.ScanBridge`); this thread
-never reads a block. PV carries the quality of its sample as the OPC UA status code (GOOD:
-Good, STALE: UncertainLastUsableValue, OUT_OF_RANGE: UncertainEngineeringUnitsExceeded, BAD:
-BadSensorFailure).
+never reads a block. Each carries Source and Server timestamps = the wall clock of the scan
+that produced it (the snapshot's ``wall_time``). PV carries the quality of its sample as the
+OPC UA status code (GOOD: Good, STALE: UncertainLastUsableValue, OUT_OF_RANGE:
+UncertainEngineeringUnitsExceeded, BAD: BadSensorFailure). Loop alarms are
+AlarmConditionType events on the loop object and the Server object.
 
 Security model: anonymous sessions may read, browse and subscribe, never write (the service is
 refused with BadUserAccessDenied). Authenticated users (username/password checked against a
 file of scrypt or PBKDF2 hashes, see :func:`hash_password`; or a trusted client certificate
-mapped to a user name) may write SP, Mode and OP, nothing else. Every write becomes a
+mapped to a user name) may write SP, Mode and OP (and call the loop methods), nothing else
+(BadNotWritable; BadNodeIdUnknown for no such node). Every write or call becomes a
 :class:`~runtime.scan.Command` with source ``opcua:<user>``, applied at the start of the next
 scan; the write is answered after that scan: Good when applied, BadOutOfRange for a value
 outside the loop's limits (or an unknown mode; nothing is applied), BadInvalidState when the
 loop's state forbids it (OP outside MANUAL, SP in CASCADE, AUTO with a bad PV),
-BadTypeMismatch for a value of the wrong type, BadTimeout when no scan took it within
+BadTypeMismatch for a value of the wrong type (not a Double on SP/OP; neither the SmcMode
+Int32 nor a mode name on Mode), BadTimeout when no scan took it within
 ``write_timeout`` seconds (it is then withdrawn and never applied later). Without ``none`` in ``security`` a plain
 channel serves only discovery and session set-up (GetEndpoints, Create/ActivateSession);
 every other service on it is refused with BadUserAccessDenied. The server binds to 127.0.0.1
@@ -170,6 +177,24 @@ _QUALITY_STATUS = {"good": "Good", "stale": "UncertainLastUsableValue",
                    "out_of_range": "UncertainEngineeringUnitsExceeded",
                    "bad": "BadSensorFailure"}
 
+LOOP_TYPE = "SmcLoopType"
+MODE_TYPE = "SmcMode"
+RESERVED_IDS = ("SMCRuntime", "Scan", "Loops", LOOP_TYPE, MODE_TYPE)
+"""String node ids the server creates beside the loops (and ``<id>.`` children)."""
+
+
+def reserved_clash(name: str, loops) -> str | None:
+    """Why loop ``name`` cannot be served (its node ids would clash), or ``None``."""
+    for rid in RESERVED_IDS:
+        if name == rid or name.startswith(rid + "."):
+            return (f"clashes with the OPC UA server's node {rid!r}; reserved: "
+                    f"{', '.join(RESERVED_IDS)}")
+    for other in loops:
+        if other != name and name.startswith(other + "."):
+            return f"clashes with the OPC UA node ids of loop {other!r} ({other}.<tag>)"
+    return None
+
+
 _SCAN_TAGS = [
     ("Period", "period", "Double"), ("Time", None, "Double"), ("Scans", "scans", "UInt64"),
     ("Overruns", "overruns", "UInt64"), ("SkippedPeriods", "skipped_periods", "UInt64"),
@@ -264,7 +289,6 @@ class OpcUaServer(_InterfaceThread):
 
     @classmethod
     def loop_name_clashes(cls, section: OpcUaSchema, loops):
-        from runtime.opcua_space import reserved_clash
         loops = list(loops)
         for name in loops:
             why = reserved_clash(name, loops)
@@ -410,7 +434,7 @@ class OpcUaServer(_InterfaceThread):
                 await self._var(tun, idx, f"{name}.Tuning.{key}", key, _vtype(v), init=v)
             self._nodes[ua.NodeId(f"{name}.TuningJSON", idx)] = [ua.VariantType.String, None]
         for method in sp.LOOP_METHODS:
-            for owner in (*self._configs, sp.LOOP_TYPE):
+            for owner in (*self._configs, LOOP_TYPE):
                 nid = ua.NodeId(f"{owner}.{method}", idx)
                 self._methods[nid] = method
                 server.link_method(server.get_node(nid), self._method_callback(method))

@@ -25,15 +25,15 @@ from asyncua.common.node import Node
 from asyncua.common.instantiate_util import instantiate
 from asyncua.common.structures104 import new_enum
 
-__all__ = ["CEFACT_NAMESPACE", "Conditions", "LOOP_METHODS", "LOOP_TAGS", "LOOP_TYPE", "MODES",
-           "MODE_TYPE", "RESERVED_IDS", "SESSION_USER", "SEVERITY", "create_types",
-           "eu_information", "instantiate_loop", "is_writer", "reserved_clash"]
+from runtime.opcua_server import LOOP_TYPE, MODE_TYPE
+
+__all__ = ["CEFACT_NAMESPACE", "Conditions", "LOOP_METHODS", "LOOP_TAGS", "MODES", "SESSION_USER",
+           "SEVERITY", "create_types", "eu_information", "eu_ranges", "instantiate_loop",
+           "is_writer"]
 
 SESSION_USER: contextvars.ContextVar = contextvars.ContextVar("opcua_session_user", default=None)
 """The asyncua ``User`` of the request in progress (``None`` outside a request)."""
 
-LOOP_TYPE = "SmcLoopType"
-MODE_TYPE = "SmcMode"
 MODES = ("manual", "auto", "cascade")
 """``SmcMode`` values: the enumeration value is the index (manual 0, auto 1, cascade 2)."""
 
@@ -58,22 +58,6 @@ LOOP_METHODS = {
     "SetOutput": ("output", "Output", "Double", "manual output (OP units; MANUAL only)"),
     "Acknowledge": ("ack", "Alarm", "String", "alarm name; empty: every alarm of the loop"),
 }
-
-RESERVED_IDS = ("SMCRuntime", "Scan", "Loops", LOOP_TYPE, MODE_TYPE)
-"""String node ids the server creates beside the loops (and ``<id>.`` children)."""
-
-
-def reserved_clash(name: str, loops) -> str | None:
-    """Why loop ``name`` cannot be served (its node ids would clash), or ``None``."""
-    for rid in RESERVED_IDS:
-        if name == rid or name.startswith(rid + "."):
-            return (f"clashes with the OPC UA server's node {rid!r}; reserved: "
-                    f"{', '.join(RESERVED_IDS)}")
-    for other in loops:
-        if other != name and name.startswith(other + "."):
-            return f"clashes with the OPC UA node ids of loop {other!r} ({other}.<tag>)"
-    return None
-
 
 def is_writer(user) -> bool:
     """An authenticated user (password or certificate), allowed to write and call."""
