@@ -21,8 +21,8 @@ from datetime import datetime, timezone
 
 from asyncua import ua
 from asyncua.common.events import get_event_obj_from_type_node
-from asyncua.common.node import Node
 from asyncua.common.instantiate_util import instantiate
+from asyncua.common.node import Node
 from asyncua.common.structures104 import new_enum
 
 from runtime.opcua_server import LOOP_TYPE, MODE_TYPE
@@ -174,7 +174,6 @@ def _nan() -> ua.Variant:
 
 async def _add_analog(parent, nid, bname, analog_type):
     """An AnalogItemType variable (Double) with Mandatory EngineeringUnits and EURange."""
-    from asyncua.common.node import Node
     attrs = ua.VariableAttributes(
         DisplayName=ua.LocalizedText(bname.split(":", 1)[1]), Value=_nan(),
         DataType=ua.NodeId(ua.ObjectIds.Double), ValueRank=-1,
