@@ -144,8 +144,8 @@ class LoopConfig:
         alarms: alarm limits.
         pv_unit, op_unit: engineering units of the PV and OP points (display only; ``""``:
             none given).
-        pv_range: ``(low, high)`` engineering span of the PV point (its linear scaling), or
-            ``None`` when the point has none (display only).
+        pv_range: ``(low, high)`` engineering span of the PV point (its scaling's finite
+            ``eu`` range), or ``None`` when the point has none (display only).
     """
 
     name: str

@@ -32,7 +32,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from drivers.base import Driver
-from drivers.scaling import Linear
 from runtime.block import AlarmLimits, LawSpec, LoopBlock, LoopConfig
 from runtime.clock import Clock, RealTimeClock, VirtualClock
 from runtime.config.loader import ConfigError, Issue
@@ -143,15 +142,17 @@ class Runtime:
 
 
 def _point_facts(drivers: dict[str, Driver], pv: str, op: str) -> dict:
-    """Units of a loop's PV and OP points and the PV point's linear engineering span."""
+    """Units of a loop's PV and OP points and the PV point's engineering span (its
+    scaling's ``eu`` range, when finite)."""
     facts = {}
     for drv in drivers.values():
         if pv in drv.inputs:
             point = drv.inputs[pv]
             facts["pv_unit"] = point.unit
-            sc = point.scaling
-            if isinstance(sc, Linear):
-                facts["pv_range"] = (min(sc.eu_min, sc.eu_max), max(sc.eu_min, sc.eu_max))
+            span = sorted((getattr(point.scaling, "eu_min", -math.inf),
+                           getattr(point.scaling, "eu_max", math.inf)))
+            if all(math.isfinite(x) for x in span):
+                facts["pv_range"] = tuple(span)
         if op in drv.outputs:
             facts["op_unit"] = drv.outputs[op].unit
     return facts

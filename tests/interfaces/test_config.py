@@ -120,3 +120,14 @@ def test_loop_name_clashing_with_an_opcua_node_is_an_error_at_the_loop(tmp_path)
     out = subprocess.run([sys.executable, "-m", "runtime.cli.main", "validate", str(p)],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
+
+
+def test_loop_config_carries_the_points_units_and_pv_span():
+    """What the OPC UA server shows as EngineeringUnits and EURange comes from the points."""
+    rt = build(load_config(ROOT / "config" / "examples" / "canopen-cia401.yaml"),
+               use_retain=False, use_config_trend=False)
+    (cfg,) = [b.config for b in rt.executive.blocks.values()]
+    assert (cfg.pv_unit, cfg.op_unit, cfg.pv_range) == ("%", "%", (0.0, 100.0))
+    rt = build(load_config(PAPER), use_retain=False, use_config_trend=False)
+    cfg = rt.executive.blocks["tic1"].config
+    assert (cfg.pv_unit, cfg.pv_range) == ("PV", None)        # identity scaling: no span
