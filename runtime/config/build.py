@@ -141,7 +141,24 @@ class Runtime:
         return failed
 
 
-def _loop_config(spec) -> LoopConfig:
+def _point_facts(drivers: dict[str, Driver], pv: str, op: str) -> dict:
+    """Units of a loop's PV and OP points and the PV point's engineering span (its
+    scaling's ``eu`` range, when finite)."""
+    facts = {}
+    for drv in drivers.values():
+        if pv in drv.inputs:
+            point = drv.inputs[pv]
+            facts["pv_unit"] = point.unit
+            span = sorted((getattr(point.scaling, "eu_min", -math.inf),
+                           getattr(point.scaling, "eu_max", math.inf)))
+            if all(math.isfinite(x) for x in span):
+                facts["pv_range"] = tuple(span)
+        if op in drv.outputs:
+            facts["op_unit"] = drv.outputs[op].unit
+    return facts
+
+
+def _loop_config(spec, drivers: dict[str, Driver]) -> LoopConfig:
     s = spec.schema
     inf = math.inf
     a = s.alarms
@@ -164,6 +181,7 @@ def _loop_config(spec) -> LoopConfig:
         initial_output=s.initial_output,
         alarms=AlarmLimits(pv_high=a.pv_high, pv_low=a.pv_low, deviation=a.deviation,
                            deadband=a.deadband, output_limited=a.output_limited),
+        **_point_facts(drivers, s.pv, s.op),
     )
 
 
@@ -223,7 +241,7 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
     blocks: dict[str, LoopBlock] = {}
     bindings = []
     for name, spec in config.loops.items():
-        block = LoopBlock(_loop_config(spec), LawSpec(spec.schema.law, spec.model,
+        block = LoopBlock(_loop_config(spec, drivers), LawSpec(spec.schema.law, spec.model,
                                                       dict(spec.tuning)), spec.period)
         blocks[name] = block
         bindings.append(LoopBinding(block, spec.schema.pv, spec.schema.op,

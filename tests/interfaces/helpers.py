@@ -29,8 +29,9 @@ def free_port() -> int:
 
 @contextmanager
 def running_rig(period: float = 0.01, **kw):
-    """A real-time rig (IM-SMC on the paper's eq 36 plant) scanning in a thread."""
-    r = rig(config=loop_config(), clock=RealTimeClock(), period=period,
+    """A real-time rig (IM-SMC on the paper's eq 36 plant) scanning in a thread
+    (``config``: the loop's :class:`LoopConfig`, default :func:`loop_config`)."""
+    r = rig(config=kw.pop("config", None) or loop_config(), clock=RealTimeClock(), period=period,
             watchdog_factor=kw.pop("watchdog_factor", 50.0), **kw)
     t = threading.Thread(target=lambda: r.executive.run(open_drivers=False), daemon=True)
     t.start()
@@ -42,14 +43,14 @@ def running_rig(period: float = 0.01, **kw):
 
 
 @contextmanager
-def running_opcua(directory, **server_kw):
-    """:func:`running_rig` with an OPC UA server on 127.0.0.1 (an ephemeral port) whose users
-    file, written in ``directory``, holds ``alice`` with password ``correct horse``; yields
-    (rig, server)."""
+def running_opcua(directory, config: LoopConfig | None = None, **server_kw):
+    """:func:`running_rig` (its loop ``config``) with an OPC UA server on 127.0.0.1 (an
+    ephemeral port) whose users file, written in ``directory``, holds ``alice`` with password
+    ``correct horse``; yields (rig, server)."""
     from runtime.opcua_server import OpcUaServer, PasswordFile
     users = Path(directory) / "users"
     PasswordFile.set_entry(users, "alice", "correct horse")
-    with running_rig() as r:
+    with running_rig(config=config) as r:
         link = scan_link(r.executive, server_kw.pop("publish_interval", 0.05))
         srv = OpcUaServer(link, host="127.0.0.1", port=free_port(), users=users, **server_kw)
         srv.start()

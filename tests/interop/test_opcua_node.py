@@ -121,7 +121,7 @@ def test_reads_and_status_codes(interop):
     assert v["PV"]["dataType"] == "Double" and math.isfinite(v["PV"]["value"])
     cfg = r.block.config
     assert cfg.op_low <= v["OP"]["value"] <= cfg.op_high
-    assert (v["Mode"]["value"], v["Quality"]["value"]) == ("auto", "good")
+    assert (v["Mode"]["value"], v["Quality"]["value"]) == (1, "good")     # SmcMode auto
     assert v["Scan.Scans"]["dataType"] == "UInt64" and v["Scan.Scans"]["value"] > 0
     assert v["Alarms"]["arrayType"] == "Array"
 
@@ -144,9 +144,9 @@ def test_authenticated_write_applied_and_refusals(interop):
     codes = {label: op.get("status") for (label, *_), op in zip(REFUSED, ops[2:])}
     assert codes == {"sp_high": "BadOutOfRange", "sp_nan": "BadOutOfRange",
                      "sp_string": "BadTypeMismatch", "mode_unknown": "BadOutOfRange",
-                     "op_in_auto": "BadInvalidState", "pv_readonly": "BadUserAccessDenied"}
+                     "op_in_auto": "BadInvalidState", "pv_readonly": "BadNotWritable"}
     final = ops[-1]["values"]
-    assert (final[0]["value"], final[1]["value"]) == (1.75, "auto")   # no refusal applied
+    assert (final[0]["value"], final[1]["value"]) == (1.75, 1)   # no refusal applied (auto)
     assert all(e["source"] == "opcua:alice" for e in log)
     applied = [(e["action"], e["value"]) for e in log if e["ok"]]
     assert applied == [("sp", 1.75)]
