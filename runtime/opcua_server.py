@@ -37,15 +37,10 @@ The password helper needs neither ``smcrt`` nor asyncua::
 
 from __future__ import annotations
 
-import base64
-import hashlib
-import hmac
 import json
 import logging
 import math
 import os
-import secrets
-from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import Field
@@ -53,117 +48,14 @@ from pydantic import Field
 from drivers.base import ConfigKeyError
 from runtime.interfaces import InterfaceSchema, Port, Seconds
 from runtime.interfaces import InterfaceThread as _InterfaceThread
+from runtime.opcua_limits import OpcUaLimits
+from runtime.opcua_logins import (
+    LoginBackoff, LoginBackoffSchema, PasswordFile, hash_password, verify_password)
+from runtime.opcua_trust import TrustListSchema
 
 log = logging.getLogger("runtime.opcua")
 
 __all__ = ["OpcUaSchema", "OpcUaServer", "PasswordFile", "hash_password", "verify_password"]
-
-# ------------------------------------------------------------------------- passwords
-_SCRYPT = dict(n=2 ** 14, r=8, p=1)
-_PBKDF2_ITERATIONS = 600_000
-
-
-def _b64(b: bytes) -> str:
-    return base64.b64encode(b).decode()
-
-
-def hash_password(password: str, scheme: str = "scrypt") -> str:
-    """A salted hash entry for ``password``.
-
-    ``scrypt$N$r$p$salt$hash`` (RFC 7914; N = 2^14, r = 8, p = 1, as recommended for
-    interactive logins) or ``pbkdf2_sha256$iterations$salt$hash`` (RFC 8018, 600 000
-    iterations, the OWASP 2023 figure for PBKDF2-HMAC-SHA256); salt and hash base64.
-    """
-    if not password:
-        raise ValueError("password must not be empty")
-    salt = secrets.token_bytes(16)
-    pw = password.encode()
-    if scheme == "scrypt":
-        h = hashlib.scrypt(pw, salt=salt, dklen=32, **_SCRYPT)
-        return f"scrypt${_SCRYPT['n']}${_SCRYPT['r']}${_SCRYPT['p']}${_b64(salt)}${_b64(h)}"
-    if scheme == "pbkdf2_sha256":
-        h = hashlib.pbkdf2_hmac("sha256", pw, salt, _PBKDF2_ITERATIONS)
-        return f"pbkdf2_sha256${_PBKDF2_ITERATIONS}${_b64(salt)}${_b64(h)}"
-    raise ValueError(f"scheme must be 'scrypt' or 'pbkdf2_sha256', got {scheme!r}")
-
-
-def verify_password(password: str, entry: str) -> bool:
-    """True if ``password`` matches a :func:`hash_password` entry (constant-time compare)."""
-    try:
-        parts = entry.split("$")
-        pw = password.encode()
-        if parts[0] == "scrypt" and len(parts) == 6:
-            n, r, p = (int(x) for x in parts[1:4])
-            salt, want = base64.b64decode(parts[4]), base64.b64decode(parts[5])
-            got = hashlib.scrypt(pw, salt=salt, n=n, r=r, p=p, dklen=len(want),
-                                 maxmem=256 * 1024 * 1024)
-        elif parts[0] == "pbkdf2_sha256" and len(parts) == 4:
-            salt, want = base64.b64decode(parts[2]), base64.b64decode(parts[3])
-            got = hashlib.pbkdf2_hmac("sha256", pw, salt, int(parts[1]), len(want))
-        else:
-            return False
-    except (ValueError, TypeError):
-        return False
-    return hmac.compare_digest(got, want)
-
-
-class PasswordFile:
-    """Users and password hashes, one ``name:entry`` per line (``#`` comments).
-
-    The file should be readable by the runtime's user only (``0600`` or ``0640`` with the
-    runtime's group); a world-readable file is refused. Reloaded when its mtime changes.
-    """
-
-    def __init__(self, path: str | os.PathLike):
-        self.path = Path(path)
-        self._mtime = None
-        self._users: dict[str, str] = {}
-        self._load()
-
-    def _load(self) -> None:
-        st = self.path.stat()
-        if st.st_mode & 0o004:
-            raise PermissionError(f"{self.path} is world-readable; chmod o-r it")
-        users = {}
-        for n, line in enumerate(self.path.read_text().splitlines(), 1):
-            line = line.strip()
-            if not line or line.startswith("#"):
-                continue
-            name, sep, entry = line.partition(":")
-            if not sep or not name or not entry:
-                raise ValueError(f"{self.path}:{n}: expected 'user:hash'")
-            users[name] = entry
-        self._users = users
-        self._mtime = st.st_mtime_ns
-
-    def check(self, user: str, password: str) -> bool:
-        try:
-            if self.path.stat().st_mtime_ns != self._mtime:
-                self._load()
-        except (OSError, ValueError) as exc:
-            log.error("password file %s: %s (keeping the previous users)", self.path, exc)
-        entry = self._users.get(user)
-        if entry is None:
-            verify_password(password, hash_password("x" * 8))   # same cost for unknown users
-            return False
-        return verify_password(password, entry)
-
-    @staticmethod
-    def set_entry(path: str | os.PathLike, user: str, password: str,
-                  scheme: str = "scrypt") -> None:
-        """Add or replace ``user`` in the file at ``path`` (created with mode 0600)."""
-        if not user or ":" in user or any(c.isspace() for c in user):
-            raise ValueError(f"user name must be non-empty without ':' or spaces, got {user!r}")
-        p = Path(path)
-        lines = p.read_text().splitlines() if p.exists() else []
-        lines = [ln for ln in lines if ln.partition(":")[0].strip() != user]
-        lines.append(f"{user}:{hash_password(password, scheme)}")
-        tmp = p.with_name(p.name + ".tmp")
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(fd, "w") as f:
-            f.write("\n".join(lines) + "\n")
-        os.replace(tmp, p)
-
 
 # ------------------------------------------------------------------------- the server
 _QUALITY_STATUS = {"good": "Good", "stale": "UncertainLastUsableValue",
@@ -205,17 +97,25 @@ class OpcUaSchema(InterfaceSchema):
     write_timeout: Seconds = 2.0
     namespace: str = "urn:smc-runtime"
     application_uri: str = "urn:smc-runtime:server"
+    limits: OpcUaLimits = OpcUaLimits()
+    login_backoff: LoginBackoffSchema = LoginBackoffSchema()
+    trust_list: TrustListSchema | None = None
+    reject_untrusted: bool = True
 
 
-def _check_keys(security, certificate, private_key, certificate_users) -> None:
-    """Signing and certificate users need the server's own certificate and key
-    (:class:`ConfigKeyError` at the key that asks for them)."""
+def _check_keys(security, certificate, private_key, certificate_users, trust_list=None) -> None:
+    """Signing, certificate users and a trust list need the server's own certificate and
+    key, a trust list a signing mode too (:class:`ConfigKeyError` at the key that asks for
+    them)."""
     if set(security) != {"none"} and not (certificate and private_key):
         raise ConfigKeyError(("security",),
                              "security sign/sign_encrypt needs certificate and private_key")
     if certificate_users and not (certificate and private_key):
         raise ConfigKeyError(("certificate_users",),
                              "certificate_users needs the server's certificate and private_key")
+    if trust_list is not None and set(security) == {"none"}:
+        raise ConfigKeyError(("trust_list",),
+                             "trust_list is for sign/sign_encrypt channels; security has none")
 
 
 class OpcUaServer(_InterfaceThread):
@@ -238,20 +138,31 @@ class OpcUaServer(_InterfaceThread):
         namespace: the namespace URI.
         application_uri: the server's ApplicationUri (OPC 10000-4 ApplicationDescription); with
             signing, the server certificate's subjectAltName must name the same URI.
+        limits: sessions, timeouts, subscriptions, operations per request
+            (:class:`~runtime.opcua_limits.OpcUaLimits`; its defaults when omitted).
+        login_backoff: the :class:`~runtime.opcua_logins.LoginBackoff` of failed logins.
+        trusted, rejected: the trust list's folders (:mod:`runtime.opcua_trust`): client
+            certificates that may open a signed channel, and where refused ones are kept.
+        reject_untrusted: refuse a signed channel whose certificate is neither in ``trusted``
+            nor a certificate user's (``BadCertificateUntrusted``); False: open it read-only.
     """
 
     def __init__(self, executive, bridge=None, *, host: str = "127.0.0.1", port: int = 4840,
                  users=None, certificate_users: dict | None = None, certificate=None,
                  private_key=None, security=("none",), allow_anonymous: bool = True,
                  publish_interval: float = 0.5, write_timeout: float = 2.0,
-                 namespace: str = "urn:smc-runtime", application_uri: str = "urn:smc-runtime:server"):
+                 namespace: str = "urn:smc-runtime", application_uri: str = "urn:smc-runtime:server",
+                 limits: OpcUaLimits | None = None, login_backoff: LoginBackoff | None = None,
+                 trusted=None, rejected=None, reject_untrusted: bool = True):
         if not 0 <= port <= 65535:
             raise ValueError(f"port must be in 0..65535, got {port!r}")
         bad = set(security) - {"none", "sign", "sign_encrypt"}
         if bad or not security:
             raise ValueError(f"security must be a non-empty list of none, sign, sign_encrypt; "
                              f"got {list(security)!r}")
-        _check_keys(security, certificate, private_key, certificate_users)
+        _check_keys(security, certificate, private_key, certificate_users, trusted)
+        self.limits = limits if limits is not None else OpcUaLimits()
+        self.limits.check()
         super().__init__(executive, bridge, publish_interval, write_timeout)
         self.host, self.port = host, int(port)
         self.users = PasswordFile(users) if isinstance(users, (str, os.PathLike)) else users
@@ -261,6 +172,9 @@ class OpcUaServer(_InterfaceThread):
         self.allow_anonymous = allow_anonymous
         self.namespace = namespace
         self.application_uri = str(application_uri)
+        self.login_backoff = login_backoff if login_backoff is not None else LoginBackoff()
+        self.trusted, self.rejected = trusted, rejected
+        self.reject_untrusted = bool(reject_untrusted)
         self._tuning_keys = {n: dict(b.law_spec.tuning) for n, b in executive.blocks.items()}
         self._server = None
 
@@ -270,12 +184,17 @@ class OpcUaServer(_InterfaceThread):
     @classmethod
     def check_config(cls, section: OpcUaSchema) -> None:
         _check_keys(section.security, section.certificate, section.private_key,
-                    section.certificate_users)
+                    section.certificate_users, section.trust_list)
+        try:
+            section.limits.check()
+        except ConfigKeyError as exc:
+            raise exc.within("limits") from None
 
     @classmethod
     def from_config(cls, section: OpcUaSchema, *, executive, context) -> OpcUaServer:
         def res(key, v):
-            return str(context.resolve((key,), v)) if v else None
+            return str(context.resolve(key if isinstance(key, tuple) else (key,), v)) if v else None
+        trust = section.trust_list
         return cls(executive, context.bridge, host=section.host, port=section.port,
                    users=res("users_file", section.users_file),
                    certificate_users={n: str(context.resolve(("certificate_users", n), p))
@@ -285,7 +204,11 @@ class OpcUaServer(_InterfaceThread):
                    security=section.security, allow_anonymous=section.allow_anonymous,
                    publish_interval=section.publish_interval,
                    write_timeout=section.write_timeout, namespace=section.namespace,
-                   application_uri=section.application_uri)
+                   application_uri=section.application_uri, limits=section.limits,
+                   login_backoff=LoginBackoff.from_schema(section.login_backoff),
+                   trusted=trust and res(("trust_list", "trusted"), trust.trusted),
+                   rejected=trust and res(("trust_list", "rejected"), trust.rejected),
+                   reject_untrusted=section.reject_untrusted)
 
     @property
     def endpoint(self) -> str:
@@ -296,11 +219,18 @@ class OpcUaServer(_InterfaceThread):
 
     # -- set-up ----------------------------------------------------------------------------
     async def _setup(self) -> None:
-        from asyncua import Server, ua
+        from asyncua import ua
         from asyncua.server.address_space import AttributeService
 
-        server = Server(user_manager=_UserManager(self))
-        await server.init()
+        from runtime.opcua_logins import Logins
+        from runtime.opcua_stack import guarded_server
+
+        server = await guarded_server(
+            self.limits, Logins(self.users, self.login_backoff),
+            certificate_users=self.certificate_users, trusted=self.trusted,
+            rejected=self.rejected, reject_untrusted=self.reject_untrusted,
+            plain_offered="none" in self.security, allow_anonymous=self.allow_anonymous)
+        self.guard = server.guard
         await server.set_application_uri(self.application_uri)
         server.set_endpoint(self.endpoint)
         server.set_server_name("smc-runtime")
@@ -329,12 +259,6 @@ class OpcUaServer(_InterfaceThread):
         if self.certificate:
             await server.load_certificate(str(self.certificate))
             await server.load_private_key(str(self.private_key))
-        self._cert_users = {}
-        if self.certificate_users:
-            from asyncua.crypto import uacrypto
-            for name, path in self.certificate_users.items():
-                cert = await uacrypto.load_certificate(path)
-                self._cert_users[uacrypto.der_from_x509(cert)] = name
         idx = await server.register_namespace(self.namespace)
         self._ns = idx
         self._nodes: dict = {}          # node id -> [variant type, last (value, status)]
@@ -496,34 +420,6 @@ def _vtype(v) -> str:
     if isinstance(v, (int, float)):
         return "Double"
     return "String"
-
-
-class _UserManager:
-    """asyncua user manager: password file users, certificate users, anonymous read-only."""
-
-    def __init__(self, server: OpcUaServer):
-        self.server = server
-
-    def get_user(self, iserver, username=None, password=None, certificate=None):
-        from asyncua.crypto.permission_rules import User, UserRole
-        s = self.server
-        if username is not None:
-            pw = password.decode() if isinstance(password, bytes) else (password or "")
-            if s.users is not None and s.users.check(username, pw):
-                log.info("OPC UA: user %s authenticated", username)
-                return User(role=UserRole.User, name=username)
-            log.warning("OPC UA: refused login of user %r", username)
-            return None
-        if certificate:
-            # an X509 identity token (verified by asyncua), or the secure channel's
-            # application certificate with an anonymous token: only listed ones may write
-            name = getattr(s, "_cert_users", {}).get(certificate)
-            if name is not None:
-                log.info("OPC UA: certificate user %s authenticated", name)
-                return User(role=UserRole.User, name=name)
-        if s.allow_anonymous:
-            return User(role=UserRole.Anonymous)
-        return None
 
 
 def _rules():

@@ -71,14 +71,16 @@ def pki(tmp_path_factory) -> Pki:
 
 @pytest.fixture(scope="module", params=sorted(MODES))
 def server(request, pki, tmp_path_factory):
-    """A rig and a server offering only ``request.param`` (one server per mode)."""
+    """A rig and a server offering only ``request.param`` (one server per mode) that opens
+    channels with untrusted certificates, read-only (``reject_untrusted=False``; the refusal
+    is tested in test_opcua_trust.py)."""
     users = tmp_path_factory.mktemp("opcua-users") / "users"
     PasswordFile.set_entry(users, "alice", "correct horse")
     with running_rig() as r:
         srv = OpcUaServer(r.executive, host="127.0.0.1", port=free_port(), users=users,
                           certificate=str(pki.server), private_key=str(pki.server_key),
                           security=[request.param], certificate_users={"eng": str(pki.eng)},
-                          publish_interval=0.05)
+                          reject_untrusted=False, publish_interval=0.05)
         srv.start()
         try:
             yield r, srv, MODES[request.param]
@@ -218,10 +220,18 @@ def test_client_without_security_finds_no_endpoint(server):
                               f"{SecurityPolicyNone.URI}")
 
 
+def channel_errors(caplog) -> list[str]:
+    """The status codes (names) of the ERR messages asyncua's clients received (the client
+    logs each one: ``asyncua.uaprotocol``, "Received an error")."""
+    return [ua.StatusCode(rec.args[0].Error.value).name for rec in caplog.records
+            if rec.name == "asyncua.uaprotocol" and rec.msg == "Received an error: %s"
+            and isinstance(rec.args[0], ua.ErrorMessage)]
+
+
 def test_the_other_mode_is_refused(server, pki, caplog):
-    """A client asking for the security mode the server does not offer gets no channel:
-    asyncua's server logs the refusal and never answers the OpenSecureChannel request, so
-    the client gives up after its timeout (1 s here)."""
+    """A client asking for the security mode the server does not offer is answered with an
+    ERR message, BadSecurityPolicyRejected, and the connection is closed (asyncua's server
+    alone logs it and never answers)."""
     r, srv, mode = server
     other = (ua.MessageSecurityMode.SignAndEncrypt if mode == ua.MessageSecurityMode.Sign
              else ua.MessageSecurityMode.Sign)
@@ -229,14 +239,11 @@ def test_the_other_mode_is_refused(server, pki, caplog):
 
     async def go():
         c = await _secure_client(srv, other, pki.eng, pki.eng_key, ENG_URI, pki.server,
-                                 timeout=1.0)
+                                 timeout=5.0)
         await c.connect()
-    with pytest.raises(TimeoutError):
+    with pytest.raises((ua.UaError, TimeoutError, ConnectionError)):
         run(go())
-    refusals = [rec for rec in caplog.records if rec.exc_info
-                and str(rec.exc_info[1]) == f"No matching policy: "
-                f"{SecurityPolicyBasic256Sha256.URI}, {other}"]
-    assert len(refusals) == 1
+    assert channel_errors(caplog) == ["BadSecurityPolicyRejected"]
     assert len(r.executive.command_log) == before
 
 
@@ -254,9 +261,9 @@ class _IgnoresEndpoints(Client):
 
 
 def test_plain_channel_not_offered_gets_no_service(server, pki):
-    """Only sign (or sign_encrypt) is configured: a plain channel still opens and a session
-    activates (asyncua does not check those), but neither an anonymous session nor a
-    password user may then read or write."""
+    """Only sign (or sign_encrypt) is configured: a plain channel still opens (discovery) and
+    an anonymous session activates, but may neither read nor write; a password user is
+    refused at ActivateSession (BadSecurityModeInsufficient) before the password is hashed."""
     r, srv, mode = server
     before = len(r.executive.command_log)
 
@@ -283,8 +290,12 @@ def test_plain_channel_not_offered_gets_no_service(server, pki):
         return codes
     ns = run(namespace_index())
     anonymous = run(go(ns))
-    alice = run(go(ns, "alice", "correct horse"))
+    checks = srv.guard.logins.checks
+    with pytest.raises(ua.UaStatusCodeError) as exc:
+        run(go(ns, "alice", "correct horse"))
     refused = {"read": ua.StatusCodes.BadUserAccessDenied,
                "write": ua.StatusCodes.BadUserAccessDenied}
-    assert anonymous == refused and alice == refused
+    assert anonymous == refused
+    assert exc.value.code == ua.StatusCodes.BadSecurityModeInsufficient
+    assert srv.guard.logins.checks == checks          # nothing hashed
     assert len(r.executive.command_log) == before and r.block.sp_target == 1.0
