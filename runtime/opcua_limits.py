@@ -140,6 +140,9 @@ class SessionTable:
     def __len__(self) -> int:
         return len(self._sessions)
 
+    def __iter__(self):
+        return iter(list(self._sessions))
+
     def __contains__(self, session) -> bool:
         return session in self._sessions
 
