@@ -4,13 +4,17 @@
 :class:`_Processor` (a ``UaProcessor``) and whose sessions are :class:`_Session` (an
 ``InternalSession``); :class:`Guard` holds what they enforce:
 
-* **Secure channels**: an OpenSecureChannel asking for a security policy or mode the server
-  does not offer is answered with an ERR message ``BadSecurityPolicyRejected`` and the
-  connection closed (asyncua logs it and never answers); a signed or encrypted channel whose
-  client certificate the :class:`~runtime.opcua_trust.TrustList` refuses gets
-  ``BadCertificateUntrusted`` (or ``BadCertificateTimeInvalid``/``BadCertificateInvalid``) the
-  same way, and the certificate is kept in the rejected folder, unless ``reject_untrusted`` is
-  off. Any other failure to open a channel (a bad signature) gets ``BadSecurityChecksFailed``.
+* **Secure channels** (asyncua logs a refusal and never answers): an OpenSecureChannel
+  asking for a security policy the server does not offer gets ``BadSecurityPolicyRejected``,
+  for a mode it does not offer with that policy ``BadSecurityModeRejected`` (OPC 10000-4
+  5.5.2.3); a signed or encrypted channel whose client certificate the
+  :class:`~runtime.opcua_trust.TrustList` refuses gets ``BadCertificateUntrusted`` (or
+  ``BadCertificateTimeInvalid``/``BadCertificateInvalid``), and the certificate is kept in the
+  rejected folder, unless ``reject_untrusted`` is off; any other failure to open a channel (a
+  bad signature) ``BadSecurityChecksFailed``. A request the server could decrypt and verify
+  is answered with a ServiceFault secured as the request was (as OPC 10000-6 asks for an
+  error found after the message's security was verified), any other with an ERR message
+  (OPC 10000-6 7.1.5); then the connection is closed.
 * **Sessions** (:class:`~runtime.opcua_limits.SessionTable`): CreateSession beyond
   ``max_sessions`` or ``max_sessions_per_connection`` gets ``BadTooManySessions``; the
   requested timeout is revised; a session without a request for its timeout is closed by a
@@ -103,11 +107,14 @@ class Guard:
 
 
 class _Refused(Exception):
-    """A secure channel refused: answered with an ERR message, then closed."""
+    """A secure channel refused, then closed. ``answer``: (request handle, sequence header)
+    of a verified OpenSecureChannel request, answered with a secured ServiceFault; without
+    it, an ERR message."""
 
-    def __init__(self, status: str, reason: str):
+    def __init__(self, status: str, reason: str, answer: tuple | None = None):
         super().__init__(reason)
         self.status = status
+        self.answer = answer
 
 
 # ------------------------------------------------------------------------- connections
@@ -128,9 +135,19 @@ class _Processor(UaProcessor):
     def address(self) -> str:
         return self.name[0] if isinstance(self.name, tuple) else str(self.name)
 
-    def _refuse(self, status: str, reason: str) -> bool:
-        log.warning("OPC UA: secure channel from %s refused (%s): %s", self.address, status, reason)
-        err = ua.ErrorMessage(ua.StatusCode(getattr(ua.StatusCodes, status)), reason)
+    def _refuse(self, refused: _Refused) -> bool:
+        status = ua.StatusCode(getattr(ua.StatusCodes, refused.status))
+        log.warning("OPC UA: secure channel from %s refused (%s): %s", self.address,
+                    refused.status, refused)
+        if refused.answer is not None:
+            fault = ua.ServiceFault()
+            fault.ResponseHeader.ServiceResult = status
+            try:
+                self.send_response(*refused.answer, fault, ua.MessageType.SecureOpen)
+                return False
+            except Exception as exc:           # the client's certificate cannot encrypt it
+                log.debug("OPC UA: no secured refusal for %s: %s", self.address, exc)
+        err = ua.ErrorMessage(status, str(refused))
         self._transport.write(uatcp_to_binary(ua.MessageType.Error, err))
         return False          # the protocol closes the connection
 
@@ -145,19 +162,20 @@ class _Processor(UaProcessor):
                                    f"security policy {algo.SecurityPolicyURI} is not offered")
             return await super().process(header, body)
         except _Refused as exc:
-            return self._refuse(exc.status, str(exc))
+            return self._refuse(exc)
         except Exception as exc:
             if not opening:
                 raise
-            return self._refuse("BadSecurityChecksFailed", f"{type(exc).__name__}: {exc}")
+            return self._refuse(_Refused("BadSecurityChecksFailed", f"{type(exc).__name__}: {exc}"))
 
     def open_secure_channel(self, algohdr, seqhdr, body):
         if not self._connection.is_open():
             request = struct_from_binary(ua.OpenSecureChannelRequest, body.copy())
             mode, uri = request.Parameters.SecurityMode, algohdr.SecurityPolicyURI
+            answer = (request.RequestHeader.RequestHandle, seqhdr)
             if not any(f.matches(uri, mode) for f in self._factories):
-                raise _Refused("BadSecurityPolicyRejected",
-                               f"security mode {mode.name} of {uri} is not offered")
+                raise _Refused("BadSecurityModeRejected",
+                               f"security mode {mode.name} of {uri} is not offered", answer)
             if mode != ua.MessageSecurityMode.None_:
                 # the request's signature has been verified with this certificate
                 status = self.guard.trust.check(algohdr.SenderCertificate)
@@ -165,7 +183,7 @@ class _Processor(UaProcessor):
                                            or status != "BadCertificateUntrusted"):
                     kept = self.guard.trust.reject(algohdr.SenderCertificate)
                     raise _Refused(status, "client certificate refused"
-                                   + (f", kept as {kept}" if kept else ""))
+                                   + (f", kept as {kept}" if kept else ""), answer)
         super().open_secure_channel(algohdr, seqhdr, body)
 
     async def _process_message(self, typeid, requesthdr, seqhdr, body):

@@ -19,6 +19,7 @@ from asyncua import Client, ua  # noqa: E402
 from asyncua.crypto import cert_gen  # noqa: E402
 from asyncua.crypto.security_policies import (  # noqa: E402
     SecurityPolicyBasic256Sha256, SecurityPolicyNone)
+from asyncua.ua.ua_binary import nodeid_from_binary, struct_from_binary  # noqa: E402
 from cryptography import x509  # noqa: E402
 from cryptography.hazmat.primitives.serialization import Encoding  # noqa: E402
 from cryptography.x509.oid import ExtendedKeyUsageOID  # noqa: E402
@@ -220,18 +221,39 @@ def test_client_without_security_finds_no_endpoint(server):
                               f"{SecurityPolicyNone.URI}")
 
 
-def channel_errors(caplog) -> list[str]:
-    """The status codes (names) of the ERR messages asyncua's clients received (the client
-    logs each one: ``asyncua.uaprotocol``, "Received an error")."""
-    return [ua.StatusCode(rec.args[0].Error.value).name for rec in caplog.records
-            if rec.name == "asyncua.uaprotocol" and rec.msg == "Received an error: %s"
-            and isinstance(rec.args[0], ua.ErrorMessage)]
+async def channel_refusal(c: Client) -> str | None:
+    """Open ``c``'s secure channel (``c`` set up, not connected): the status code name of the
+    server's refusal as the client received it, a ServiceFault in the OpenSecureChannel
+    response or an ERR message; ``None`` when the channel opened. (asyncua's client itself
+    cannot read a ServiceFault there: it fails on the missing channel parameters.)"""
+    await c.connect_socket()
+    conn = c.uaclient.protocol._connection
+    receive, seen = conn.receive_from_header_and_body, []
+
+    def spy(header, body):
+        msg = receive(header, body)
+        if isinstance(msg, ua.ErrorMessage):
+            seen.append(ua.StatusCode(msg.Error.value).name)
+        elif isinstance(msg, ua.Message) and header.MessageType == ua.MessageType.SecureOpen:
+            data = msg.body()
+            if nodeid_from_binary(data) == ua.NodeId(ua.ObjectIds.ServiceFault_Encoding_DefaultBinary):
+                seen.append(struct_from_binary(ua.ResponseHeader, data).ServiceResult.name)
+        return msg
+    conn.receive_from_header_and_body = spy
+    try:
+        await c.send_hello()
+        await c.open_secure_channel()
+    except Exception:
+        pass
+    finally:
+        c.uaclient.disconnect_socket()
+    return seen[0] if seen else None
 
 
-def test_the_other_mode_is_refused(server, pki, caplog):
-    """A client asking for the security mode the server does not offer is answered with an
-    ERR message, BadSecurityPolicyRejected, and the connection is closed (asyncua's server
-    alone logs it and never answers)."""
+def test_the_other_mode_is_refused(server, pki):
+    """A client asking for the security mode the server does not offer is answered with
+    BadSecurityModeRejected (a ServiceFault secured as the request was) and the connection
+    closed (asyncua's server alone logs it and never answers)."""
     r, srv, mode = server
     other = (ua.MessageSecurityMode.SignAndEncrypt if mode == ua.MessageSecurityMode.Sign
              else ua.MessageSecurityMode.Sign)
@@ -239,11 +261,9 @@ def test_the_other_mode_is_refused(server, pki, caplog):
 
     async def go():
         c = await _secure_client(srv, other, pki.eng, pki.eng_key, ENG_URI, pki.server,
-                                 timeout=5.0)
-        await c.connect()
-    with pytest.raises((ua.UaError, TimeoutError, ConnectionError)):
-        run(go())
-    assert channel_errors(caplog) == ["BadSecurityPolicyRejected"]
+                                 timeout=3.0)
+        return await channel_refusal(c)
+    assert run(go()) == "BadSecurityModeRejected"
     assert len(r.executive.command_log) == before
 
 

@@ -34,7 +34,7 @@ from runtime.opcua_trust import TrustList, thumbprint  # noqa: E402
 from tests.interfaces.helpers import free_port, running_rig  # noqa: E402
 from tests.interfaces.test_config import _config  # noqa: E402
 from tests.interfaces.test_opcua_certs import (  # noqa: E402
-    ENG_URI, NS, SERVER_URI, _secure_client, _self_signed, _sp, _write_sp, channel_errors)
+    ENG_URI, NS, SERVER_URI, _secure_client, _self_signed, _sp, _write_sp, channel_refusal)
 
 FRIEND_URI = "urn:smc-runtime:test:friend"
 INTRUDER_URI = "urn:smc-runtime:test:intruder"
@@ -85,8 +85,8 @@ async def _client(srv, certs, name, uri, timeout=10.0):
 
 def test_a_policy_not_offered_gets_bad_security_policy_rejected(server):
     """Raw socket: Hello, then an OpenSecureChannel for Basic128Rsa15, which the server does
-    not offer: an ERR message with BadSecurityPolicyRejected comes back and the server closes
-    the connection (asyncua alone logs and stays silent)."""
+    not offer (nor can it decrypt the request): an ERR message with BadSecurityPolicyRejected
+    comes back and the server closes the connection (asyncua alone logs and stays silent)."""
     _, srv = server
     with socket.create_connection(("127.0.0.1", srv.port), timeout=5) as s:
         s.sendall(uatcp_to_binary(ua.MessageType.Hello, ua.Hello(EndpointUrl=srv.endpoint)))
@@ -133,20 +133,21 @@ def test_certificate_user_and_trusted_folder_are_let_in(server, pki):
     assert sp == 1.0 and code == ua.StatusCodes.BadUserAccessDenied
 
 
-def test_untrusted_certificate_is_refused_kept_and_trusted_once_moved(server, pki, caplog):
+def test_untrusted_certificate_is_refused_kept_and_trusted_once_moved(server, pki):
     _, srv = server
     certs, trusted, rejected = pki
     der = certs["intruder"][0].read_bytes()
 
+    async def refusal():
+        return await channel_refusal(await _client(srv, certs, "intruder", INTRUDER_URI,
+                                                   timeout=3.0))
+
     async def attempt():
-        c = await _client(srv, certs, "intruder", INTRUDER_URI, timeout=3.0)
+        c = await _client(srv, certs, "intruder", INTRUDER_URI)
         async with c:
             ns = await c.get_namespace_index(NS)
             return await _sp(c, ns).read_value()
-    for _ in range(2):
-        with pytest.raises((ua.UaError, TimeoutError, ConnectionError)):
-            run(attempt())
-    assert channel_errors(caplog) == ["BadCertificateUntrusted"] * 2
+    assert [run(refusal()) for _ in range(2)] == ["BadCertificateUntrusted"] * 2
     kept = list(rejected.iterdir())
     assert [p.name for p in kept] == [f"intruder [{thumbprint(der)}].der"]   # once
     assert kept[0].read_bytes() == der

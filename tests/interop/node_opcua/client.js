@@ -11,6 +11,7 @@
 //   security     {"mode": "None" | "Sign" | "SignAndEncrypt", "policy": "None" | "Basic256Sha256"}
 //                (default None/None); signing needs a client certificate: "certificate" and
 //                "private_key" (PEM files), else node-opcua makes a self-signed one under "pki"
+//   server_certificate  the server's certificate file (DER or PEM): no endpoint lookup first
 //   pki          folder of the client's certificate store (default: a new temporary folder);
 //                the server's certificate is accepted without a trust list
 //   user         {"name", "password"} | {"certificate", "private_key"} (X509 token) | null
@@ -245,6 +246,11 @@ class Runner {
     if (p.certificate) {
       options.certificateFile = p.certificate;
       options.privateKeyFile = p.private_key;
+    }
+    if (p.server_certificate) {
+      // known in advance: node-opcua then opens the secure channel as asked, without first
+      // looking for an endpoint that offers this mode
+      options.serverCertificate = readCertificate(p.server_certificate);
     }
     const client = OPCUAClient.create(options);
     await client.connect(p.endpoint);
