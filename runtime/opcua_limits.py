@@ -55,7 +55,7 @@ class OpcUaLimits(InterfaceSchema):
     max_monitored_items_queue: Count = 100
     max_nodes_per_read: Count = 1000
     max_nodes_per_write: Count = 100
-    max_nodes_per_browse: Count = 500
+    max_nodes_per_browse: Count = 100
     max_nodes_per_method_call: Count = 100
     max_nodes_per_translate_browse_paths: Count = 500
     max_monitored_items_per_call: Count = 1000

@@ -26,9 +26,13 @@ outside the loop's limits (or an unknown mode; nothing is applied), BadInvalidSt
 loop's state forbids it (OP outside MANUAL, SP in CASCADE, AUTO with a bad PV),
 BadTypeMismatch for a value of the wrong type, BadTimeout when no scan took it within
 ``write_timeout`` seconds (it is then withdrawn and never applied later). Without ``none`` in ``security`` a plain
-channel serves only discovery and session set-up (GetEndpoints, Create/ActivateSession);
-every other service on it is refused with BadUserAccessDenied. The server binds to 127.0.0.1
-unless configured otherwise.
+channel serves only discovery and session set-up (GetEndpoints, Create/ActivateSession, and
+no user name there: BadSecurityModeInsufficient before any hashing); every other service on
+it is refused with BadUserAccessDenied. The server binds to 127.0.0.1 unless configured
+otherwise. Session and request limits, the password check (in a worker thread, with a
+per-address backoff), refused secure channels and the trust list of client certificates are
+:mod:`runtime.opcua_stack`'s (with :mod:`runtime.opcua_limits`, :mod:`runtime.opcua_logins`,
+:mod:`runtime.opcua_trust`); ``_setup`` wires them.
 
 The password helper needs neither ``smcrt`` nor asyncua::
 
