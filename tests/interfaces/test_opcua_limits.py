@@ -20,7 +20,7 @@ from runtime.opcua_limits import (  # noqa: E402
     OpcUaLimits, SessionTable, TooManySessions, revise_monitored_item, revise_session_timeout,
     revise_subscription)
 from runtime.opcua_server import OpcUaServer  # noqa: E402
-from tests.interfaces.helpers import free_port, running_rig  # noqa: E402
+from tests.interfaces.helpers import running_opcua  # noqa: E402
 
 NS = "urn:smc-runtime"
 LIMITS = OpcUaLimits(max_sessions=4, max_sessions_per_connection=2, min_session_timeout=0.5,
@@ -99,15 +99,9 @@ def test_contradicting_limits_are_config_errors():
 
 # ------------------------------------------------------------------------- a server
 @pytest.fixture(scope="module")
-def server():
-    with running_rig() as r:
-        srv = OpcUaServer(r.executive, host="127.0.0.1", port=free_port(), limits=LIMITS,
-                          publish_interval=0.05)
-        srv.start()
-        try:
-            yield r, srv
-        finally:
-            srv.stop()
+def server(tmp_path_factory):
+    with running_opcua(tmp_path_factory.mktemp("opcua"), limits=LIMITS) as (r, srv):
+        yield r, srv
 
 
 async def _channel(srv) -> Client:

@@ -24,8 +24,7 @@ from runtime.opcua_logins import LoginBackoff, PasswordFile, hash_password
 asyncua = pytest.importorskip("asyncua")
 from asyncua import Client, ua  # noqa: E402
 
-from runtime.opcua_server import OpcUaServer  # noqa: E402
-from tests.interfaces.helpers import free_port, running_rig  # noqa: E402
+from tests.interfaces.helpers import running_opcua  # noqa: E402
 
 NS = "urn:smc-runtime"
 
@@ -90,27 +89,13 @@ def _scrypt_entry(password: str, n: int) -> str:
             f"{base64.b64encode(h).decode()}")
 
 
-@pytest.fixture(scope="module")
-def slow_users(tmp_path_factory):
-    """A password file whose hash costs 4 x the default (scrypt N = 2^16): a check on the
-    event loop would stall every client for a few hundred ms."""
-    f = tmp_path_factory.mktemp("users") / "users"
+def slow_users(directory) -> None:
+    """Make alice's entry in ``directory``'s users file (:func:`running_opcua`'s) cost 4 x
+    the default (scrypt N = 2^16): a check on the event loop stalls every client for a few
+    hundred ms. The server reloads the file at its next check."""
+    f = directory / "users"
     f.write_text(f"alice:{_scrypt_entry('correct horse', 2 ** 16)}\n")
     os.chmod(f, 0o600)
-    return f
-
-
-@pytest.fixture()
-def rig():
-    with running_rig() as r:
-        yield r
-
-
-def _server(r, users, **kw) -> OpcUaServer:
-    srv = OpcUaServer(r.executive, host="127.0.0.1", port=free_port(), users=users,
-                      publish_interval=0.05, **kw)
-    srv.start()
-    return srv
 
 
 async def _login(srv, user, password) -> int:
@@ -151,13 +136,14 @@ _GUESSER = textwrap.dedent("""
 """)
 
 
-def test_reads_stay_fast_while_four_clients_guess_passwords(rig, slow_users):
+def test_reads_stay_fast_while_four_clients_guess_passwords(tmp_path):
     """Four clients (another process) guess passwords as fast as the server answers, with
     the backoff out of the way; a well-behaved anonymous client's reads meanwhile stay far
     below the 833 ms the issue measured (p90 < 200 ms; on the event loop each slow check
     alone stalls it for about 0.3 s)."""
-    srv = _server(rig, slow_users, login_backoff=LoginBackoff(failures=10 ** 6))
-    try:
+    with running_opcua(tmp_path, login_backoff=LoginBackoff(failures=10 ** 6)) as (_, srv):
+        slow_users(tmp_path)
+
         async def go():
             c = Client(srv.endpoint, timeout=20)
             async with c:
@@ -180,24 +166,19 @@ def test_reads_stay_fast_while_four_clients_guess_passwords(rig, slow_users):
                 out, _ = await guessers.communicate()
             return sorted(latencies), checks, int(out)
         latencies, checks, guesses = run(go())
-    finally:
-        srv.stop()
     p90 = latencies[int(0.9 * len(latencies))]
     assert guesses >= 8 and checks >= 8               # the guessing kept the hash busy
     assert p90 < 0.2, f"read p90 {p90 * 1e3:.0f} ms during guessing"
 
 
-def test_backoff_refuses_unchecked_and_logs_no_password(rig, tmp_path, caplog):
+def test_backoff_refuses_unchecked_and_logs_no_password(tmp_path, caplog):
     """Three failed logins from 127.0.0.1: the fourth, even with the right password, is
     refused without a hash, logged once with the address and user; after the backoff the
     right password logs in. No log record of the server holds a password."""
-    users = tmp_path / "users"
-    PasswordFile.set_entry(users, "alice", "correct horse")
-    srv = _server(rig, users, login_backoff=LoginBackoff(failures=3, window=60, initial=1.5,
-                                                         maximum=10))
-    logins = srv.guard.logins
-    caplog.set_level(logging.DEBUG)
-    try:
+    backoff = LoginBackoff(failures=3, window=60, initial=1.5, maximum=10)
+    with running_opcua(tmp_path, login_backoff=backoff) as (_, srv):
+        logins = srv.guard.logins
+        caplog.set_level(logging.DEBUG)
         codes = [run(_login(srv, "alice", f"wrong{i}")) for i in range(3)]
         checks = logins.checks
         t0 = time.monotonic()
@@ -207,8 +188,6 @@ def test_backoff_refuses_unchecked_and_logs_no_password(rig, tmp_path, caplog):
         while time.monotonic() - t0 < 1.6:
             time.sleep(0.05)
         after = run(_login(srv, "alice", "correct horse"))
-    finally:
-        srv.stop()
     denied = ua.StatusCodes.BadUserAccessDenied
     assert codes == [denied] * 3 and blocked == denied and blocked_unknown == denied
     assert unchecked and logins.checks == checks + 1

@@ -29,9 +29,8 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID  # noqa: E402
 from runtime.config.build import interfaces_schema  # noqa: E402
 from runtime.config.loader import ConfigError  # noqa: E402
 from runtime.config.validate import load_config  # noqa: E402
-from runtime.opcua_server import OpcUaServer  # noqa: E402
 from runtime.opcua_trust import TrustList, thumbprint  # noqa: E402
-from tests.interfaces.helpers import free_port, running_rig  # noqa: E402
+from tests.interfaces.helpers import running_opcua  # noqa: E402
 from tests.interfaces.test_config import _config  # noqa: E402
 from tests.interfaces.test_opcua_certs import (  # noqa: E402
     ENG_URI, NS, SERVER_URI, _secure_client, _self_signed, _sp, _write_sp, channel_refusal)
@@ -63,19 +62,14 @@ def pki(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def server(pki):
+def server(pki, tmp_path_factory):
     """A server offering sign only, with a trust list and the default reject_untrusted."""
     certs, trusted, rejected = pki
-    with running_rig() as r:
-        srv = OpcUaServer(r.executive, host="127.0.0.1", port=free_port(),
-                          certificate=str(certs["server"][0]), private_key=str(certs["server"][1]),
-                          security=["sign"], certificate_users={"eng": str(certs["eng"][0])},
-                          trusted=str(trusted), rejected=str(rejected), publish_interval=0.05)
-        srv.start()
-        try:
-            yield r, srv
-        finally:
-            srv.stop()
+    with running_opcua(tmp_path_factory.mktemp("opcua"), certificate=str(certs["server"][0]),
+                       private_key=str(certs["server"][1]), security=["sign"],
+                       certificate_users={"eng": str(certs["eng"][0])}, trusted=str(trusted),
+                       rejected=str(rejected)) as (r, srv):
+        yield r, srv
 
 
 async def _client(srv, certs, name, uri, timeout=10.0):

@@ -8,7 +8,6 @@ concurrently (against two servers), the other the guessers and the reader."""
 
 from __future__ import annotations
 
-import os
 import time
 
 import pytest
@@ -22,7 +21,7 @@ from runtime.opcua_limits import OpcUaLimits  # noqa: E402
 from runtime.opcua_logins import LoginBackoff  # noqa: E402
 from tests.interfaces.helpers import running_opcua  # noqa: E402
 from tests.interfaces.test_opcua_certs import SERVER_URI, _self_signed  # noqa: E402
-from tests.interfaces.test_opcua_logins import _scrypt_entry  # noqa: E402
+from tests.interfaces.test_opcua_logins import slow_users  # noqa: E402
 from tests.interop.node_client import run_node_client  # noqa: E402
 
 pytestmark = pytest.mark.opcua_interop
@@ -108,10 +107,8 @@ def test_refused_channels_get_their_status_codes(attacks):
 def test_reads_stay_fast_while_four_node_clients_guess(tmp_path):
     """Four node-opcua clients guess alice's password (a slow scrypt entry, the backoff out
     of the way) while a fifth reads PV every 50 ms: the reads' p90 stays below 200 ms."""
-    users = tmp_path / "users"
     with running_opcua(tmp_path, login_backoff=LoginBackoff(failures=10 ** 6)) as (r, srv):
-        users.write_text(f"alice:{_scrypt_entry('correct horse', 2 ** 16)}\n")
-        os.chmod(users, 0o600)
+        slow_users(tmp_path)
         _settle(r)
         guesser = {"endpoint": srv.endpoint, "session": False, "timeout": 60,
                    "operations": [{"op": "login", "user": WRONG, "count": 6}]}
