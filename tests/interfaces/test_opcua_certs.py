@@ -19,6 +19,7 @@ from asyncua import Client, ua  # noqa: E402
 from asyncua.crypto import cert_gen  # noqa: E402
 from asyncua.crypto.security_policies import (  # noqa: E402
     SecurityPolicyBasic256Sha256, SecurityPolicyNone)
+from asyncua.ua.ua_binary import nodeid_from_binary, struct_from_binary  # noqa: E402
 from cryptography import x509  # noqa: E402
 from cryptography.hazmat.primitives.serialization import Encoding  # noqa: E402
 from cryptography.x509.oid import ExtendedKeyUsageOID  # noqa: E402
@@ -71,14 +72,16 @@ def pki(tmp_path_factory) -> Pki:
 
 @pytest.fixture(scope="module", params=sorted(MODES))
 def server(request, pki, tmp_path_factory):
-    """A rig and a server offering only ``request.param`` (one server per mode)."""
+    """A rig and a server offering only ``request.param`` (one server per mode) that opens
+    channels with untrusted certificates, read-only (``reject_untrusted=False``; the refusal
+    is tested in test_opcua_trust.py)."""
     users = tmp_path_factory.mktemp("opcua-users") / "users"
     PasswordFile.set_entry(users, "alice", "correct horse")
     with running_rig() as r:
         srv = OpcUaServer(scan_link(r.executive, 0.05), host="127.0.0.1", port=free_port(),
                           users=users, certificate=str(pki.server),
                           private_key=str(pki.server_key), security=[request.param],
-                          certificate_users={"eng": str(pki.eng)})
+                          certificate_users={"eng": str(pki.eng)}, reject_untrusted=False)
         srv.start()
         try:
             yield r, srv, MODES[request.param]
@@ -218,10 +221,39 @@ def test_client_without_security_finds_no_endpoint(server):
                               f"{SecurityPolicyNone.URI}")
 
 
-def test_the_other_mode_is_refused(server, pki, caplog):
-    """A client asking for the security mode the server does not offer gets no channel:
-    asyncua's server logs the refusal and never answers the OpenSecureChannel request, so
-    the client gives up after its timeout (1 s here)."""
+async def channel_refusal(c: Client) -> str | None:
+    """Open ``c``'s secure channel (``c`` set up, not connected): the status code name of the
+    server's refusal as the client received it, a ServiceFault in the OpenSecureChannel
+    response or an ERR message; ``None`` when the channel opened. (asyncua's client itself
+    cannot read a ServiceFault there: it fails on the missing channel parameters.)"""
+    await c.connect_socket()
+    conn = c.uaclient.protocol._connection
+    receive, seen = conn.receive_from_header_and_body, []
+
+    def spy(header, body):
+        msg = receive(header, body)
+        if isinstance(msg, ua.ErrorMessage):
+            seen.append(ua.StatusCode(msg.Error.value).name)
+        elif isinstance(msg, ua.Message) and header.MessageType == ua.MessageType.SecureOpen:
+            data = msg.body()
+            if nodeid_from_binary(data) == ua.NodeId(ua.ObjectIds.ServiceFault_Encoding_DefaultBinary):
+                seen.append(struct_from_binary(ua.ResponseHeader, data).ServiceResult.name)
+        return msg
+    conn.receive_from_header_and_body = spy
+    try:
+        await c.send_hello()
+        await c.open_secure_channel()
+    except Exception:
+        pass
+    finally:
+        c.uaclient.disconnect_socket()
+    return seen[0] if seen else None
+
+
+def test_the_other_mode_is_refused(server, pki):
+    """A client asking for the security mode the server does not offer is answered with
+    BadSecurityModeRejected (a ServiceFault secured as the request was) and the connection
+    closed (asyncua's server alone logs it and never answers)."""
     r, srv, mode = server
     other = (ua.MessageSecurityMode.SignAndEncrypt if mode == ua.MessageSecurityMode.Sign
              else ua.MessageSecurityMode.Sign)
@@ -229,14 +261,9 @@ def test_the_other_mode_is_refused(server, pki, caplog):
 
     async def go():
         c = await _secure_client(srv, other, pki.eng, pki.eng_key, ENG_URI, pki.server,
-                                 timeout=1.0)
-        await c.connect()
-    with pytest.raises(TimeoutError):
-        run(go())
-    refusals = [rec for rec in caplog.records if rec.exc_info
-                and str(rec.exc_info[1]) == f"No matching policy: "
-                f"{SecurityPolicyBasic256Sha256.URI}, {other}"]
-    assert len(refusals) == 1
+                                 timeout=3.0)
+        return await channel_refusal(c)
+    assert run(go()) == "BadSecurityModeRejected"
     assert len(r.executive.command_log) == before
 
 
@@ -254,9 +281,9 @@ class _IgnoresEndpoints(Client):
 
 
 def test_plain_channel_not_offered_gets_no_service(server, pki):
-    """Only sign (or sign_encrypt) is configured: a plain channel still opens and a session
-    activates (asyncua does not check those), but neither an anonymous session nor a
-    password user may then read or write."""
+    """Only sign (or sign_encrypt) is configured: a plain channel still opens (discovery) and
+    an anonymous session activates, but may neither read nor write; a password user is
+    refused at ActivateSession (BadSecurityModeInsufficient) before the password is hashed."""
     r, srv, mode = server
     before = len(r.executive.command_log)
 
@@ -283,8 +310,12 @@ def test_plain_channel_not_offered_gets_no_service(server, pki):
         return codes
     ns = run(namespace_index())
     anonymous = run(go(ns))
-    alice = run(go(ns, "alice", "correct horse"))
+    checks = srv.guard.logins.checks
+    with pytest.raises(ua.UaStatusCodeError) as exc:
+        run(go(ns, "alice", "correct horse"))
     refused = {"read": ua.StatusCodes.BadUserAccessDenied,
                "write": ua.StatusCodes.BadUserAccessDenied}
-    assert anonymous == refused and alice == refused
+    assert anonymous == refused
+    assert exc.value.code == ua.StatusCodes.BadSecurityModeInsufficient
+    assert srv.guard.logins.checks == checks          # nothing hashed
     assert len(r.executive.command_log) == before and r.block.sp_target == 1.0
