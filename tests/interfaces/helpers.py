@@ -31,8 +31,12 @@ def free_port() -> int:
 def running_rig(period: float = 0.01, **kw):
     """A real-time rig (IM-SMC on the paper's eq 36 plant) scanning in a thread
     (``config``: the loop's :class:`LoopConfig`, default :func:`loop_config`)."""
+    # The interface under test is hosted in this process and shares its GIL with the scan (in
+    # production it has a process of its own): a heavy request on a loaded machine can hold a
+    # scan for a second. The watchdog (default 1000 periods, 10 s) is not what these tests
+    # check; tripping it would put the loop in MANUAL under their feet.
     r = rig(config=kw.pop("config", None) or loop_config(), clock=RealTimeClock(), period=period,
-            watchdog_factor=kw.pop("watchdog_factor", 50.0), **kw)
+            watchdog_factor=kw.pop("watchdog_factor", 1000.0), **kw)
     t = threading.Thread(target=lambda: r.executive.run(open_drivers=False), daemon=True)
     t.start()
     try:
