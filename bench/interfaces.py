@@ -46,7 +46,12 @@ the well-behaved clients' read p99 <= 50 ms in every phase, with no failed read.
 other jobs move every figure: judge a phase against the idle phase of the same run, beside
 its load.
 
-    python bench/interfaces.py [--phase 5] [--ramp 1] [--json]
+``--priority N`` runs the scan SCHED_FIFO at N, as a plant deployment does (docs/deploy.md):
+the interface process and the attackers keep normal scheduling, so what remains of a client's
+effect is what the two processes still share (CPU caches, memory bandwidth, the kernel), not
+the CPU time the scheduler gives to whichever process is runnable.
+
+    python bench/interfaces.py [--phase 5] [--ramp 1] [--priority 60] [--json]
 """
 
 from __future__ import annotations
@@ -102,8 +107,10 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def write_config(d: Path, opcua_port: int, modbus_port: int, loops: int = LOOPS) -> Path:
-    """The configuration ``smcrt run`` gets: ``loops`` IM-SMC loops on eq 36 plants."""
+def write_config(d: Path, opcua_port: int, modbus_port: int, loops: int = LOOPS,
+                 priority: int = 0) -> Path:
+    """The configuration ``smcrt run`` gets: ``loops`` IM-SMC loops on eq 36 plants;
+    ``priority`` > 0: the scan runs SCHED_FIFO at it (``scan.realtime``, required)."""
     from runtime.opcua_server import PasswordFile
     PasswordFile.set_entry(d / "users", USER, PASSWORD)           # scrypt, mode 0600
     chans = "".join(f"      - {{plant: eq36, actuator: u{i}, sensor: y{i}}}\n"
@@ -116,7 +123,8 @@ def write_config(d: Path, opcua_port: int, modbus_port: int, loops: int = LOOPS)
         f"initial_sp: {0.01 * i:.2f}}}\n" for i in range(loops))
     text = (f"description: bench/interfaces.py, {loops} loops at {PERIOD * 1e3:g} ms\n"
             f"scan:\n  period: {PERIOD}\n"
-            f"drivers:\n  plant:\n    kind: sim\n    channels:\n{chans}"
+            + (f"  realtime: {{priority: {priority}, required: true}}\n" if priority else "")
+            + f"drivers:\n  plant:\n    kind: sim\n    channels:\n{chans}"
             f"    inputs:\n{ins}    outputs:\n{outs}"
             f"loops:\n{lps}"
             f"interfaces:\n"
@@ -657,7 +665,7 @@ def run(args) -> dict:
         d = Path(tmp)
         (d / "ctl").mkdir(mode=0o700)
         opcua_port, modbus_port = free_port(), free_port()
-        cfg = write_config(d, opcua_port, modbus_port)
+        cfg = write_config(d, opcua_port, modbus_port, priority=args.priority)
         url = f"opc.tcp://127.0.0.1:{opcua_port}/smc-runtime/"
         sock = d / "ctl" / "control.sock"
         log_path = d / "runtime.log"
@@ -722,6 +730,7 @@ def run(args) -> dict:
                        for w, r in zip(readers, reader_results)}
     return {"benchmark": "interfaces", "machine": facts, "loops": LOOPS,
             "period_ms": PERIOD * 1e3, "phase_seconds": args.phase, "ramp_seconds": args.ramp,
+            "scan_priority": args.priority,
             "status_cost": cost, "phases": phases,
             "runtime": {"exit_code": proc.returncode,
                         "overrun_log_lines": runtime_log.count("overrun at scan"),
@@ -780,7 +789,9 @@ def _table(res: dict) -> str:
         f"{c['ratio_after_before_median']:.3f}; a 1 ms sleeper's oversleep median/max "
         + ", ".join(f"{k} {v['median_ms']:.1f}/{v['max_ms']:.1f} ms"
                     for k, v in c["oversleep_of_a_1ms_sleeper_ms"].items()),
-        f"{res['loops']} loops at {res['period_ms']:g} ms, {res['phase_seconds']:g} s per phase",
+        f"{res['loops']} loops at {res['period_ms']:g} ms, {res['phase_seconds']:g} s per phase, "
+        + (f"scan SCHED_FIFO {res['scan_priority']}" if res["scan_priority"]
+           else "scan at normal scheduling"),
         "phase      load  scans overruns wd  lat p50   p99  p99.9    max us  p99/idle  "
         "opcua p99/max ms fail  modbus p99/max ms fail  lockout",
     ]
@@ -823,6 +834,10 @@ def main(argv=None) -> int:
     p.add_argument("--ramp", type=float, default=1.0,
                    help="seconds the attackers run before a phase's window opens (default 1)")
     p.add_argument("--json", action="store_true", help="print every figure as JSON")
+    p.add_argument("--priority", type=int, default=0,
+                   help="run the scan SCHED_FIFO at this priority (scan.realtime, as deployed: "
+                        "docs/deploy.md; needs root or LimitRTPRIO); default 0: normal "
+                        "scheduling")
     p.add_argument("--role", choices=sorted(ROLES), help=argparse.SUPPRESS)
     p.add_argument("--out", help=argparse.SUPPRESS)
     p.add_argument("--url", help=argparse.SUPPRESS)
@@ -832,6 +847,8 @@ def main(argv=None) -> int:
         return run_role(args)
     if not args.phase > 0 or args.ramp < 0:
         p.error("--phase must be > 0 and --ramp >= 0")
+    if not 0 <= args.priority <= 99:
+        p.error("--priority must be in 0..99")
     res = run(args)
     if args.json:
         print(json.dumps(_finite(res), indent=2))
