@@ -37,6 +37,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import socket
+import struct
 from dataclasses import dataclass, field
 
 from asyncua import Server, ua
@@ -74,6 +75,38 @@ _SESSIONLESS = {_CREATE_SESSION, _ACTIVATE_SESSION, _CLOSE_SESSION, _type("FindS
                 _type("GetEndpoints"), _type("RegisterServer"), _type("RegisterServer2"),
                 _type("CloseSecureChannel")}
 
+
+
+def _skip_view(b) -> None:
+    struct_from_binary(ua.ViewDescription, b)   # ViewId, Timestamp, ViewVersion
+    b.read(4)                                   # RequestedMaxReferencesPerNode
+
+
+# Services whose requests carry an array of operations: how to skip the fields before it, and
+# the limit that bounds its length (checked on the encoding, before asyncua decodes the
+# array: 10,000 BrowseDescriptions take it about 45 ms, which every other client of the
+# interface process would wait).
+_OPERATIONS = {
+    _type("Browse"): (_skip_view, "max_nodes_per_browse"),
+    _type("Read"): (lambda b: b.read(12), "max_nodes_per_read"),   # MaxAge, TimestampsToReturn
+    _type("Write"): (None, "max_nodes_per_write"),
+    _type("Call"): (None, "max_nodes_per_method_call"),
+    _type("TranslateBrowsePathsToNodeIds"): (None, "max_nodes_per_translate_browse_paths"),
+    _type("CreateMonitoredItems"): (lambda b: b.read(8), "max_monitored_items_per_call"),
+    _type("ModifyMonitoredItems"): (lambda b: b.read(8), "max_monitored_items_per_call"),
+}
+
+
+def _operations(skip, body) -> int | None:
+    """The length of a request's operations array, read from its encoding (``None`` when it
+    cannot be read: asyncua's own decoding then reports the malformed request)."""
+    b = body.copy()
+    try:
+        if skip is not None:
+            skip(b)
+        return struct.unpack("<i", b.read(4))[0]
+    except Exception:
+        return None
 
 @dataclass
 class Guard:
@@ -203,6 +236,11 @@ class _Processor(UaProcessor):
             return done
         if typeid == _ACTIVATE_SESSION:
             return await self._activate_session(requesthdr, seqhdr, body)
+        bounded = _OPERATIONS.get(typeid)
+        if bounded is not None:
+            n = _operations(bounded[0], body)
+            if n is not None and n > getattr(self.guard.limits, bounded[1]):
+                raise _bad("BadTooManyOperations")
         done = await super()._process_message(typeid, requesthdr, seqhdr, body)
         if typeid == _CLOSE_SESSION and self.session is not None:
             sessions.remove(self.session)

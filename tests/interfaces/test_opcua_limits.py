@@ -290,3 +290,31 @@ def test_requested_parameters_are_revised_and_operations_limited(server):
     assert advertised == {"MaxNodesPerRead": 20, "MaxNodesPerBrowse": 5,
                           "MaxNodesPerWrite": LIMITS.max_nodes_per_write}
     assert max_sessions == 4
+
+
+def test_operations_counted_on_the_encoding_before_decoding():
+    """The limit is checked on the array's length field: a Browse, Read or Write request whose
+    length field says more than the encoding holds is still counted (asyncua never decodes
+    the 10,000 items of a refused request), and an unreadable prefix gives None (asyncua's
+    own decoding then reports it)."""
+    from asyncua.common.utils import Buffer
+    from asyncua.ua.ua_binary import struct_to_binary
+
+    from runtime.opcua_stack import _OPERATIONS, _operations
+
+    def counted(service, params, cut=None):
+        data = struct_to_binary(params)
+        skip, _limit = _OPERATIONS[ua.NodeId(getattr(
+            ua.ObjectIds, f"{service}Request_Encoding_DefaultBinary"))]
+        return _operations(skip, Buffer(data[:cut] if cut else data))
+
+    desc = ua.BrowseDescription(NodeId_=ua.NodeId(85), BrowseDirection_=ua.BrowseDirection.Both)
+    browse = ua.BrowseParameters(View=ua.ViewDescription(ViewId=ua.NodeId("v", 2)),
+                                 NodesToBrowse=[desc] * 10_000)
+    assert counted("Browse", browse) == 10_000
+    assert counted("Browse", browse, cut=60) == 10_000         # the items are not read
+    assert counted("Browse", browse, cut=5) is None            # not even the view
+    read = ua.ReadParameters(NodesToRead=[ua.ReadValueId(NodeId_=ua.NodeId(2258))] * 7)
+    assert counted("Read", read) == 7
+    write = ua.WriteParameters(NodesToWrite=[ua.WriteValue()] * 3)
+    assert counted("Write", write) == 3
