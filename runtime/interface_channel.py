@@ -4,7 +4,8 @@ One ``AF_UNIX`` ``SOCK_SEQPACKET`` socket pair (message boundaries kept, no fram
 end in each process (:mod:`runtime.interface_process` starts the other process):
 
 * scan -> interfaces: ``("snap", snapshot)`` (:func:`runtime.interfaces.light_status`) and
-  ``("done", id, ok, message)``, the outcome of a command, after the scan that applied it.
+  ``("done", id, ok, message, scans)``, the outcome of a command, after the scan that applied
+  it (``scans``: the scan count then; the snapshot sent right after it has the same).
   Encoded with :mod:`marshal` (plain data only: the cheapest encoding for the scan thread,
   ``bench/ipc.py``).
 * interfaces -> scan: ``["cmd", id, loop, action, value, source, deadline]`` in JSON: the
@@ -80,10 +81,13 @@ class ScanFacts:
 
 @dataclass(frozen=True)
 class Completion:
-    """The outcome of a command as its requester gets it: ``ok`` (applied), ``message``."""
+    """The outcome of a command as its requester gets it: ``ok`` (applied), ``message``,
+    ``scans``: the scan count (``Executive.scans``) once the scan that applied it had run: the
+    snapshot sent after it (``snapshot["scan"]["scans"]``) shows the command's effect."""
 
     ok: bool
     message: str
+    scans: int = 0
 
 
 class ScanEnd:
@@ -141,7 +145,7 @@ class ScanEnd:
         sock = self._sock
         if sock is not None:
             self._receive(sock, ex)
-        completed = self._complete()
+        completed = self._complete(ex.scans)
         if self.fault != self._shown:
             self._shown = self.fault
             ex.alarms.set(self.ALARM, self.fault is not None, t, self.fault or "")
@@ -173,7 +177,7 @@ class ScanEnd:
                 continue
             self._pending.append((sock, cid, ex.submit(cmd)))
 
-    def _complete(self) -> bool:
+    def _complete(self, scans: int) -> bool:
         done = False
         for _ in range(len(self._pending)):
             item = self._pending.popleft()
@@ -183,7 +187,7 @@ class ScanEnd:
                 continue
             done = True
             self._outbox.append((sock, marshal.dumps(("done", cid, bool(cmd.ok),
-                                                      str(cmd.message)))))
+                                                      str(cmd.message), scans))))
         return done
 
     def _flush(self, current: socket.socket | None) -> None:
@@ -265,7 +269,7 @@ class ScanLink:
                     waiting = self._waiting.pop(msg[1], None)
                     if waiting is not None:
                         aloop, fut = waiting
-                        done = Completion(msg[2], msg[3])
+                        done = Completion(msg[2], msg[3], msg[4])
                         try:
                             aloop.call_soon_threadsafe(
                                 lambda f=fut, d=done: f.done() or f.set_result(d))

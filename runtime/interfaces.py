@@ -345,6 +345,8 @@ class InterfaceThread(Interface):
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stop_async: asyncio.Event | None = None
         self._pending_snap: dict | None = None
+        self._served_scans = -1                 # the scan count of the last snapshot served
+        self._served = asyncio.Event()          # set (and replaced) after each one
         self.writes = 0
 
     def start(self, timeout: float = 30.0) -> None:
@@ -409,7 +411,7 @@ class InterfaceThread(Interface):
             self._stop_async = asyncio.Event()
             self.scan.subscribe(self._on_snapshot)
             if self.scan.latest is not None:
-                await self._apply(self.scan.latest)
+                await self._apply_snapshot(self.scan.latest)
             self._ready.set()
             await self._stop_async.wait()
         finally:
@@ -439,7 +441,27 @@ class InterfaceThread(Interface):
     def _schedule_apply(self) -> None:
         snap, self._pending_snap = self._pending_snap, None
         if snap is not None:
-            asyncio.ensure_future(self._apply(snap))
+            asyncio.ensure_future(self._apply_snapshot(snap))
+
+    async def _apply_snapshot(self, snap: dict) -> None:
+        """:meth:`_apply`, then wake the writes waiting for the scan count it shows."""
+        await self._apply(snap)
+        self._served_scans = max(self._served_scans, int(snap["scan"]["scans"]))
+        served, self._served = self._served, asyncio.Event()
+        served.set()
+
+    async def _served_after(self, scans: int, timeout: float) -> bool:
+        """Wait until a snapshot of ``scans`` or later is served (False after ``timeout`` s)."""
+        end = asyncio.get_running_loop().time() + timeout
+        while self._served_scans < scans:
+            left = end - asyncio.get_running_loop().time()
+            if left <= 0:
+                return False
+            try:
+                await asyncio.wait_for(self._served.wait(), left)
+            except (asyncio.TimeoutError, TimeoutError):
+                return False
+        return True
 
     async def command(self, loop_name: str, action: str, value, source: str) -> Completion | None:
         """Send a command to the scan and wait (without blocking the loop) for the scan that
@@ -452,4 +474,8 @@ class InterfaceThread(Interface):
             log.warning("%s: %s %s=%r from %s not taken by a scan within %.1f s: withdrawn, "
                         "never applied", self.thread_name, loop_name, action, value, source,
                         self.write_timeout)
+        elif done.ok:
+            # answer once the served image shows it: a client that reads back after "Good"
+            # sees the new value (bounded: the outcome stands even if the snapshot is late)
+            await self._served_after(done.scans, self.write_timeout)
         return done

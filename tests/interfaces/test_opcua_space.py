@@ -379,3 +379,29 @@ def test_refused_writes_and_history_reads_have_the_specified_status_codes(server
     assert history == [ua.StatusCodes.BadHistoryOperationUnsupported,
                        ua.StatusCodes.BadNodeIdUnknown]
     assert len(r.executive.command_log) == before         # nothing reached the loop
+
+
+def test_a_write_is_answered_once_the_address_space_shows_it(tmp_path, monkeypatch):
+    """The answer to a write waits until the snapshot of the scan that applied it is in the
+    address space: a client that reads back right after Good sees its value, even when
+    serving a snapshot is slow (here 0.3 s)."""
+    from runtime.opcua_server import OpcUaServer
+
+    slow = OpcUaServer._apply
+
+    async def slow_apply(self, snap):
+        await asyncio.sleep(0.3)
+        await slow(self, snap)
+
+    monkeypatch.setattr(OpcUaServer, "_apply", slow_apply)
+    with running_opcua(tmp_path) as (_r, srv):
+        async def go():
+            c, ns = await _session(srv, ALICE)
+            async with c:
+                sp = node(c, ns, "tic1.SP")
+                seen = []
+                for v in (1.25, 1.5):
+                    await sp.write_value(ua.DataValue(ua.Variant(v, ua.VariantType.Double)))
+                    seen.append(await sp.read_value())
+                return seen
+        assert run(go()) == [1.25, 1.5]
