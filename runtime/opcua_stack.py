@@ -298,17 +298,12 @@ class _BinaryServer(BinaryServer):
 
 # ------------------------------------------------------------------------- sessions
 class _Session(InternalSession):
-    """A client's session: limits on its requests, an awaited activation, and none of
-    asyncua's process-wide session counter."""
+    """A client's session: its subscriptions limited and revised, an awaited activation, and
+    none of asyncua's process-wide session counter."""
 
     @property
     def _limits(self) -> OpcUaLimits:
         return self.iserver.guard.limits
-
-    def _at_most(self, items, limit_name: str):
-        if len(items) > getattr(self._limits, limit_name):
-            raise _bad("BadTooManyOperations")
-        return items
 
     async def create_session(self, params, sockname=None):
         params.RequestedSessionTimeout = revise_session_timeout(self._limits,
@@ -371,27 +366,7 @@ class _Session(InternalSession):
                 [i for i, s in self.subscription_service.subscriptions.items()
                  if s.session_id == self.session_id])
 
-    # -- limits on requests ------------------------------------------------------------
-    async def read(self, params):
-        self._at_most(params.NodesToRead, "max_nodes_per_read")
-        return await super().read(params)
-
-    async def write(self, params):
-        self._at_most(params.NodesToWrite, "max_nodes_per_write")
-        return await super().write(params)
-
-    async def browse(self, params):
-        self._at_most(params.NodesToBrowse, "max_nodes_per_browse")
-        return await super().browse(params)
-
-    async def translate_browsepaths_to_nodeids(self, params):
-        self._at_most(params, "max_nodes_per_translate_browse_paths")
-        return await super().translate_browsepaths_to_nodeids(params)
-
-    async def call(self, params):
-        self._at_most(params, "max_nodes_per_method_call")
-        return await super().call(params)
-
+    # -- revisions of requests (counts of operations: :class:`_Processor`, on the encoding) --
     async def create_subscription(self, params, callback, request_callback=None):
         mine = sum(1 for s in self.subscription_service.subscriptions.values()
                    if s.session_id == self.session_id)
@@ -401,12 +376,12 @@ class _Session(InternalSession):
         return await super().create_subscription(params, callback, request_callback)
 
     async def create_monitored_items(self, params):
-        for item in self._at_most(params.ItemsToCreate, "max_monitored_items_per_call"):
+        for item in params.ItemsToCreate:
             revise_monitored_item(self._limits, item.RequestedParameters)
         return await super().create_monitored_items(params)
 
     async def modify_monitored_items(self, params):
-        for item in self._at_most(params.ItemsToModify, "max_monitored_items_per_call"):
+        for item in params.ItemsToModify:
             revise_monitored_item(self._limits, item.RequestedParameters)
         return await super().modify_monitored_items(params)
 
