@@ -165,12 +165,13 @@ class Worker:
     creates ``OUT.ready`` once its work has begun, runs until SIGTERM and then writes its
     result (JSON) to its output file ``OUT``."""
 
-    def __init__(self, role: str, d: Path, n: int, args: list[str]):
+    def __init__(self, role: str, d: Path, n: int, args: list[str], nice: int = 0):
         self.role, self.out = role, d / f"{role}-{n}-{time.monotonic_ns()}.json"
         with open(d / f"{role}-{n}.log", "ab") as log:
             self.proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()),
                                           "--role", role, "--out", str(self.out), *args],
-                                         cwd=ROOT, stdin=subprocess.DEVNULL, stderr=log)
+                                         cwd=ROOT, stdin=subprocess.DEVNULL, stderr=log,
+                                         preexec_fn=(lambda: os.nice(nice)) if nice else None)
 
     def wait_ready(self, timeout: float = 120.0) -> bool:
         t_end = time.monotonic() + timeout
@@ -688,8 +689,8 @@ def run(args) -> dict:
             for w in readers:
                 w.wait_ready()
             time.sleep(1.0)
-            for name in PHASES:
-                workers = [Worker(role, d, i, wargs)
+            for name in args.phases:
+                workers = [Worker(role, d, i, wargs, args.attacker_nice)
                            for role, count in ATTACKS[name] for i in range(count)]
                 not_ready = [w.role for w in workers if not w.wait_ready()]
                 time.sleep(args.ramp if workers else 0.0)
@@ -730,7 +731,7 @@ def run(args) -> dict:
                        for w, r in zip(readers, reader_results)}
     return {"benchmark": "interfaces", "machine": facts, "loops": LOOPS,
             "period_ms": PERIOD * 1e3, "phase_seconds": args.phase, "ramp_seconds": args.ramp,
-            "scan_priority": args.priority,
+            "scan_priority": args.priority, "attacker_nice": args.attacker_nice,
             "status_cost": cost, "phases": phases,
             "runtime": {"exit_code": proc.returncode,
                         "overrun_log_lines": runtime_log.count("overrun at scan"),
@@ -838,6 +839,13 @@ def main(argv=None) -> int:
                    help="run the scan SCHED_FIFO at this priority (scan.realtime, as deployed: "
                         "docs/deploy.md; needs root or LimitRTPRIO); default 0: normal "
                         "scheduling")
+    p.add_argument("--phases", default=",".join(PHASES),
+                   help=f"comma-separated phases to run, in this order (default {','.join(PHASES)};"
+                        " the goals need idle)")
+    p.add_argument("--attacker-nice", type=int, default=0,
+                   help="run the attackers at this nice value (default 0: the same as the "
+                        "runtime and the well-behaved clients); a diagnostic: on a plant the "
+                        "attackers' CPU is on other machines")
     p.add_argument("--role", choices=sorted(ROLES), help=argparse.SUPPRESS)
     p.add_argument("--out", help=argparse.SUPPRESS)
     p.add_argument("--url", help=argparse.SUPPRESS)
@@ -847,6 +855,12 @@ def main(argv=None) -> int:
         return run_role(args)
     if not args.phase > 0 or args.ramp < 0:
         p.error("--phase must be > 0 and --ramp >= 0")
+    args.phases = [x.strip() for x in args.phases.split(",") if x.strip()]
+    unknown = [x for x in args.phases if x not in ATTACKS]
+    if unknown or not args.phases:
+        p.error(f"--phases: unknown {unknown}; choose from {', '.join(PHASES)}")
+    if not 0 <= args.attacker_nice <= 19:
+        p.error("--attacker-nice must be in 0..19")
     if not 0 <= args.priority <= 99:
         p.error("--priority must be in 0..99")
     res = run(args)
