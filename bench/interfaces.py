@@ -605,6 +605,32 @@ def _held_ms(work, repeat: int) -> dict:
 
 
 # ------------------------------------------------------------------------------ the run
+_TICK = os.sysconf("SC_CLK_TCK")
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time of process ``pid`` (all its threads), s; NaN once it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return math.nan
+    return (int(fields[11]) + int(fields[12])) / _TICK       # utime, stime (proc(5))
+
+
+def _processes(runtime_pid: int) -> dict[str, int]:
+    """The runtime's processes: ``scan`` (``smcrt run``) and its child, ``interfaces``."""
+    procs = {"scan": runtime_pid}
+    children = []
+    for task in Path(f"/proc/{runtime_pid}/task").glob("*"):   # the supervisor thread forks
+        try:
+            children += (task / "children").read_text().split()
+        except OSError:
+            pass
+    for i, pid in enumerate(sorted(children, key=int)):
+        procs["interfaces" if i == 0 else f"interfaces_{i}"] = int(pid)
+    return procs
+
+
 def _reads(samples: list, t0: float, t1: float) -> dict:
     """The reads that overlap the window ``[t0, t1)``: a read that blocked across the whole
     window counts there, with its full latency (one still in flight when the reader stopped,
@@ -695,11 +721,15 @@ def run(args) -> dict:
                 not_ready = [w.role for w in workers if not w.wait_ready()]
                 time.sleep(args.ramp if workers else 0.0)
                 load0 = loadavg1()
+                procs = _processes(proc.pid)
+                cpu0 = {k: _cpu_seconds(pid) for k, pid in procs.items()}
                 trips = control(sock, "stats_reset")["watchdog_trips"]
                 t0 = time.monotonic()
                 time.sleep(args.phase)
                 status = control(sock, "stats_reset")
                 t1 = time.monotonic()
+                cpu = {k: (_cpu_seconds(pid) - cpu0[k]) / (t1 - t0) * 100
+                       for k, pid in procs.items()}
                 load1 = loadavg1()
                 lockout = asyncio.run(probe(url, "127.0.0.1", modbus_port))
                 results: dict[str, list] = {}
@@ -709,6 +739,7 @@ def run(args) -> dict:
                 phases[name] = {"seconds": t1 - t0, "attackers_not_ready": not_ready,
                                 "loadavg1_start": load0,
                                 "loadavg1_end": load1, "scan": _scan_figures(status, trips),
+                                "cpu_percent": cpu,
                                 "window": [t0, t1], "probe": lockout,
                                 "attacks": {r: _attack_summary(r, v) for r, v in results.items()}}
                 print(f"phase {name}: done", file=sys.stderr)
@@ -794,7 +825,7 @@ def _table(res: dict) -> str:
         + (f"scan SCHED_FIFO {res['scan_priority']}" if res["scan_priority"]
            else "scan at normal scheduling"),
         "phase      load  scans overruns wd  lat p50   p99  p99.9    max us  p99/idle  "
-        "opcua p99/max ms fail  modbus p99/max ms fail  lockout",
+        "opcua p99/max ms fail  modbus p99/max ms fail  lockout  cpu % (scan, interfaces)",
     ]
     for name, ph in res["phases"].items():
         s, lat = ph["scan"], ph["scan"]["start_latency_us"]
@@ -809,7 +840,8 @@ def _table(res: dict) -> str:
             f"{ua_r.get('p99_ms', math.nan):8.1f}/{ua_r.get('max_ms', math.nan):7.1f} "
             f"{ua_r.get('failed', 0):4d}  {mb_r.get('p99_ms', math.nan):8.1f}/"
             f"{mb_r.get('max_ms', math.nan):7.1f} {mb_r.get('failed', 0):4d}  "
-            f"{','.join(locked) or 'no'}")
+            f"{','.join(locked) or 'no':7s}  "
+            + ", ".join(f"{v:.0f}" for v in ph.get("cpu_percent", {}).values()))
     for name, ph in res["phases"].items():
         for role, a in ph["attacks"].items():
             lines.append(f"  {name}/{role}: " + json.dumps(a, default=str))

@@ -42,16 +42,20 @@ for refused, evicted, malformed or idle connections are rate-limited (:class:`Ra
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
+import socket
 import time
 from collections.abc import Awaitable, Callable, Collection
 from dataclasses import dataclass, field
+
+from runtime.rate_limited_log import RateLimitedLog
 
 log = logging.getLogger("runtime.modbus_view")
 
 __all__ = ["DEVICE_BUSY", "DEVICE_FAILURE", "GATEWAY_TARGET_FAILED", "ILLEGAL_ADDRESS",
            "ILLEGAL_FUNCTION", "ILLEGAL_VALUE", "MAX_READ", "MAX_WRITE", "SERVED_FUNCTIONS",
-           "UNIT_THIS_DEVICE", "FrameError", "ModbusTcpServer", "RateLimitedLog",
+           "UNIT_THIS_DEVICE", "FrameError", "ModbusTcpServer",
            "handle_pdu"]
 
 ILLEGAL_FUNCTION = 0x01
@@ -74,29 +78,6 @@ Write = Callable[[int, list[int], str], Awaitable[int | None]]
 
 class FrameError(ValueError):
     """A request that is not a frame of its function code: the connection is closed."""
-
-
-class RateLimitedLog:
-    """Warnings of one kind at most every ``interval`` s, each followed by the number of the
-    same kind left out since the previous one (a flood of bad clients does not flood the log).
-    ``now`` is a monotonic clock in s."""
-
-    def __init__(self, logger: logging.Logger, interval: float = 10.0,
-                 now: Callable[[], float] = time.monotonic):
-        self.logger, self.interval, self.now = logger, interval, now
-        self._last: dict[str, float] = {}
-        self._left_out: dict[str, int] = {}
-
-    def warning(self, kind: str, msg: str, *args, exc_info: bool = False) -> None:
-        t = self.now()
-        last = self._last.get(kind)
-        if last is not None and t - last < self.interval:
-            self._left_out[kind] = self._left_out.get(kind, 0) + 1
-            return
-        n = self._left_out.pop(kind, 0)
-        self._last[kind] = t
-        self.logger.warning(msg + (f" ({n} more of these in the last {t - last:.0f} s)"
-                                   if n else ""), *args, exc_info=exc_info)
 
 
 def _exception(fc: int, code: int) -> bytes:
@@ -178,22 +159,51 @@ class ModbusTcpServer:
         self.connections: set[_Connection] = set()
         self.refused = self.evicted = self.rejected = self.timed_out = self.malformed = 0
         self.warn = RateLimitedLog(log)
-        self._server: asyncio.Server | None = None
+        self._acceptor: asyncio.Task | None = None
+        self._listener: socket.socket | None = None
 
     async def start(self) -> None:
-        self._server = await asyncio.start_server(self._serve, self.host, self.port)
-        if self.port == 0:
-            self.port = self._server.sockets[0].getsockname()[1]
+        """Listen; connections are accepted one per event-loop turn (:meth:`_accept`)."""
+        family = socket.getaddrinfo(self.host or None, self.port, type=socket.SOCK_STREAM,
+                                    flags=socket.AI_PASSIVE)[0][0]      # "::" is IPv6
+        # OSError "[Errno 98] Address already in use (while attempting to bind on ...)"
+        self._listener = socket.create_server((self.host, self.port), family=family,
+                                              backlog=128)
+        self._listener.setblocking(False)
+        self.port = self._listener.getsockname()[1]
+        self._acceptor = asyncio.create_task(self._accept(), name="modbus-view-accept")
+
+    async def _accept(self) -> None:
+        """Accept one connection at a time. asyncio's own server accepts up to its backlog
+        (100) in one callback, each with its transport and task, so a client reconnecting in
+        a loop (200 half-open connections the eviction keeps closing) held the event loop for
+        tens of ms at a time and every served client's answer waited behind the batch."""
+        loop = asyncio.get_running_loop()
+        while True:
+            try:
+                conn, _ = await loop.sock_accept(self._listener)
+            except OSError as exc:            # EMFILE, ENFILE, ENOBUFS: wait, then go on
+                self.warn.warning("accept", "Modbus view: accept failed: %s", exc)
+                await asyncio.sleep(0.1)
+                continue
+            reader = asyncio.StreamReader()
+            protocol = asyncio.StreamReaderProtocol(reader, self._serve)
+            try:
+                await loop.connect_accepted_socket(lambda: protocol, conn)
+            except OSError:
+                conn.close()
 
     async def close(self) -> None:
-        if self._server is not None:
-            self._server.close()
+        if self._acceptor is not None:
+            self._acceptor.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._acceptor
+            self._acceptor = None
+            self._listener.close()
             for c in list(self.connections):
                 c.writer.transport.abort()
                 if c.task is not None:
                     c.task.cancel()
-            await self._server.wait_closed()
-            self._server = None
 
     # -- connections --------------------------------------------------------------------------
     def _make_room(self) -> bool:

@@ -43,7 +43,11 @@ class OpcUaLimits(InterfaceSchema):
     most a third of it; monitored items' queue sizes to ``1..max_monitored_items_queue``.
     Operations per request (more: ``BadTooManyOperations``): ``max_nodes_per_read``,
     ``_write``, ``_browse``, ``_method_call``, ``_translate_browse_paths``,
-    ``max_monitored_items_per_call``."""
+    ``max_monitored_items_per_call``. New connections
+    (:class:`~runtime.connection_pacer.ConnectionPacer`): served at most
+    ``new_connections_per_s`` per second (``new_connections_burst`` at once after a quiet
+    spell), the others wait in arrival order, at most ``max_waiting_connections`` (a newer one
+    beyond is closed unread)."""
 
     max_sessions: Count = 32
     max_sessions_per_connection: Count = 2
@@ -59,6 +63,9 @@ class OpcUaLimits(InterfaceSchema):
     max_nodes_per_method_call: Count = 100
     max_nodes_per_translate_browse_paths: Count = 500
     max_monitored_items_per_call: Count = 1000
+    new_connections_per_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 20.0
+    new_connections_burst: Count = 10
+    max_waiting_connections: Annotated[int, Field(ge=0, le=10_000)] = 32
 
     def check(self) -> None:
         """``ValueError`` with a ``path`` for limits that contradict each other."""

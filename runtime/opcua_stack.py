@@ -26,6 +26,9 @@
   :class:`~runtime.opcua_logins.Logins` runs in a worker thread with its backoff; on a plain
   channel the server does not offer (``none`` not in ``security``) a user name token is refused
   with ``BadSecurityModeInsufficient`` before anything is decrypted or hashed.
+* **New connections** are served at most ``new_connections_per_s`` per second, the others
+  wait with their reading paused (:class:`~runtime.connection_pacer.ConnectionPacer`): a
+  client reconnecting in a loop cannot make the server do more handshakes than that.
 * **Operations**: subscriptions per session (``BadTooManySubscriptions``), publishing interval,
   lifetime, keep-alive and queue sizes revised, and a request with more operations than its
   limit gets ``BadTooManyOperations``; :func:`publish_limits` writes the limits into the
@@ -50,11 +53,13 @@ from asyncua.server.internal_session import InternalSession, SessionState
 from asyncua.server.uaprocessor import UaProcessor
 from asyncua.ua.ua_binary import struct_from_binary, uatcp_to_binary
 
+from runtime.connection_pacer import ConnectionPacer
 from runtime.opcua_limits import (
     OpcUaLimits, SessionTable, TooManySessions, revise_monitored_item, revise_session_timeout,
     revise_subscription)
 from runtime.opcua_logins import Logins
 from runtime.opcua_trust import TrustList
+from runtime.rate_limited_log import RateLimitedLog
 
 log = logging.getLogger("runtime.opcua")
 
@@ -125,9 +130,13 @@ class Guard:
     allow_anonymous: bool = True
     certificate_users: dict[bytes, str] = field(default_factory=dict)
     sessions: SessionTable = field(init=False)
+    pacer: ConnectionPacer = field(init=False)
 
     def __post_init__(self):
         self.sessions = SessionTable(self.limits)
+        self.pacer = ConnectionPacer(self.limits.new_connections_per_s,
+                                     self.limits.new_connections_burst,
+                                     self.limits.max_waiting_connections)
 
     def certificate_user(self, certificate: bytes | None) -> User | None:
         """The user of a session without a password: a certificate user's (its X509 token or
@@ -275,15 +284,38 @@ class _Processor(UaProcessor):
         await super().close()
 
 
+_WARN = RateLimitedLog(log)
+
+
 class _Protocol(OPCUAProtocol):
+    """A connection, read only once the guard's pacer admits it."""
+
     def __init__(self, *args, guard: Guard, **kw):
         super().__init__(*args, **kw)
         self.guard = guard
+        self._admission: asyncio.Task | None = None
 
     def connection_made(self, transport):
         super().connection_made(transport)
         self.processor = _Processor(self.iserver, transport, self.limits, self.guard)
         self.processor.set_policies(self.policies)
+        transport.pause_reading()
+        self._admission = asyncio.ensure_future(self._admit(transport))
+
+    async def _admit(self, transport) -> None:
+        if await self.guard.pacer.admit():
+            if not transport.is_closing():
+                transport.resume_reading()
+            return
+        _WARN.warning("paced", "OPC UA: %d connections wait for their turn "
+                      "(max_waiting_connections): closed a new one from %s",
+                      self.guard.pacer.max_waiting, self.peer_name)
+        transport.close()
+
+    def connection_lost(self, ex):
+        if self._admission is not None and not self._admission.done():
+            self._admission.cancel()
+        super().connection_lost(ex)
 
 
 class _BinaryServer(BinaryServer):

@@ -256,7 +256,13 @@ def test_half_open_connections_do_not_lock_a_client_out():
                         client.sendall(frame(read(3, 0, 1), tid=tid))
                         assert served(recv_frame(client), tid=tid)
                     assert len(v.server.connections) <= 8
+                    # the server accepts one connection per event-loop turn, between the
+                    # client's requests: the flood's tail may still be in the listen queue
+                    t_end = time.monotonic() + 10.0
+                    while v.server.evicted < 400 - 8 and time.monotonic() < t_end:
+                        time.sleep(0.05)
                     assert v.server.evicted >= 400 - 8
+                    assert len(v.server.connections) <= 8
                 # the oldest half-open ones were closed by the server
                 assert closed_by_server(flood[0], within=1.0)
             finally:
@@ -337,7 +343,7 @@ def test_a_client_that_never_reads_its_responses_is_closed():
 
 
 def test_rate_limited_log_counts_what_it_left_out(caplog):
-    from runtime.modbus_tcp import RateLimitedLog
+    from runtime.rate_limited_log import RateLimitedLog
     now = [0.0]
     warn = RateLimitedLog(logging.getLogger("test.ratelimit"), interval=10.0, now=lambda: now[0])
     with caplog.at_level(logging.WARNING, logger="test.ratelimit"):

@@ -223,9 +223,8 @@ def test_an_interface_process_that_cannot_start_stops_smcrt_run(tmp_path):
     assert out.returncode == 1
     [line] = [x for x in out.stderr.splitlines() if "cannot start the operator interfaces" in x]
     assert "ERROR runtime.config: cannot start the operator interfaces: " in line
-    # the server's own words: pymodbus's, or the bind error of the view's own server
-    assert line.endswith(("Could not start listen, please check address.",
-                          "address already in use")), line
+    # the bind error of the view's own server, with the address
+    assert "Address already in use (while attempting to bind on address ('127.0.0.1'," in line
 
 
 def test_the_supervision_section_is_checked_like_every_other(tmp_path):
