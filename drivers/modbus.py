@@ -25,8 +25,13 @@ Connection management
 The scan never connects. A background thread opens a *new* client object and hands it over
 through a one-slot mailbox; the scan thread owns the client it uses, closes it on a timeout or
 I/O error (discarding any late reply, which matters for RTU framing, which has no transaction
-id) and asks for a new one. Failed connection attempts back off exponentially from
-``backoff_min`` to ``backoff_max`` (s). While there is no link every point is ``BAD``/
+id) and asks for a new one. Link failures back off exponentially from ``backoff_min`` to
+``backoff_max`` (s): a failed connection attempt and a link closed by a failure (a timeout, a
+malformed reply) count alike, and only a request answered on the link ends the count. So a
+server that accepts connections but does not answer (hung, SIGSTOP: its kernel still
+completes the handshake) gets a new connection after 0.1, 0.2, 0.4 ... s, not one per scan,
+and the old connection is always closed before the next is opened (at most one per driver).
+While there is no link every point is ``BAD``/
 ``COMMS_LOST`` and the call returns at once. :meth:`Driver.open` makes one connection attempt
 synchronously (bounded by ``connect_timeout``) so that the first scan normally finds a link.
 
@@ -286,6 +291,7 @@ class _ModbusDriver(Driver):
         self._thread: threading.Thread | None = None
         self._connected_once = False
         self._drop_fault: PointFault | None = None  # what closed the link during the current call
+        self._failures = 0          # link failures since a request was last answered
 
     # ---- config ------------------------------------------------------------------------------
     def _parse_points(self, cfgs: Iterable[Mapping[str, Any]], output: bool):
@@ -422,29 +428,41 @@ class _ModbusDriver(Driver):
         self._connected_once = True
         return client
 
+    def backoff(self) -> float:
+        """Seconds to wait before the next connection attempt: 0 after a link that answered,
+        else ``backoff_min`` doubled per failure since, at most ``backoff_max``."""
+        n = self._failures
+        return 0.0 if n == 0 else min(self.backoff_min * 2.0 ** min(n - 1, 60), self.backoff_max)
+
+    def _link_failed(self) -> None:
+        with self._slot:
+            self._failures += 1
+
     def _connector(self) -> None:
-        backoff = self.backoff_min
         while not self._stop.is_set():
             self._wake.wait()
             if self._stop.is_set():
                 break
             self._wake.clear()
             while not self._stop.is_set():
+                delay = self.backoff()
+                if delay and self._stop.wait(delay):
+                    break
                 client = self._connect_once()
                 if client is not None:
                     with self._slot:
                         self._pending = client
-                    backoff = self.backoff_min
                     break
                 self.stats.count("connect_failures")
-                self._stop.wait(backoff)
-                backoff = min(backoff * 2.0, self.backoff_max)
+                self._link_failed()
 
     def _open(self) -> None:
         self._stop.clear()
+        self._failures = 0
         self._pending = self._connect_once()
         if self._pending is None:
             self.stats.count("connect_failures")
+            self._link_failed()
             self._wake.set()
         self._thread = threading.Thread(target=self._connector, name=f"{self.name}-connect", daemon=True)
         self._thread.start()
@@ -470,10 +488,12 @@ class _ModbusDriver(Driver):
         return self._client
 
     def _drop_client(self) -> None:
+        """Close the link (before the connector may open the next) and count the failure."""
         c, self._client = self._client, None
         if c is not None:
             with contextlib.suppress(Exception):
                 c.close()
+        self._link_failed()
         self._wake.set()
 
     @property
@@ -506,6 +526,9 @@ class _ModbusDriver(Driver):
         except (ModbusException, ValueError, IndexError, TypeError, OSError) as exc:
             return None, self._io_fault(Reason.MALFORMED_REPLY, exc, t0)
         self.stats.record_request(time.monotonic() - t0)
+        if self._failures:
+            with self._slot:
+                self._failures = 0          # the link answers (an exception response too)
         if rr.isError():
             code = getattr(rr, "exception_code", None)
             detail = f"{self.name}: exception response code {code}"
