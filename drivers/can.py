@@ -22,7 +22,9 @@ interface's time base and is not used. :meth:`read_inputs` then reports, per sig
   ``BUS_OFF``/``BUS_ERROR`` until a data frame is received again.
 
 Frames of ids no signal uses are counted (``unknown_id``) and dropped. Other error frames are
-counted (``error_frames``).
+counted (``error_frames``). Remote (RTR) frames carry no data, whatever their DLC says: they
+are counted (``remote_frames``) and ignored, so a node asking for a frame by its id leaves the
+signals of that id as they were.
 
 Transmission
 ------------
@@ -527,6 +529,9 @@ class CanDriver(Driver):
                 self._bus_fault = PointFault(Reason.BUS_OFF, "bus-off")
             elif msg.arbitration_id & CAN_ERR_RESTARTED:
                 self._bus_fault = None
+            return ()
+        if msg.is_remote_frame:
+            stats.count("remote_frames")
             return ()
         frame = self._rx.get((msg.arbitration_id, msg.is_extended_id))
         if frame is None:

@@ -768,13 +768,17 @@ class CanopenDriver(Driver):
 
 
 class _BusErrorListener(can.Listener):
-    """Error frames (``canopen``'s own listener drops them): bus-off -> every point BAD."""
+    """Error frames (``canopen``'s own listener drops them): bus-off -> every point BAD.
+    Remote frames (node guarding, a PDO asked for by RTR), which ``canopen`` drops too, are
+    counted (``remote_frames``)."""
 
     def __init__(self, driver: CanopenDriver) -> None:
         self.d = driver
 
     def on_message_received(self, msg: can.Message) -> None:
-        if msg.is_error_frame:
+        if msg.is_remote_frame:
+            self.d.stats.count("remote_frames")
+        elif msg.is_error_frame:
             self.d.stats.count("error_frames")
             if msg.arbitration_id & CAN_ERR_BUSOFF:
                 self.d.stats.count("bus_off")

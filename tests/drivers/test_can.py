@@ -114,6 +114,21 @@ def test_wrong_dlc_then_recovery(channel, peer):
         assert d.read_inputs()["level"].value == pytest.approx(10.0)
 
 
+def test_remote_frames_counted_and_ignored(channel, peer):
+    """An RTR frame on a signal's id (a node asking for it) carries no data: the signals keep
+    their value and quality; before, its DLC made them BAD/WRONG_DLC."""
+    with dbc_driver(channel) as d:
+        send(peer, 0x100, tank_status(1000, 0, 0))
+        assert wait_until(lambda: rx_count(d) == 1)
+        for dlc in (0, 4, 8):
+            peer.send(can.Message(arbitration_id=0x100, is_remote_frame=True, dlc=dlc,
+                                  is_extended_id=False))
+        assert wait_until(lambda: d.stats.counters.get("remote_frames", 0) == 3)
+        s = d.read_inputs()
+        assert s["level"].good and s["level"].value == pytest.approx(10.0)
+        assert rx_count(d) == 1 and d.stats.counters.get("wrong_dlc", 0) == 0
+
+
 def test_unknown_ids_counted_and_ignored(channel, peer):
     with dbc_driver(channel) as d:
         send(peer, 0x100, tank_status(500, 0, 0))
