@@ -237,6 +237,7 @@ class LoopBlock:
         self.manual_op = c.initial_output
         self.pv = math.nan            # filtered PV (NaN until the first good sample)
         self.pv_raw = math.nan
+        self.pv_time = math.nan       # scan time (s) of the last good PV sample
         self.pv_quality: Quality = Quality.BAD
         self.limited = False
         self.fallback: BadPVAction | None = None
@@ -407,6 +408,7 @@ class LoopBlock:
             else:
                 self.pv = pv
             self._good_time += self.period
+            self.pv_time = now
             self._grace_left = 0
             grace = False
         else:
@@ -530,7 +532,7 @@ class LoopBlock:
         return {
             "name": self.name, "mode": self.mode.value, "sp": self.sp,
             "sp_target": self.sp_target, "pv": self.pv, "op": self.op,
-            "quality": self.pv_quality.value, "limited": self.limited,
+            "quality": self.pv_quality.value, "pv_time": self.pv_time, "limited": self.limited,
             "fallback": self.fallback.value if self.fallback else None,
             "tracking": self.tracking is not None, "watchdog_tripped": self.watchdog_tripped,
             "awaiting_pv": self.awaiting_pv,

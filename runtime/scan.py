@@ -50,6 +50,7 @@ from drivers.quality import Quality, Reason
 from runtime.alarms import AlarmSet
 from runtime.block import LoopBlock, Mode
 from runtime.clock import Clock, RealTimeClock, VirtualClock
+from runtime.link_state import LinkMonitor
 
 log = logging.getLogger("runtime.scan")
 
@@ -345,6 +346,7 @@ class Executive:
         self.tasks = {t.name: t for t in tasks}
         self.loops = list(loops)
         self.blocks = {b.block.name: b.block for b in self.loops}
+        self._pv_of = {b.block.name: b.pv for b in self.loops}
         if len(self.blocks) != len(self.loops):
             raise ValueError("loop names must be unique")
         self._check_wiring()
@@ -378,6 +380,8 @@ class Executive:
             b.block.alarms.events = self.events
         #: runtime-level alarms (not a loop's: ``interface_process``), set by the scan thread
         self.alarms = AlarmSet("runtime", self.events)
+        #: link state per driver (runtime alarms ``comms:<driver>``), judged by each scan's I/O
+        self.links = LinkMonitor(self.drivers, self.alarms)
         self._commands: deque[Command] = deque()
         self._stop = threading.Event()
         self._tripped = threading.Event()
@@ -512,21 +516,26 @@ class Executive:
             if bad:
                 log.error("watchdog: driver %s could not write safe values to %s", name, bad)
 
-    def _read(self) -> None:
-        image = self.image
-        for drv in self.drivers.values():
-            image.update(drv.read_inputs(self.io_budget))
+    def _read(self, t: float) -> None:
+        image, links = self.image, self.links
+        for name, drv in self.drivers.items():
+            samples = drv.read_inputs(self.io_budget)
+            image.update(samples)
+            links.update(name, samples, t)
 
     @property
     def outputs(self) -> dict[str, float]:
         """The output image: every output signal written by a loop and its latest value."""
         return {n: v for d in self._out_by_driver.values() for n, v in d.items()}
 
-    def _write(self) -> None:
+    def _write(self, t: float) -> None:
         for dname, values in self._out_by_driver.items():
             if values:
-                self.write_results.update(
-                    self.drivers[dname].write_outputs(values, self.io_budget))
+                drv = self.drivers[dname]
+                results = drv.write_outputs(values, self.io_budget)
+                self.write_results.update(results)
+                if not drv.inputs:              # judged by its reads otherwise
+                    self.links.update(dname, results, t)
         for drv in self.drivers.values():
             try:
                 drv.service()
@@ -545,7 +554,7 @@ class Executive:
         if self._tripped.is_set():
             self._enter_safe_state(t)
         self._apply_commands(t)
-        self._read()
+        self._read(t)
         if self._tripped.is_set():      # the watchdog tripped while the read hung
             self._enter_safe_state(t)
         self._cascade_tracking()
@@ -576,7 +585,7 @@ class Executive:
                 out[op] = block.execute(t, s.value, s.quality, c_sp, c_q)
         if self._tripped.is_set():      # tripped during this scan: never overwrite safe values
             self._enter_safe_state(t)
-        self._write()
+        self._write(t)
         for hook in self.housekeeping:
             try:
                 hook(self, t)
@@ -685,8 +694,9 @@ class Executive:
         """:meth:`status` without the percentiles' work: each task's ``stats`` is a
         :class:`TaskStatsSnapshot` (copies of its rings). Cheap enough for the scan thread,
         which alone may read the blocks; :func:`summarize_status` finishes it in any thread."""
+        t = self.k * self.period_ns / 1e9
         return {
-            "time": self.k * self.period_ns / 1e9,
+            "time": t,
             "period": self.period,
             "scans": self.scans,
             "virtual_clock": self.clock.virtual,
@@ -694,12 +704,24 @@ class Executive:
             "alarms": self.alarms.to_dict(),
             "tasks": {n: {"divisor": t.divisor, "phase": t.phase,
                           "stats": self.stats[n].snapshot()} for n, t in self.tasks.items()},
-            "loops": {n: b.status() for n, b in self.blocks.items()},
+            "loops": {n: self._loop_status(b, t) for n, b in self.blocks.items()},
             "cpu_per_loop_us": {n: (ns / 1e3 / max(1, self._block_timed[n]))
                                 for n, ns in self.block_ns.items()},
             "drivers": {n: d.stats.snapshot() for n, d in self.drivers.items()},
+            "links": self.links.to_dict(),
         }
 
+
+    def _loop_status(self, block: LoopBlock, t: float) -> dict:
+        """:meth:`LoopBlock.status` with its PV's quality reason (``pv_reason``) and the age
+        (s) of the PV it shows (``pv_age``: since its last good sample; ``None`` before one):
+        a stale value is never shown alone."""
+        st = block.status()
+        s = self.image.get(self._pv_of[block.name])
+        st["pv_reason"] = s.reason.value if s is not None else "no_data"
+        age = t - block.pv_time
+        st["pv_age"] = age if age == age else None
+        return st
 
     def reset_statistics(self) -> None:
         """Start every task's statistics (rings, maxima, executions, overruns, skipped

@@ -147,6 +147,31 @@ def test_status_table_marks_fallback_and_start_up_grace(capsys):
     assert "auto (hold)" in out and "awaiting" not in out
 
 
+def test_status_shows_a_pv_with_its_reason_and_age_and_the_link(capsys):
+    """During an outage the table shows the last good PV with how old it is and why the PV is
+    bad, and the driver's link state; never the stale value alone."""
+    from runtime.cli.control_cmds import _print_status
+    from tests.sil import rig
+
+    r = rig()
+    for _ in range(10):
+        r.executive.scan_once()
+    st = r.executive.status()
+    assert st["loops"]["tic1"]["pv_reason"] == "none"
+    assert st["loops"]["tic1"]["pv_age"] == pytest.approx(r.executive.period)
+    r.device.override["y"] = None               # the sensor's value is gone: BAD
+    for _ in range(30):
+        r.executive.scan_once()
+    st = json.loads(json.dumps(r.executive.status(), default=str))
+    lp = st["loops"]["tic1"]
+    assert lp["pv_age"] == pytest.approx(31 * r.executive.period)     # the last good, 30 ago
+    _print_status(st)
+    out = capsys.readouterr().out
+    row = next(line for line in out.splitlines() if line.startswith("tic1"))
+    assert f"bad ({lp['pv_reason']})" in row and f"  {lp['pv_age']:.4g}  " in row
+    assert st["links"], st
+
+
 def test_a_second_runtime_does_not_take_over_a_live_socket(tmp_path):
     import socket as _socket
 

@@ -48,10 +48,12 @@ def _print_status(st: dict) -> None:
     for name, a in st.get("alarms", {}).items():        # runtime-level alarms
         if a["active"]:
             print(f"ALARM {name}: {a['message']}")
-    cols = ["loop", "mode", "sp", "pv", "op", "quality", "limited", "alarms"]
+    cols = ["loop", "mode", "sp", "pv", "pv age s", "op", "quality", "limited", "alarms"]
     rows = [[name, lp["mode"] + (f" ({lp['fallback']})" if lp.get("fallback") else "")
              + (" (awaiting PV)" if lp.get("awaiting_pv") else ""),
-             _fmt(lp["sp"]), _fmt(lp["pv"]), _fmt(lp["op"]), lp["quality"],
+             _fmt(lp["sp"]), _fmt(lp["pv"]), _fmt(lp.get("pv_age")), _fmt(lp["op"]),
+             lp["quality"] + (f" ({lp['pv_reason']})"
+                              if lp.get("pv_reason") not in (None, "none") else ""),
              "yes" if lp["limited"] else "", ",".join(lp["alarms"])]
             for name, lp in st["loops"].items()]
     widths = [max(len(c), *(len(r[i]) for r in rows)) if rows else len(c)
@@ -64,8 +66,13 @@ def _print_status(st: dict) -> None:
         print(f"task {name} (every {t['divisor']} scan(s)): executions {t['executions']}, "
               f"overruns {t['overruns']}, latency p99 {_fmt(lat['p99_us'])} us "
               f"max {_fmt(lat['max_us'])} us, execution p99 {_fmt(ex['p99_us'])} us")
+    links = st.get("links", {})
     for name, d in st.get("drivers", {}).items():
-        print(f"driver {name}: requests {d.get('requests')}, errors {d.get('errors')}, "
+        link = links.get(name)
+        state = "" if link is None else (
+            f"link up, outages {link['outages']}, " if link["up"] else
+            f"LINK DOWN since t={link['since']:.3f} s ({link['reason']}), ")
+        print(f"driver {name}: {state}requests {d.get('requests')}, errors {d.get('errors')}, "
               f"reconnects {d.get('reconnects')}")
 
 
