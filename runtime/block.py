@@ -26,7 +26,14 @@ Bad PV (quality not GOOD, or a non-finite value) in AUTO/CASCADE takes the confi
 For ``hold`` and ``safe`` the block stays in its mode with a *fallback* latched; it resumes
 automatic control only on an operator command (re-issuing AUTO/CASCADE) or, when
 ``auto_return`` is configured, after PV has been GOOD for ``auto_return`` seconds; either way
-bumplessly.
+bumplessly. While a fallback is latched (or the block was switched to MANUAL by
+``bad_pv_action: manual``, until an operator sets a mode) the alarm ``fallback`` is active: a
+loop out of normal control is never silent.
+
+Bad-PV delay (``bad_pv_delay`` s, default 0): a PV that turns bad holds the output for up to
+that long before the action is taken; ``bad_pv`` is raised at once (the warning), the
+fallback only if the PV is still bad when the delay has run out. A blip shorter than the
+delay (a timeout under load) costs one held output, not a latched fallback.
 
 Start-up grace (``startup_grace`` s, default 0): a fieldbus input often has no value at the
 first scans (a CAN or CANopen node sends its first frame one cycle after the runtime starts,
@@ -136,6 +143,8 @@ class LoopConfig:
         safe_output: output for ``bad_pv_action = safe`` and for the watchdog (OP units).
         auto_return: seconds of GOOD PV after which a latched fallback returns to automatic by
             itself (``None``: only by operator command).
+        bad_pv_delay: seconds a PV may be bad (output held, ``bad_pv`` raised) before
+            ``bad_pv_action`` is taken (0: at once).
         startup_grace: seconds from the first execution during which a PV that has never
             been GOOD holds the output instead of taking ``bad_pv_action`` (0: none; see the
             module docstring).
@@ -159,6 +168,7 @@ class LoopConfig:
     bad_pv_action: BadPVAction = BadPVAction.HOLD
     safe_output: float | None = None
     auto_return: float | None = None
+    bad_pv_delay: float = 0.0
     startup_grace: float = 0.0
     sp_track_pv_in_manual: bool = False
     initial_mode: Mode = Mode.MANUAL
@@ -186,6 +196,8 @@ class LoopConfig:
             raise ValueError(f"loop {self.name}: pv_filter must be >= 0, got {self.pv_filter!r}")
         if self.auto_return is not None and not self.auto_return >= 0:
             raise ValueError(f"loop {self.name}: auto_return must be >= 0, got {self.auto_return!r}")
+        if not (self.bad_pv_delay >= 0 and math.isfinite(self.bad_pv_delay)):
+            raise ValueError(f"loop {self.name}: bad_pv_delay must be >= 0 s, got {self.bad_pv_delay!r}")
         if not (self.startup_grace >= 0 and math.isfinite(self.startup_grace)):
             raise ValueError(f"loop {self.name}: startup_grace must be >= 0 s, got {self.startup_grace!r}")
         if self.bad_pv_action is BadPVAction.SAFE and self.safe_output is None:
@@ -247,6 +259,10 @@ class LoopBlock:
         # start-up grace left, in executions, while the PV has never been GOOD; 0 once it has
         self._grace_left = math.ceil(c.startup_grace / self.period - 1e-9) if c.startup_grace > 0 else 0
         self.awaiting_pv = False      # this execution's output held by the start-up grace
+        # executions a bad PV may last before bad_pv_action (reloaded by each good PV)
+        self._bad_delay_n = math.ceil(c.bad_pv_delay / self.period - 1e-9) if c.bad_pv_delay > 0 else 0
+        self._bad_left = 0
+        self._shed_manual = False     # MANUAL by bad_pv_action 'manual', until a mode is set
         self._needs_init = True       # initialize the law at the first automatic execution
         self._pv_filter_a = math.exp(-self.period / c.pv_filter) if c.pv_filter > 0 else 0.0
         self._op_step = c.op_rate * self.period if c.op_rate is not None else _INF
@@ -299,6 +315,7 @@ class LoopBlock:
         elif not was_auto or self.fallback is not None:
             self._needs_init = True
         self.fallback = None
+        self._shed_manual = False
         self._good_time = 0.0
         self.mode = mode
         return True, f"mode {mode.value}"
@@ -401,6 +418,7 @@ class LoopBlock:
         mode = self.mode
         alarms = self.alarms
         active = alarms.active
+        delayed = False
         if good:
             a = self._pv_filter_a
             if a and self.pv - self.pv == 0.0:
@@ -410,12 +428,16 @@ class LoopBlock:
             self._good_time += self.period
             self.pv_time = now
             self._grace_left = 0
+            self._bad_left = self._bad_delay_n
             grace = False
         else:
             self._good_time = 0.0
             grace = self._grace_left > 0
             if grace:
                 self._grace_left -= 1
+            elif self._bad_left > 0 and mode is not _MANUAL and self.fallback is None:
+                self._bad_left -= 1
+                grace = delayed = True      # held, bad_pv raised: not yet the fallback
 
         # set point: cascade source, or PV tracking in MANUAL; then the ramp
         if mode is _CASCADE:
@@ -445,14 +467,23 @@ class LoopBlock:
             if c.bad_pv_action is BadPVAction.MANUAL:
                 self.mode = mode = _MANUAL
                 self.manual_op = self.op
+                self._shed_manual = True
             else:
                 self.fallback = c.bad_pv_action
         if self.fallback is not None and good and c.auto_return is not None \
                 and self._good_time >= c.auto_return:
             self.fallback = None
             self._needs_init = True
-        if (not good and not grace) != ("bad_pv" in active):
-            alarms.set("bad_pv", not good, now, f"PV quality {quality.value}, value {pv!r}")
+        if (not good and (delayed or not grace)) != ("bad_pv" in active):
+            alarms.set("bad_pv", not good, now, f"PV quality {quality.value}, value {pv!r}"
+                       + (f": output held up to bad_pv_delay {c.bad_pv_delay:g} s" if delayed else ""))
+        out_of_control = self.fallback is not None or self._shed_manual
+        if out_of_control != ("fallback" in active):
+            alarms.set("fallback", out_of_control, now,
+                       f"bad PV: {self.fallback.value if self.fallback else 'manual'} latched"
+                       + (f", auto_return after {c.auto_return:g} s of good PV"
+                          if self.fallback and c.auto_return is not None else
+                          ": an operator must return the loop to automatic"))
 
         # output: tracking, manual, fallback or the law; then rate limit and limits
         op_prev = self.op
@@ -499,7 +530,7 @@ class LoopBlock:
         self.law.track(op)
         self.op = op
         self.limited = limited
-        self.awaiting_pv = (grace and mode is not _MANUAL and fallback is None and self.tracking is None
+        self.awaiting_pv = (grace and not delayed and mode is not _MANUAL and fallback is None and self.tracking is None
                             and not self.watchdog_tripped)
         if mode is _MANUAL:
             self.manual_op = op

@@ -74,7 +74,7 @@ MODES = ("manual", "auto", "cascade")
 QUALITIES = ("good", "stale", "out_of_range", "bad")
 STATUS_BITS = ("limited", "fallback", "tracking", "watchdog_tripped", "automatic", "awaiting_pv")
 ALARM_BITS = ("pv_high", "pv_low", "deviation", "bad_pv", "output_limited", "law_fault",
-              "watchdog", "cascade_source_bad")
+              "watchdog", "cascade_source_bad", "fallback")
 """Bit ``i`` of the alarm word is ``ALARM_BITS[i]``; bit 15 is any other alarm."""
 
 # name -> (offset, encoding, writable action or None)

@@ -206,7 +206,8 @@ async def instantiate_loop(parent, loop_type, name: str, idx: int):
 
 
 # ----------------------------------------------------------------------- alarms
-SEVERITY = {"watchdog": 900, "law_fault": 800, "bad_pv": 800, "cascade_source_bad": 700,
+SEVERITY = {"watchdog": 900, "fallback": 800, "law_fault": 800, "bad_pv": 800,
+            "cascade_source_bad": 700,
             "pv_high": 700, "pv_low": 700, "deviation": 500, "output_limited": 300}
 """OPC UA Severity (1..1000) per loop alarm; another alarm name gets 500."""
 

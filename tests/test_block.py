@@ -221,6 +221,57 @@ def test_auto_return_after_good_pv_for_the_configured_time():
     assert max(abs(b - a) for a, b in zip(ops, ops[1:])) < 0.2
 
 
+@pytest.mark.parametrize("action", ["hold", "safe", "manual"])
+def test_a_latched_fallback_is_an_active_alarm_until_back_in_normal_control(action):
+    r = rig(cfg(bad_pv_action=action, safe_output=-0.25, auto_return=1.0))
+    r.run(20.0)
+    b = r.block
+    assert "fallback" not in b.alarms.active_names()
+    r.device.override["y"] = math.nan
+    r.run(T)
+    assert {"bad_pv", "fallback"} <= set(b.alarms.active_names())
+    r.device.override.clear()
+    r.run(0.5)                                   # PV good again, the fallback still latched
+    assert b.alarms.active_names() == ["fallback"]
+    msg = b.alarms.alarms["fallback"].message
+    if action == "manual":                       # no auto-return from MANUAL: the operator's
+        assert msg == "bad PV: manual latched: an operator must return the loop to automatic"
+        r.run(5.0)
+        assert "fallback" in b.alarms.active_names()
+        assert cmd(r, "mode", "auto").ok
+    else:
+        assert msg == f"bad PV: {action} latched, auto_return after 1 s of good PV"
+        r.run(1.0)
+        assert b.fallback is None and b.automatic
+    r.run(T)
+    assert "fallback" not in b.alarms.active_names()
+
+
+def test_a_blip_shorter_than_bad_pv_delay_holds_and_warns_not_the_fallback():
+    r = rig(cfg(bad_pv_action="safe", safe_output=-0.25, bad_pv_delay=0.5))
+    r.run(20.0)
+    b = r.block
+    op = b.op
+    r.device.override["y"] = math.nan
+    r.run(0.4)                                   # 8 scans of a bad PV: held, warned
+    assert b.op == op and b.fallback is None and b.automatic and not b.awaiting_pv
+    assert b.alarms.active_names() == ["bad_pv"]
+    assert "bad_pv_delay 0.5 s" in b.alarms.alarms["bad_pv"].message
+    r.device.override.clear()
+    r.run(T)
+    assert b.alarms.active_names() == [] and b.fallback is None
+    ops = [row[3] for row in r.trend[-3:]]
+    assert max(abs(y - x) for x, y in zip(ops, ops[1:])) < 0.05   # the law resumed smoothly
+    # longer than the delay: the action once the PV has been bad for 0.5 s (the 11th scan)
+    r.run(5.0)
+    r.device.override["y"] = math.nan
+    r.run(0.5)
+    assert b.fallback is None
+    r.run(T)
+    assert b.fallback is not None and b.op == -0.25
+    assert {"bad_pv", "fallback"} <= set(b.alarms.active_names())
+
+
 # -- start-up grace ---------------------------------------------------------------------------
 
 def test_startup_grace_holds_until_the_first_good_pv_then_starts_bumplessly():

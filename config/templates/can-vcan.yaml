@@ -43,6 +43,7 @@ loops:
     op_low: 0.0
     op_high: 100.0
     bad_pv_action: hold
+    bad_pv_delay: 1.0         # s: two missed 0.5 s frames hold the valve, no fallback
     auto_return: 5.0          # back to AUTO after 5 s of GOOD PV
     startup_grace: 1.0        # before the first frame: hold without alarm (at most 1 s)
     initial_mode: manual

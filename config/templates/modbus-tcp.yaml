@@ -10,9 +10,9 @@
 description: "Tank level LIC101 on a Modbus TCP PLC (needs a peer on 127.0.0.1:5020 to run)"
 
 scan:
-  period: 0.1
-  watchdog_factor: 10       # a scan longer than 1 s drives the outputs to their safe values
-  io_budget: 0.4            # each driver call may take 40 % of the period
+  period: 0.2
+  watchdog_factor: 10       # a scan longer than 2 s drives the outputs to their safe values
+  io_budget: 0.5            # each driver call may take 50 % of the period (100 ms)
   realtime:
     freeze_gc: true
   tasks:
@@ -39,6 +39,8 @@ loops:
     pv_filter: 2.0          # s
     bad_pv_action: safe
     safe_output: 0.0
+    bad_pv_delay: 3.0       # s: a reconnect or a late reply holds the valve, no fallback
+    auto_return: 30.0       # s of good PV before a latched fallback returns to AUTO
     initial_mode: manual
     initial_sp: 50.0
     initial_output: 0.0

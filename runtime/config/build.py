@@ -174,6 +174,7 @@ def _loop_config(spec, drivers: dict[str, Driver]) -> LoopConfig:
         bad_pv_action=s.bad_pv_action,
         safe_output=s.safe_output,
         auto_return=s.auto_return,
+        bad_pv_delay=s.bad_pv_delay,
         startup_grace=s.startup_grace,
         sp_track_pv_in_manual=s.sp_track_pv_in_manual,
         initial_mode=s.initial_mode,

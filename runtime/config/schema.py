@@ -108,6 +108,7 @@ class LoopSchema(_Model):
     bad_pv_action: Literal["hold", "safe", "manual"] = "hold"
     safe_output: Num | None = None
     auto_return: NonNeg | None = None
+    bad_pv_delay: NonNeg = 0.0
     startup_grace: NonNeg = 0.0
     sp_track_pv_in_manual: bool = False
     initial_mode: Literal["manual", "auto", "cascade"] = "manual"

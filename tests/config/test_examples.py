@@ -71,7 +71,7 @@ def test_validate_json_summary(capsys):
     s = json.loads(out)
     assert s["drivers"] == {"plc": "modbus_tcp"}
     assert s["points"] == {"inputs": 2, "outputs": 1}
-    assert s["tasks"]["slow"]["divisor"] == 10
+    assert s["tasks"]["slow"]["divisor"] == 5           # 1 s on the 0.2 s base scan
     assert s["loops"]["LIC101"]["period"] == pytest.approx(1.0)
     assert any(f.endswith("devices/tank-plc.yaml") for f in s["files"])
 

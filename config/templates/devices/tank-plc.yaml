@@ -5,7 +5,10 @@ kind: modbus_tcp
 host: 127.0.0.1           # loopback: a PLC simulator or gateway on this machine
 port: 5020
 device_id: 1
-timeout: 0.05             # s per request (bounded further by the scan's io budget)
+timeout: 0.1              # s per request, within the scan's io budget (100 ms): a PLC on
+                          # the same LAN answers in a few ms, a loaded PC takes its reply
+                          # late (0.05 s timed out under CPU load); a late reply closes the
+                          # link and the loop rides the reconnect out on bad_pv_delay
 inputs:
   - name: LT101           # tank level, 4-20 mA transmitter on an S7-style card
     register: 0
