@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Mapping
+from datetime import datetime, timezone
 
 from runtime.block import LoopBlock
 from runtime.laws.base import check_nonnegative, check_positive
@@ -33,6 +34,11 @@ RETAIN_FORMAT = "smc-runtime/loops/1"
 (written before it existed) is read as this format."""
 
 
+def utc_now() -> str:
+    """The wall clock as a trend writes it: ISO 8601, UTC, milliseconds, ``Z``."""
+    return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
+
+
 class TrendHook:
     """One :class:`~runtime.trend.TrendRecorder` row per loop execution; :meth:`close`
     flushes and closes the file."""
@@ -44,11 +50,16 @@ class TrendHook:
     def __call__(self, ex: Executive, t: float) -> None:
         rec = self.recorder.record
         seen = self._seen
+        utc = None
         for name, b in ex.blocks.items():
             n = b.executions
             if seen.get(name, 0) != n:
                 seen[name] = n
-                rec(t, name, b.sp, b.pv, b.op, b.mode.name, b.pv_quality.name, b.limited)
+                if utc is None:         # once per scan that records: the scan's wall clock
+                    utc = "" if ex.clock.virtual else utc_now()
+                c = b.config
+                rec(t, name, b.sp, b.pv, b.op, b.mode.name, b.pv_quality.name, b.limited,
+                    utc=utc, pv_unit=c.pv_unit, op_unit=c.op_unit)
 
     def close(self) -> None:
         self.recorder.close()

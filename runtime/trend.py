@@ -1,14 +1,21 @@
-"""Trend recorder: one CSV row per loop per recorded scan, rotating by size, read back exactly.
+"""Trend recorder: one CSV row per loop execution, rotating by size, read back exactly.
 
 File format (UTF-8, ``\\n`` line ends, no quoting)::
 
-    t,loop,sp,pv,op,mode,quality,limited
-    0.0,TIC101,50.0,49.87,31.2,AUTO,GOOD,0
-    0.1,TIC101,50.0,nan,31.2,AUTO,BAD,1
+    t,utc,loop,sp,pv,op,mode,quality,limited,pv_unit,op_unit
+    0.0,2026-12-20T10:45:01.120Z,TIC101,50.0,49.87,31.2,AUTO,GOOD,0,degC,%
+    0.1,2026-12-20T10:45:01.220Z,TIC101,50.0,nan,31.2,AUTO,BAD,1,degC,%
 
-* ``t``: scan time, s (the executive's clock: virtual in lockstep, monotonic in real time);
-* ``sp``, ``pv``: set point and process value, PV engineering units; ``op``: applied output,
-  OP units (usually %);
+* ``t``: scan time, s (the executive's clock: virtual in lockstep, monotonic in real time). A
+  run that appends to a trend with wall-clock times continues its time: its ``t`` is offset so
+  that the gap between the two runs' rows is the wall-clock gap (a restart does not start the
+  trend at 0 again);
+* ``utc``: wall-clock time of the scan, ISO 8601 in UTC (the ``Z``), millisecond resolution;
+  empty in lockstep runs (virtual time has no wall clock, and a trend must be the same bit for
+  bit whenever it is run);
+* ``sp``, ``pv``: set point and process value in the loop's PV unit (``pv_unit``); ``op``:
+  applied output in its OP unit (``op_unit``); a unit is empty when the configuration gives
+  none;
 * floats are written with ``repr`` (the shortest string that reads back to the same double), so
   :func:`read_trend` returns bit-identical values and two lockstep runs that compute the same
   numbers write byte-identical files. ``nan`` for NaN (a BAD PV), ``inf``/``-inf`` for
@@ -16,9 +23,10 @@ File format (UTF-8, ``\\n`` line ends, no quoting)::
 * ``mode`` and ``quality``: labels, the ``name`` of an enum member (``AUTO``, ``GOOD``) or the
   string given; ``limited``: ``1`` when the output was held at a limit, else ``0``.
 
-Loop names and labels must not contain ``,``, ``"``, CR or LF (``ValueError`` naming the value
-at its first use): rows are then valid CSV without quoting, and the per-row cost stays a single
-f-string. Any CSV reader (spreadsheets, pandas) reads the files.
+Loop names, labels and units must not contain ``,``, ``"``, CR or LF (``ValueError`` naming the
+value at its first use): rows are then valid CSV without quoting, and the per-row cost stays a
+single f-string. Any CSV reader (spreadsheets, pandas) reads the files. Files of the first
+format (without ``utc`` and the units) are read too.
 
 Rotation works like :class:`logging.handlers.RotatingFileHandler` (Python standard library): when
 the next row would make ``trend.csv`` larger than ``max_bytes``, it becomes ``trend.csv.1``,
@@ -39,14 +47,19 @@ import csv
 import logging
 import math
 import os
+from datetime import datetime
 from pathlib import Path
 
 __all__ = ["COLUMNS", "HEADER", "NAN", "TrendRecorder", "read_trend", "trend_files"]
 
 log = logging.getLogger(__name__)
 
-COLUMNS = ("t", "loop", "sp", "pv", "op", "mode", "quality", "limited")
+COLUMNS = ("t", "utc", "loop", "sp", "pv", "op", "mode", "quality", "limited", "pv_unit",
+           "op_unit")
 HEADER = ",".join(COLUMNS) + "\n"
+REQUIRED = ("t", "loop", "sp", "pv", "op", "mode", "quality", "limited")
+"""The columns of the first format, which every trend has; ``utc`` and the units may be
+missing (read as empty)."""
 FLOAT_COLUMNS = ("t", "sp", "pv", "op")
 
 NAN = math.nan
@@ -57,15 +70,27 @@ equal (``nan == nan`` is false for distinct float objects)."""
 _FORBIDDEN = frozenset(',"\r\n')
 
 
-def _checked_label(value, what: str) -> tuple[str, int]:
-    """``(text, extra UTF-8 bytes beyond len(text))`` for a loop name or a label."""
+def _checked_label(value, what: str, empty: bool = False) -> tuple[str, int]:
+    """``(text, extra UTF-8 bytes beyond len(text))`` for a loop name, a label or (``empty``
+    allowed) a unit."""
     text = value if isinstance(value, str) else getattr(value, "name", None)
     if not isinstance(text, str):
         text = str(value)
-    if not text or _FORBIDDEN.intersection(text):
-        raise ValueError(f"{what} {value!r} cannot be trended: it must be non-empty and "
-                         "contain no comma, double quote, CR or LF")
+    if (not text and not empty) or _FORBIDDEN.intersection(text):
+        raise ValueError(f"{what} {value!r} cannot be trended: it must be "
+                         f"{'' if empty else 'non-empty and '}contain no comma, double quote, "
+                         "CR or LF")
     return text, len(text.encode("utf-8")) - len(text)
+
+
+def _epoch(utc: str) -> float | None:
+    """Seconds since the Unix epoch of a ``utc`` field; ``None`` when empty or unreadable."""
+    if not utc:
+        return None
+    try:
+        return datetime.fromisoformat(utc).timestamp()
+    except ValueError:
+        return None
 
 
 class TrendRecorder:
@@ -125,6 +150,8 @@ class TrendRecorder:
         self.errors = 0
         self._file = None
         self._size = 0
+        self._last: tuple[float, float | None] | None = None   # (t, utc epoch) of the file
+        self._t_offset: float | None = None                    # decided at the first row
         self._open(append)
 
     # -- file handling ---------------------------------------------------------------------
@@ -141,6 +168,7 @@ class TrendRecorder:
                 self._rotate_files()
             else:
                 _cut_partial_last_line(self.path)
+                self._last = _last_row_time(self.path)
         self._file = open(self.path, "ab", buffering=0)
         self._size = self._file.seek(0, os.SEEK_END)
         if self._size == 0:
@@ -183,10 +211,11 @@ class TrendRecorder:
     # -- public ----------------------------------------------------------------------------
 
     def record(self, t: float, loop, sp: float, pv: float, op: float, mode, quality,
-               limited: bool) -> None:
+               limited: bool, *, utc: str = "", pv_unit: str = "", op_unit: str = "") -> None:
         """Append one row: scan time ``t`` (s), loop name, SP and PV (PV units), OP (OP units),
         ``mode`` and ``quality`` (enum member or str), ``limited`` (truthy when held at a
-        limit). Values are converted with ``float`` (numpy scalars are accepted)."""
+        limit), the scan's wall-clock ``utc`` (ISO 8601 with ``Z``, or empty) and the loop's
+        units. Values are converted with ``float`` (numpy scalars are accepted)."""
         if self._file is None:
             raise ValueError(f"trend {self.path} is closed")
         entry = self._names.get(loop)
@@ -198,10 +227,17 @@ class TrendRecorder:
         q = self._labels.get(quality)
         if q is None:
             q = self._labels[quality] = _checked_label(quality, "quality")
-        t = float(t)
-        row = (f"{t!r},{entry[0]},{float(sp)!r},{float(pv)!r},{float(op)!r},"
-               f"{m[0]},{q[0]},{'1' if limited else '0'}\n")
-        n = len(row) + entry[1] + m[1] + q[1]
+        units = self._labels.get((pv_unit, op_unit))
+        if units is None:
+            a = _checked_label(pv_unit, "unit", empty=True)
+            b = _checked_label(op_unit, "unit", empty=True)
+            units = self._labels[(pv_unit, op_unit)] = (f"{a[0]},{b[0]}", a[1] + b[1])
+        if self._t_offset is None:
+            self._t_offset = self._continue_at(float(t), utc)
+        t = float(t) + self._t_offset
+        row = (f"{t!r},{utc},{entry[0]},{float(sp)!r},{float(pv)!r},{float(op)!r},"
+               f"{m[0]},{q[0]},{'1' if limited else '0'},{units[0]}\n")
+        n = len(row) + entry[1] + m[1] + q[1] + units[1]
         if self.max_bytes and self._size + self._pending + n > self.max_bytes \
                 and self._size + self._pending > len(HEADER):
             self._write_buffer()
@@ -213,6 +249,17 @@ class TrendRecorder:
             self._write_buffer()
             if self.flush_every_s is not None:
                 self._next_flush_t = t + self.flush_every_s
+
+    def _continue_at(self, t: float, utc: str) -> float:
+        """The offset of this run's ``t``: 0 for a new file or without wall-clock times on
+        either side; else such that the gap after the file's last row is the wall-clock gap."""
+        if self._last is None:
+            return 0.0
+        last_t, last_epoch = self._last
+        now = _epoch(utc)
+        if last_epoch is None or now is None:
+            return 0.0
+        return last_t + max(now - last_epoch, 0.0) - t
 
     def flush(self) -> None:
         """Write the buffered rows to the file (no fsync)."""
@@ -254,6 +301,24 @@ def _cut_partial_last_line(path: Path) -> None:
         f.truncate(0)
 
 
+def _last_row_time(path: Path) -> tuple[float, float | None] | None:
+    """``(t, utc epoch or None)`` of the last row of a trend file, ``None`` without rows."""
+    with open(path, "rb") as f:
+        end = f.seek(0, os.SEEK_END)
+        f.seek(max(0, end - 4096))
+        lines = f.read().decode("utf-8", "replace").splitlines()
+    if len(lines) < 2 and end <= 4096:       # the header only
+        return None
+    fields = lines[-1].split(",") if lines else []
+    header = HEADER.strip().split(",")
+    if len(fields) != len(header):
+        return None
+    try:
+        return float(fields[0]), _epoch(fields[1])
+    except ValueError:
+        return None
+
+
 def trend_files(path: str | os.PathLike) -> list[Path]:
     """``path`` and its rotated files that exist, oldest first (``path.N`` ... ``path.1``,
     ``path``)."""
@@ -272,8 +337,9 @@ def trend_files(path: str | os.PathLike) -> list[Path]:
 def read_trend(path: str | os.PathLike, *, include_rotated: bool = False
                ) -> dict[str, dict[str, list]]:
     """Read a trend back: ``{loop: {column: list}}`` for the columns ``t``, ``sp``, ``pv``,
-    ``op`` (floats, bit-identical to what was recorded; NaN as :data:`NAN`), ``mode``,
-    ``quality`` (str) and ``limited`` (bool), loops in order of first appearance.
+    ``op`` (floats, bit-identical to what was recorded; NaN as :data:`NAN`), ``utc``,
+    ``mode``, ``quality``, ``pv_unit``, ``op_unit`` (str) and ``limited`` (bool), loops in
+    order of first appearance.
 
     ``include_rotated`` reads the rotated files too, oldest first, as one trend.
     ``FileNotFoundError`` for a missing file; ``ValueError`` (with ``file:line``) for a file
@@ -303,12 +369,13 @@ def _read_one(path: Path, out: dict[str, dict[str, list]]) -> None:
     if header is None:
         raise ValueError(f"{path}: empty file, expected the header {HEADER.strip()!r}")
     header = [h.strip() for h in header]
-    missing = [c for c in COLUMNS if c not in header]
+    missing = [c for c in REQUIRED if c not in header]
     if missing:
         raise ValueError(f"{path}:1: missing column(s) {', '.join(missing)}; a trend needs "
                          f"the columns {HEADER.strip()}")
-    idx = [header.index(c) for c in COLUMNS]
-    i_t, i_loop, i_sp, i_pv, i_op, i_mode, i_q, i_lim = idx
+    i_t, i_loop, i_sp, i_pv, i_op, i_mode, i_q, i_lim = (header.index(c) for c in REQUIRED)
+    optional = [(c, header.index(c) if c in header else None) for c in ("utc", "pv_unit",
+                                                                        "op_unit")]
     width = len(header)
     for lineno, row in enumerate(reader, start=2):
         if not row:
@@ -332,6 +399,8 @@ def _read_one(path: Path, out: dict[str, dict[str, list]]) -> None:
         cols["mode"].append(row[i_mode])
         cols["quality"].append(row[i_q])
         cols["limited"].append(lim == "1")
+        for c, i in optional:
+            cols[c].append("" if i is None else row[i])
 
 
 def _float(text: str) -> float:

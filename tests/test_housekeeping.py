@@ -55,9 +55,9 @@ def test_build_trends_each_loop_once_per_execution_in_the_trend_format(tmp_path)
     rt.executive.run(scans=40, open_drivers=False)
     rt.shutdown()
     rows = (tmp_path / "t.csv").read_text().splitlines()
-    assert rows[0] == "t,loop,sp,pv,op,mode,quality,limited"
-    assert len(rows) == 1 + 10 and rows[2].startswith("0.2,tic1,")
-    assert all(r.split(",")[5:7] == ["AUTO", "GOOD"] for r in rows[1:])
+    assert rows[0] == "t,utc,loop,sp,pv,op,mode,quality,limited,pv_unit,op_unit"
+    assert len(rows) == 1 + 10 and rows[2].startswith("0.2,,tic1,")   # lockstep: no UTC
+    assert all(r.split(",")[6:8] == ["AUTO", "GOOD"] for r in rows[1:])
 
 
 def test_stats_logger_logs_a_line_per_period(caplog):

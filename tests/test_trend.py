@@ -138,7 +138,39 @@ def test_restart_appends_and_cuts_a_partial_row(tmp_path):
         rec.record(0.2, "A", 1.5, 2.5, 3.5, "MANUAL", "GOOD", True)
     back = read_trend(path)["A"]
     assert back["t"] == [0.0, 0.2] and back["mode"] == ["AUTO", "MANUAL"]
-    assert path.read_text().count("t,loop") == 1
+    assert path.read_text().count("t,utc,loop") == 1
+
+
+def test_wall_clock_and_units_and_time_continued_across_a_restart(tmp_path):
+    """A real-time run writes each scan's UTC time and the loop's units; the next run that
+    appends continues ``t`` by the wall-clock gap instead of starting at 0 again."""
+    path = tmp_path / "trend.csv"
+    with TrendRecorder(path) as rec:
+        rec.record(0.0, "A", 1.0, 2.0, 3.0, "AUTO", "GOOD", False,
+                   utc="2026-12-20T10:00:00.000Z", pv_unit="degC", op_unit="%")
+        rec.record(0.5, "A", 1.0, 2.0, 3.0, "AUTO", "GOOD", False,
+                   utc="2026-12-20T10:00:00.500Z", pv_unit="degC", op_unit="%")
+    with TrendRecorder(path) as rec:                 # 10 s later, t restarts at 0
+        rec.record(0.0, "A", 1.0, 2.0, 3.0, "AUTO", "GOOD", False,
+                   utc="2026-12-20T10:00:10.500Z", pv_unit="degC", op_unit="%")
+        rec.record(0.1, "A", 1.0, 2.0, 3.0, "AUTO", "GOOD", False,
+                   utc="2026-12-20T10:00:10.600Z", pv_unit="degC", op_unit="%")
+    a = read_trend(path)["A"]
+    assert a["t"] == pytest.approx([0.0, 0.5, 10.5, 10.6])
+    assert a["utc"][2] == "2026-12-20T10:00:10.500Z"
+    assert a["pv_unit"] == ["degC"] * 4 and a["op_unit"] == ["%"] * 4
+    assert path.read_text().splitlines()[1] == "0.0,2026-12-20T10:00:00.000Z,A,1.0,2.0,3.0," \
+                                               "AUTO,GOOD,0,degC,%"
+    with pytest.raises(ValueError, match="unit"):
+        TrendRecorder(tmp_path / "u.csv").record(0.0, "A", 1, 2, 3, "AUTO", "GOOD", False,
+                                                 pv_unit="m3,h")
+
+
+def test_a_trend_of_the_first_format_is_still_read(tmp_path):
+    old = tmp_path / "old.csv"
+    old.write_text("t,loop,sp,pv,op,mode,quality,limited\n0.0,A,1.0,2.0,3.0,AUTO,GOOD,0\n")
+    a = read_trend(old)["A"]
+    assert a["t"] == [0.0] and a["utc"] == [""] and a["pv_unit"] == [""]
 
 
 def test_new_run_or_foreign_file_rotates_the_old_one_away(tmp_path):
@@ -188,13 +220,13 @@ def test_read_errors_name_the_file_and_line(tmp_path):
     bad.write_text("t,loop,sp,pv\n0,A,1,2\n")
     with pytest.raises(ValueError, match=r"missing column\(s\) op, mode, quality, limited"):
         read_trend(bad)
-    bad.write_text(HEADER + "0.0,A,1.0,2.0,3.0,AUTO,GOOD,0\n0.1,A,x,2.0,3.0,AUTO,GOOD,0\n")
+    bad.write_text(HEADER + "0.0,,A,1.0,2.0,3.0,AUTO,GOOD,0,,\n0.1,,A,x,2.0,3.0,AUTO,GOOD,0,,\n")
     with pytest.raises(ValueError, match=r"bad.csv:3"):
         read_trend(bad)
     bad.write_text(HEADER + "0.0,A,1.0,2.0,AUTO,GOOD,0\n")
-    with pytest.raises(ValueError, match=r"bad.csv:2: expected 8 fields"):
+    with pytest.raises(ValueError, match=r"bad.csv:2: expected 11 fields"):
         read_trend(bad)
-    bad.write_text(HEADER + "0.0,A,1.0,2.0,3.0,AUTO,GOOD,yes\n")
+    bad.write_text(HEADER + "0.0,,A,1.0,2.0,3.0,AUTO,GOOD,yes,,\n")
     with pytest.raises(ValueError, match="limited"):
         read_trend(bad)
 
@@ -240,6 +272,24 @@ def test_plot_writes_a_png_per_loop_layout(tmp_path, capsys):
     assert _plot([str(path), "--loop", "LIC-2", "--out", str(tmp_path / "one.png"),
                   "--dpi", "50"]) == 0
     assert png_size(tmp_path / "one.png") == (500, 210)
+
+
+def test_plot_axes_carry_the_units_and_the_wall_clock(tmp_path):
+    from runtime.cli.plot import figure
+    path = tmp_path / "trend.csv"
+    with TrendRecorder(path) as rec:
+        for k in range(20):
+            rec.record(k * 0.5, "TIC1", 50.0, 49.0 + k / 10, 30.0, "AUTO", "GOOD", False,
+                       utc=f"2026-12-20T10:00:{k // 2:02d}.{5 * (k % 2)}00Z", pv_unit="degC",
+                       op_unit="%")
+        rec.record(0.0, "LIC2", 1.0, 1.0, 1.0, "AUTO", "GOOD", False)   # lockstep-like
+    axes = figure(read_trend(path)).axes
+    assert [a.get_ylabel() for a in axes] == ["SP, PV (degC)", "OP (%)",
+                                              "SP, PV (no unit configured)",
+                                              "OP (no unit configured)"]
+    assert axes[1].get_xlabel() == "UTC"
+    assert axes[3].get_xlabel() == "t (s), scan time of a lockstep run"
+    assert _plot([str(path), "--dpi", "50"]) == 0
 
 
 def test_plot_includes_rotated_files(tmp_path):

@@ -2,7 +2,9 @@
 
     smcrt plot TREND.csv [--out PNG] [--loop NAME ...] [--all-files] [--dpi N]
 
-For each loop, two axes against ``t`` (s): SP and PV on top, OP below. MANUAL periods are
+For each loop, two axes against the wall-clock time (UTC, from the trend's ``utc`` column;
+against ``t`` in s for a lockstep trend, which has none): SP and PV on top, OP below, each
+labelled with the loop's unit (``pv_unit``, ``op_unit``). MANUAL periods are
 shaded grey on both; periods where the PV quality is not ``GOOD`` are shaded red on the top
 axes (a BAD PV is NaN, so its line has a gap there); samples where the output was held at a
 limit are marked on the OP axes. ``--all-files`` includes the rotated files ``TREND.csv.N``
@@ -17,6 +19,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from datetime import timedelta
 from pathlib import Path
 
 from runtime.trend import read_trend
@@ -29,7 +32,10 @@ def _runs(t: list[float], mask: list[bool]) -> list[tuple[float, float]]:
     """``(start, end)`` times of the runs where ``mask`` holds; a run lasts until the next
     sample (the last one for one sample period beyond the final sample)."""
     n = len(t)
-    last_dt = t[-1] - t[-2] if n > 1 else 1.0
+    if n > 1:
+        last_dt = t[-1] - t[-2]
+    else:                                   # one sample: one second wide
+        last_dt = 1.0 if isinstance(t[0], (int, float)) else timedelta(seconds=1)
     spans, start = [], None
     for i, m in enumerate(mask):
         if m and start is None:
@@ -42,9 +48,32 @@ def _runs(t: list[float], mask: list[bool]) -> list[tuple[float, float]]:
     return spans
 
 
+def _time_axis(cols: dict) -> tuple[list, bool]:
+    """The x values of one loop: its ``utc`` times as datetimes when every row has one, else
+    ``t`` (s); and whether they are wall-clock times."""
+    from datetime import datetime
+    utc = cols.get("utc") or []
+    if utc and all(utc):
+        try:
+            return [datetime.fromisoformat(u) for u in utc], True
+        except ValueError:
+            pass
+    return cols["t"], False
+
+
+def _unit(values) -> str:
+    """The unit a loop's rows name (the last one given)."""
+    return next((u for u in reversed(values or []) if u), "")
+
+
 def render(trend: dict[str, dict[str, list]], out: Path, *, title: str = "",
            dpi: int = 100) -> None:
     """Draw ``trend`` (as returned by :func:`runtime.trend.read_trend`) into the PNG ``out``."""
+    figure(trend, title=title, dpi=dpi).savefig(out, format="png")
+
+
+def figure(trend: dict[str, dict[str, list]], *, title: str = "", dpi: int = 100):
+    """The matplotlib ``Figure`` of :func:`render`: two axes per loop, SP/PV over OP."""
     from matplotlib.figure import Figure  # Agg through savefig; no pyplot global state
 
     loops = list(trend)
@@ -52,7 +81,7 @@ def render(trend: dict[str, dict[str, list]], out: Path, *, title: str = "",
     grid = fig.add_gridspec(2 * len(loops), 1, height_ratios=[2, 1] * len(loops))
     for k, name in enumerate(loops):
         c = trend[name]
-        t = c["t"]
+        t, wall = _time_axis(c)
         top = fig.add_subplot(grid[2 * k])
         bottom = fig.add_subplot(grid[2 * k + 1], sharex=top)
         manual = [m.upper() == "MANUAL" for m in c["mode"]]
@@ -74,15 +103,16 @@ def render(trend: dict[str, dict[str, list]], out: Path, *, title: str = "",
             bottom.plot(lim_t, lim_op, ls="none", marker="|", ms=6, color="tab:red",
                         label="output limited")
         top.set_title(f"{name}" + (f"  ({title})" if title else ""), loc="left")
-        top.set_ylabel("SP, PV (PV units)")
-        bottom.set_ylabel("OP (OP units)")
-        bottom.set_xlabel("t (s)")
+        pv_unit, op_unit = _unit(c.get("pv_unit")), _unit(c.get("op_unit"))
+        top.set_ylabel(f"SP, PV ({pv_unit})" if pv_unit else "SP, PV (no unit configured)")
+        bottom.set_ylabel(f"OP ({op_unit})" if op_unit else "OP (no unit configured)")
+        bottom.set_xlabel("UTC" if wall else "t (s), scan time of a lockstep run")
         for ax in (top, bottom):
             ax.grid(True, alpha=0.3)
             ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small",
                       borderaxespad=0.0)
         top.tick_params(labelbottom=False)
-    fig.savefig(out, format="png")
+    return fig
 
 
 def run(args: argparse.Namespace) -> int:

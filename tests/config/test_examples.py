@@ -121,7 +121,7 @@ def test_sim_is_bit_identical_across_runs(tmp_path, capsys):
     assert outs[0][0] == outs[1][0]
     assert outs[0][1] == outs[1][1]
     lines = outs[0][0].decode().splitlines()
-    assert lines[0] == "t,loop,sp,pv,op,mode,quality,limited"
+    assert lines[0] == "t,utc,loop,sp,pv,op,mode,quality,limited,pv_unit,op_unit"
     assert len(lines) == 1 + 2 * int(90 / 0.05)      # every scan, both loops
 
 
@@ -155,9 +155,10 @@ def test_run_sim_example_in_real_time_and_stop_on_sigterm(tmp_path):
     assert "SIGTERM received" in err
     assert "outputs at safe values, drivers closed" in err
     rows = (tmp_path / "trend.csv").read_text().splitlines()
-    assert rows[0].startswith("t,loop,sp,pv,op")
+    assert rows[0].startswith("t,utc,loop,sp,pv,op")
     assert len(rows) > 5
-    ops = [float(r.split(",")[4]) for r in rows[1:]]
+    assert all(r.split(",")[1].endswith("Z") for r in rows[1:])    # real time: UTC stamped
+    ops = [float(r.split(",")[5]) for r in rows[1:]]
     # cold start in AUTO at SP 1 from rest: the law starts bumplessly from OP 0 and moves the
     # output towards the set point
     assert ops[0] == pytest.approx(0.0, abs=1e-12) and ops[-1] > 0.01
