@@ -47,6 +47,14 @@ input). While a secondary is not in CASCADE, its primary is put in *output track
 output follows the secondary's SP), so closing the cascade is bumpless too. A bad cascade
 source sheds the secondary to AUTO at its last SP.
 
+External output tracking (``track_output``, set per scan by the executive from a loop's
+``track`` input, :mod:`runtime.track`): while another controller drives the final element (a
+PLC that took over while the runtime was down), the output follows that element's actual
+output in every mode (MANUAL too: the manual output follows it), clamped to the output limits,
+and the law is initialized from it each execution; a watchdog trip still wins. When tracking
+ends the law starts from the tracked value, so the hand-back is bumpless. :meth:`start_from`
+sets the starting output (and manual output) before the first execution.
+
 Commands (``set_mode``, ``set_sp``, ``set_output``, ``set_tuning``, ``acknowledge``) are
 validated and return ``(ok, message)``; the executive applies them at the start of a scan, so
 nothing races the execution.
@@ -241,6 +249,7 @@ class LoopBlock:
         self.limited = False
         self.fallback: BadPVAction | None = None
         self.tracking: float | None = None    # output tracking (cascade primary), set per scan
+        self.track_output: float | None = None  # external tracking (runtime.track), set per scan
         self.watchdog_tripped = False
         self._good_time = 0.0
         # start-up grace left, in executions, while the PV has never been GOOD; 0 once it has
@@ -277,7 +286,8 @@ class LoopBlock:
         """The law drives the output now (AUTO/CASCADE, no fallback, no tracking, no trip, not
         held by the start-up grace)."""
         return (self.mode is not Mode.MANUAL and self.fallback is None and self.tracking is None
-                and not self.watchdog_tripped and not self.awaiting_pv)
+                and self.track_output is None and not self.watchdog_tripped
+                and not self.awaiting_pv)
 
     # -- commands (applied by the executive at scan start) ---------------------------------
     def set_mode(self, mode: Mode | str, cascade_available: bool = True) -> tuple[bool, str]:
@@ -387,6 +397,18 @@ class LoopBlock:
         self.fallback = None        # MANUAL now: a bad-PV fallback no longer holds anything
         self.alarms.set("watchdog", True, now, "scan watchdog tripped: output to safe value")
 
+    def start_from(self, value: float) -> bool:
+        """Start from output ``value`` (OP units; the final element's actual output): the
+        output and the manual output become it (clamped to the output limits) and the law is
+        initialized from it at its first automatic execution. False (nothing changes) for a
+        non-finite value."""
+        v = _real(value)
+        if v is None or not _finite(v):
+            return False
+        self.op = self.manual_op = self._clamp_op(v)
+        self._needs_init = True
+        return True
+
     # -- execution ---------------------------------------------------------------------------
     def execute(self, now: float, pv: float, quality: Quality,
                 cascade_sp: float | None = None, cascade_quality: Quality = Quality.GOOD) -> float:
@@ -456,7 +478,11 @@ class LoopBlock:
         op_prev = self.op
         limited = False
         fallback = self.fallback
-        if self.tracking is not None and mode is not _MANUAL and fallback is None \
+        if self.track_output is not None and not self.watchdog_tripped:
+            t = self.track_output       # another controller drives the element: follow it
+            op = self._clamp_op(t) if t - t == 0.0 else op_prev
+            self._needs_init = True
+        elif self.tracking is not None and mode is not _MANUAL and fallback is None \
                 and not self.watchdog_tripped:
             t = self.tracking
             op = self._clamp_op(t) if t - t == 0.0 else op_prev
@@ -533,6 +559,7 @@ class LoopBlock:
             "quality": self.pv_quality.value, "limited": self.limited,
             "fallback": self.fallback.value if self.fallback else None,
             "tracking": self.tracking is not None, "watchdog_tripped": self.watchdog_tripped,
+            "track_active": self.track_output is not None,
             "awaiting_pv": self.awaiting_pv,
             "alarms": self.alarms.active_names(),
             "alarm_states": self.alarms.to_dict(),

@@ -83,6 +83,9 @@ class LoopBinding:
         sp_source: for CASCADE, the set-point signal: an input name, or ``loop:NAME`` for
             another loop's output.
         task: name of the task the loop runs in.
+        track: input signal carrying the final element's actual output (OP units), and
+        track_active: input signal, non-zero while another controller drives the element
+            (:mod:`runtime.track`); ``None``: none.
     """
 
     block: LoopBlock
@@ -90,6 +93,8 @@ class LoopBinding:
     op: str
     sp_source: str | None = None
     task: str = "main"
+    track: str | None = None
+    track_active: str | None = None
 
 
 class Ring:
@@ -328,12 +333,15 @@ class Executive:
             lockstep off).
         io_budget: fraction of ``T`` granted to each driver call (bounds timeouts).
         housekeeping: callables ``f(executive, t_s)`` run at the end of each scan.
+        heartbeats: :class:`runtime.heartbeat.Heartbeat` objects, written with the outputs
+            of their driver every scan (in the same driver call).
     """
 
     def __init__(self, period: float, drivers: Mapping[str, Driver], loops: list[LoopBinding],
                  tasks: Iterable[Task] = (Task(),), clock: Clock | None = None,
                  watchdog_factor: float | None = None, io_budget: float = 0.4,
-                 housekeeping: Iterable[Callable[[Executive, float], None]] = ()):
+                 housekeeping: Iterable[Callable[[Executive, float], None]] = (),
+                 heartbeats: Iterable = ()):
         if not (period > 0 and math.isfinite(period)):
             raise ValueError(f"period must be > 0 s, got {period!r}")
         self.period_ns = int(round(period * 1e9))
@@ -359,6 +367,18 @@ class Executive:
             self._out_by_driver.setdefault(self._op_driver[b.op], {})
         self._out_of = {b.block.name: self._out_by_driver[self._op_driver[b.op]]
                         for b in self.loops}
+        from runtime.track import TrackInput
+        self._tracks = [TrackInput(b.block, b.track, b.track_active) for b in self.loops
+                        if b.track is not None]
+        self.heartbeats = list(heartbeats)
+        for hb in self.heartbeats:
+            if self._op_driver.get(hb.point) != hb.driver:
+                raise ValueError(f"heartbeat {hb.point!r} is not an output of driver "
+                                 f"{hb.driver!r}")
+            if any(b.op == hb.point for b in self.loops):
+                raise ValueError(f"heartbeat {hb.point!r} is a loop's output")
+        self._beats = [(hb, self._out_by_driver.setdefault(hb.driver, {}))
+                       for hb in self.heartbeats]
         # the execution plan: one tuple per loop, in configured order
         self._plan = []
         for b in self.loops:
@@ -414,6 +434,10 @@ class Executive:
                                  f"task {task.name!r} period {expected} s")
             if b.pv not in inputs:
                 raise ValueError(f"loop {n}: PV signal {b.pv!r} is not an input of any driver")
+            for what, sig in (("track", b.track), ("track_active", b.track_active)):
+                if sig is not None and sig not in inputs:
+                    raise ValueError(f"loop {n}: {what} signal {sig!r} is not an input of "
+                                     "any driver")
             if b.op not in self._op_driver:
                 raise ValueError(f"loop {n}: OP signal {b.op!r} is not an output of any driver")
             if b.op in out_owner:
@@ -519,14 +543,19 @@ class Executive:
 
     @property
     def outputs(self) -> dict[str, float]:
-        """The output image: every output signal written by a loop and its latest value."""
+        """The output image: every output signal written by a loop (and each heartbeat) and
+        its latest value."""
         return {n: v for d in self._out_by_driver.values() for n, v in d.items()}
 
-    def _write(self) -> None:
+    def _write(self, t: float) -> None:
+        for hb, values in self._beats:      # in the same driver call as the loop outputs
+            values[hb.point] = hb.next_value()
         for dname, values in self._out_by_driver.items():
             if values:
                 self.write_results.update(
                     self.drivers[dname].write_outputs(values, self.io_budget))
+        for hb, _ in self._beats:
+            hb.observe(self.write_results.get(hb.point), t)
         for drv in self.drivers.values():
             try:
                 drv.service()
@@ -550,6 +579,8 @@ class Executive:
             self._enter_safe_state(t)
         self._cascade_tracking()
         image = self.image
+        for tr in self._tracks:         # after the cascades: another controller's output wins
+            tr.apply(image, t)
         due = {name for name, task in self.tasks.items() if k % task.divisor == task.phase}
         # per-loop CPU time is sampled on one scan in 16 (two clock reads per loop otherwise)
         timed = (k & 15) == 0
@@ -576,7 +607,7 @@ class Executive:
                 out[op] = block.execute(t, s.value, s.quality, c_sp, c_q)
         if self._tripped.is_set():      # tripped during this scan: never overwrite safe values
             self._enter_safe_state(t)
-        self._write()
+        self._write(t)
         for hook in self.housekeeping:
             try:
                 hook(self, t)
@@ -698,6 +729,7 @@ class Executive:
             "cpu_per_loop_us": {n: (ns / 1e3 / max(1, self._block_timed[n]))
                                 for n, ns in self.block_ns.items()},
             "drivers": {n: d.stats.snapshot() for n, d in self.drivers.items()},
+            "heartbeats": {hb.point: hb.status() for hb in self.heartbeats},
         }
 
 

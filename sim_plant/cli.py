@@ -24,6 +24,9 @@ SPEC is a YAML (or JSON) file, read as the runtime reads its configuration
     can:                          # the runtime's CAN driver config, or {driver: NAME}
       driver: can1
     scenario: faults.yaml         # optional: a scenario file (relative to SPEC) or mapping
+    plc:                          # optional: fallback PLCs in front of the plant (sim_plant.plc)
+      - {heartbeat: hb, runtime_output: u, pv: y, track: plc_u, in_control: plc_active,
+         kp: 2.0, ti: 3.0}
 
 Channels, plants and their actuator and sensor models are those of :mod:`sim_plant.catalog`
 (``docs/sim-plant.md``): unknown keys are refused at their line, with a suggestion.
@@ -95,7 +98,7 @@ def build_device(spec: Any, default_dt: float | None = None) -> Any:
 
 
 _FACTORY_KEYS = ("factory", "options")
-_SPEC_KEYS = ("description", "device", "runtime_config", "modbus", "can", "scenario")
+_SPEC_KEYS = ("description", "device", "runtime_config", "modbus", "can", "scenario", "plc")
 
 
 def _lockstep_period(spec: Mapping[str, Any]) -> float | None:
@@ -193,7 +196,33 @@ def load_spec(path: str | Path) -> dict[str, Any]:
         except ConfigKeyError as exc:
             at = ("device",) + exc.path
             raise refuse(at, exc.message, key=exc.message.startswith("unknown key")) from None
+    if spec.get("plc") is not None:
+        from sim_plant.plc import plc_device
+        try:
+            plc_device(None, spec["plc"])
+        except ConfigKeyError as exc:
+            at = ("plc",) + exc.path
+            raise refuse(at, exc.message, key=exc.message.startswith("unknown key")) from None
+        for at, message in _plc_signals(spec):
+            raise refuse(("plc",) + at, message)
     return spec
+
+
+def _plc_signals(spec: Mapping[str, Any]) -> list[tuple[tuple, str]]:
+    """Signals of the ``plc`` entries that the served driver does not have in the direction
+    they need: ``(path within plc, message)``."""
+    sec = spec.get("modbus") or spec.get("can") or {}
+    names = {d: {p.get("name") for p in sec.get(d) or () if isinstance(p, Mapping)}
+             for d in ("inputs", "outputs")}
+    out = []
+    for i, body in enumerate(spec["plc"]):
+        for key, direction in (("heartbeat", "outputs"), ("runtime_output", "outputs"),
+                               ("track", "inputs"), ("in_control", "inputs")):
+            v = body.get(key)
+            if v not in names[direction]:
+                out.append(((i, key), f"{v!r} is not one of the served driver's {direction} "
+                                      f"({', '.join(sorted(map(str, names[direction])))})"))
+    return out
 
 
 def apply_scenario(device: Any, scenario: Any) -> Any:
@@ -244,6 +273,9 @@ async def serve(spec: Mapping[str, Any], modbus: tuple[str, int] | None = None,
         raise ValueError("one device behind both Modbus and CAN would be ticked twice per scan; "
                          "run one simulator per transport")
     device = build_device(spec["device"], period)
+    if spec.get("plc") is not None:
+        from sim_plant.plc import plc_device
+        device = plc_device(device, spec["plc"])
     scenario = scenario if scenario is not None else spec.get("scenario")
     if scenario is not None:
         apply_scenario(device, scenario)

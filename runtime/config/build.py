@@ -36,6 +36,7 @@ from runtime.block import AlarmLimits, LawSpec, LoopBlock, LoopConfig
 from runtime.clock import Clock, RealTimeClock, VirtualClock
 from runtime.config.loader import ConfigError, Issue
 from runtime.config.validate import Config
+from runtime.heartbeat import heartbeats_from_config
 from runtime.housekeeping import RetainHook, TrendHook, retained_state, warm_start
 from runtime.retain import RetainStore
 from runtime.scan import Executive, LoopBinding, Task
@@ -244,8 +245,11 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
         block = LoopBlock(_loop_config(spec, drivers), LawSpec(spec.schema.law, spec.model,
                                                       dict(spec.tuning)), spec.period)
         blocks[name] = block
+        track = spec.schema.track
         bindings.append(LoopBinding(block, spec.schema.pv, spec.schema.op,
-                                    spec.schema.sp_source, spec.task))
+                                    spec.schema.sp_source, spec.task,
+                                    track.input if track else None,
+                                    track.active if track else None))
     tasks = [Task(n, d, p) for n, (d, p) in config.tasks.items()]
     hooks = []
     rt_notes: list[str] = []
@@ -282,7 +286,8 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
 
     ex = Executive(period, drivers, bindings, tasks=tasks, clock=clock,
                    watchdog_factor=schema.scan.watchdog_factor,
-                   io_budget=schema.scan.io_budget, housekeeping=hooks)
+                   io_budget=schema.scan.io_budget, housekeeping=hooks,
+                   heartbeats=heartbeats_from_config(schema.heartbeat, config.drivers))
     if lockstep and not isinstance(clock, VirtualClock):
         rt_notes.append(f"lockstep driver(s) {', '.join(lockstep)} on a "
                         f"{type(clock).__name__}: the simulator still advances one period per "

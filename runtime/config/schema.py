@@ -25,10 +25,11 @@ from pydantic import AfterValidator, Field, ValidationInfo, field_validator
 
 from drivers.point_config import NAME_RE, Name, Num, Seconds
 from drivers.point_config import ConfigModel as _Model
+from runtime.heartbeat import HeartbeatSchema
 
 __all__ = [
     "AlarmsSchema", "ConfigSchema", "LoopSchema", "ModelSchema", "NAME_RE", "RealtimeSchema",
-    "RetainSchema", "ScanSchema", "SimSchema", "TaskSchema", "TrendSchema",
+    "RetainSchema", "ScanSchema", "SimSchema", "TaskSchema", "TrackSchema", "TrendSchema",
 ]
 
 NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -89,6 +90,15 @@ class AlarmsSchema(_Model):
     output_limited: bool = True
 
 
+class TrackSchema(_Model):
+    """A loop's track input (:mod:`runtime.track`): ``input`` carries the final element's
+    actual output (OP units); ``active`` (optional) is non-zero while another controller (a
+    PLC) drives the element, and the loop's output then tracks ``input``."""
+
+    input: Name
+    active: Name | None = None
+
+
 class LoopSchema(_Model):
     law: str
     model: ModelSchema
@@ -114,6 +124,7 @@ class LoopSchema(_Model):
     initial_sp: Num = 0.0
     initial_output: Num = 0.0
     alarms: AlarmsSchema = AlarmsSchema()
+    track: TrackSchema | None = None
 
 
 # ------------------------------------------------------------------- retain and trend
@@ -168,6 +179,8 @@ class ConfigSchema(_Model):
     retain: RetainSchema | None = None
     trend: TrendSchema | None = None
     sim: SimSchema | None = None
+    heartbeat: dict[Name, HeartbeatSchema] | None = None
+    """Driver name -> its heartbeat point (:mod:`runtime.heartbeat`)."""
     interfaces: dict[str, Any] | None = None
     """Kind -> its section, each validated against its interface kind's own model
     (:mod:`runtime.interfaces`)."""

@@ -364,13 +364,38 @@ class _Validator:
                     f = Path(self.doc.source_file(("sim", "scenario"))).parent / f
                 if not f.is_file():
                     self.err(("sim", "scenario"), f"scenario file {str(f)!r} does not exist")
+        heartbeat = self.heartbeat(data, drivers, loop_schemas)
         interfaces = self.interfaces(data)
         if self.issues:
             return None
         schema = ConfigSchema.model_construct(
             description=data.get("description", ""), scan=scan, drivers=dict(data["drivers"]),
-            loops=loop_schemas, retain=retain, trend=trend, sim=sim, interfaces=interfaces)
+            loops=loop_schemas, retain=retain, trend=trend, sim=sim, heartbeat=heartbeat,
+            interfaces=interfaces)
         return Config(self.doc.file, self.doc, schema, drivers or {}, specs, tasks or {})
+
+    def heartbeat(self, data: dict, drivers: dict[str, DriverSpec] | None,
+                  loops: dict[str, LoopSchema]) -> dict | None:
+        """The ``heartbeat`` section (:mod:`runtime.heartbeat` checks it against the
+        drivers and loops)."""
+        from runtime.heartbeat import HeartbeatSchema, check_heartbeats
+
+        body = data.get("heartbeat")
+        if body is None:
+            return None
+        if not isinstance(body, dict) or not body:
+            self.err(("heartbeat",), "must be a mapping of driver names to {output, kind, "
+                                     f"every, modulo}} (got {_show(body)})")
+            return None
+        out = {}
+        for dname, hb in body.items():
+            s = validate_model(HeartbeatSchema, hb, ("heartbeat", dname), self.doc, self.issues)
+            if s is not None:
+                out[dname] = s
+        if drivers is not None:
+            for path, msg, key in check_heartbeats(out, drivers, loops):
+                self.err(("heartbeat",) + path, msg, key=key)
+        return out
 
     def interfaces(self, data: dict) -> dict[str, BaseModel] | None:
         """The ``interfaces`` section (operator interfaces of ``smcrt run``): each key an
@@ -620,6 +645,12 @@ class _Validator:
                         ok &= self.signal(p + ("sp_source",), src, inputs, outputs,
                                           want="input", hint=" (or loop:NAME for another "
                                                              "loop's output)")
+            if drivers is not None and s.track is not None:
+                ok &= self.signal(p + ("track", "input"), s.track.input, inputs, outputs,
+                                  want="input")
+                if s.track.active is not None:
+                    ok &= self.signal(p + ("track", "active"), s.track.active, inputs,
+                                      outputs, want="input")
             if s.initial_mode == "cascade" and s.sp_source is None:
                 self.err(p + ("initial_mode",), "cascade needs sp_source (an input or "
                                                 "loop:NAME)")
