@@ -197,7 +197,15 @@ def load_spec(path: str | Path) -> dict[str, Any]:
             at = ("device",) + exc.path
             raise refuse(at, exc.message, key=exc.message.startswith("unknown key")) from None
     if spec.get("plc") is not None:
-        from sim_plant.plc import plc_device
+        from runtime.config.validate import validate_model
+        from sim_plant.plc import PlcSchema, plc_device
+        if not isinstance(spec["plc"], list) or not spec["plc"]:
+            raise refuse(("plc",), "must be a list of fallback PLCs, one per loop")
+        issues: list = []
+        for i, body in enumerate(spec["plc"]):
+            validate_model(PlcSchema, body, ("plc", i), doc, issues)
+        if issues:
+            raise ConfigError(issues)
         try:
             plc_device(None, spec["plc"])
         except ConfigKeyError as exc:

@@ -54,15 +54,19 @@ def test_example_scenario_loads_against_its_config(path):
 
 @pytest.mark.parametrize("path", SPECS, ids=[p.stem for p in SPECS])
 def test_example_simulator_spec_serves_a_driver_of_its_config(path):
-    """The simulator reads the runtime's own file and serves one of its drivers."""
+    """The simulator reads the runtime's own file and serves one of its drivers (in lockstep
+    with it when the driver has ``lockstep``); every input of the driver is a plant's sensor
+    or a signal a fallback PLC publishes (``plc``: its track and in-control signals)."""
     from sim_plant.cli import build_device, load_spec
     spec = load_spec(path)
     cfg = load_config(path.parent / spec["runtime_config"])
     (section,) = [k for k in ("modbus", "can") if spec.get(k)]
-    driver = next(n for n, d in cfg.drivers.items() if d.lockstep is not None)
-    assert spec[section]["lockstep"] == cfg.drivers[driver].section["lockstep"]
+    import yaml
+    driver = yaml.safe_load(path.read_text())[section]["driver"]     # {driver: NAME}
+    assert spec[section].get("lockstep") == cfg.drivers[driver].section.get("lockstep")
     device = build_device(spec["device"], cfg.period)
-    assert {c.y for c in device.channels} == set(cfg.drivers[driver].inputs)
+    published = {p[k] for p in spec.get("plc") or () for k in ("track", "in_control")}
+    assert {c.y for c in device.channels} | published == set(cfg.drivers[driver].inputs)
 
 
 def test_validate_json_summary(capsys):
