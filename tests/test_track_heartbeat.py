@@ -115,3 +115,30 @@ def test_the_heartbeat_goes_out_in_the_loop_outputs_call_and_the_loop_starts_fro
     # started from the track input's 7 (its y0: the element's actual output) (not initial_output 0); the law continues from there
     assert calls[0]["u"] == pytest.approx(7.0, abs=1e-9)     # initialize: exactly the start
     assert all("hb" not in c for c in calls[5:]), "the stop path does not write the heartbeat"
+
+
+def test_a_failing_heartbeat_write_is_visible_rate_limited_and_leaves_the_loop_alone(
+        tmp_path, caplog):
+    """The example's Modbus driver on a loopback port nobody listens on: every write fails."""
+    import logging
+    import socket
+
+    with socket.socket() as s:              # a free port, closed again: connection refused
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    from tests.config.cli import EXAMPLES
+    cfg = load_config(EXAMPLES / "plc-handover.yaml", [f"drivers.plc.port={port}"])
+    rt = build(cfg)
+    rt.open()
+    caplog.set_level(logging.WARNING, logger="runtime.heartbeat")
+    try:
+        rt.executive.run(scans=15, open_drivers=False)
+    finally:
+        rt.shutdown()
+    hb = rt.executive.status()["heartbeats"]["hb"]
+    assert hb["failures"] == 15 and hb["writes"] == 0 and hb["quality"] == "bad"
+    assert rt.executive.write_results["hb"].quality is Quality.BAD
+    lines = [r.getMessage() for r in caplog.records if r.name == "runtime.heartbeat"]
+    assert len(lines) == 1 and "heartbeat plc.hb: write failed" in lines[0], lines
+    b = rt.blocks["tic1"]
+    assert not b.watchdog_tripped and b.mode is Mode.AUTO     # the loop is not faulted by it

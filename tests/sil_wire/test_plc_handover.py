@@ -133,6 +133,15 @@ def _beats(rows: list[dict]) -> int:
     return len({r["hb"] for r in rows})
 
 
+def _silence(probe: Probe, t_plc: float) -> float:
+    """Seconds from the last heartbeat change the probe saw before ``t_plc`` to ``t_plc``."""
+    rows = [(t, r["hb"]) for t, r in probe.rows if t <= t_plc]
+    last = rows[-1][1]
+    changed = next(t for t, hb in reversed(rows) if hb != last)
+    first_same = next(t for t, hb in rows if t > changed and hb == last)
+    return t_plc - first_same
+
+
 def _stop(proc, sig=signal.SIGTERM) -> str:
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=20)
@@ -154,6 +163,8 @@ def test_plc_takes_over_on_stop_and_the_restart_hands_back_without_a_bump(plant,
 
     t_plc = probe.wait(lambda r: r["plc_active"] == 1, 5, "the PLC takes over")
     assert t_plc - stopped <= TIMEOUT + 0.3, "within heartbeat_timeout (+ PLC cycle, probe)"
+    # ... and not before: the PLC waited heartbeat_timeout after the last heartbeat
+    assert TIMEOUT - 0.1 <= _silence(probe, t_plc) <= TIMEOUT + 0.3
     time.sleep(3.0)
     under_plc = probe.between(t_plc, time.monotonic())
     assert _beats(under_plc) == 1, "no heartbeat while the runtime is down"
@@ -210,6 +221,7 @@ def test_a_stalled_scan_stops_the_heartbeat_and_the_plc_takes_over(plant, tmp_pa
         stalled = time.monotonic()
         t_plc = probe.wait(lambda r: r["plc_active"] == 1, 5, "the PLC takes over a stalled runtime")
         assert t_plc - stalled <= TIMEOUT + 0.3
+        assert TIMEOUT - 0.1 <= _silence(probe, t_plc) <= TIMEOUT + 0.3
         time.sleep(2.5)
         under_plc = probe.between(t_plc, time.monotonic())
         assert _beats(under_plc) == 1
