@@ -17,6 +17,10 @@ scaling of :mod:`drivers.scaling`) and an implementation fills three narrow hook
     time it was acquired, or a :class:`PointFault` with the reason it could not be.
 ``_write_raw(raws, budget)``
     send ``{name: raw}`` and return ``{name: PointFault}`` for the points that could not be written.
+``_read_back_raw(names, budget)`` (optional, with ``reads_back = True``)
+    return ``{name: Raw | PointFault}``: the raw value the device holds for each output (a
+    Modbus holding register read back), for :meth:`Driver.read_outputs` (a warm restart
+    continues from it, :mod:`runtime.restart`).
 
 Rules the base enforces:
 
@@ -65,6 +69,7 @@ from drivers.scaling import IDENTITY, Scaling
 
 __all__ = [
     "NAN",
+    "ON_STOP",
     "AnalogInput",
     "AnalogOutput",
     "ConfigKeyError",
@@ -82,6 +87,7 @@ __all__ = [
     "Reason",
     "Sample",
     "SchemaRef",
+    "StopReport",
     "points_without_nulls",
 ]
 
@@ -305,6 +311,10 @@ class AnalogInput:
             raise ValueError(f"max_age of {self.name!r} must be a finite number > 0 (s)")
 
 
+ON_STOP = ("safe", "hold")
+"""The values of :attr:`AnalogOutput.on_stop`."""
+
+
 @dataclass(frozen=True)
 class AnalogOutput:
     """An analog output point.
@@ -313,20 +323,48 @@ class AnalogOutput:
     scaling: engineering units -> raw; its ``clamp`` flag decides whether values are limited
         to the engineering span (default) or only to the device's hard raw limits.
     unit: engineering unit, for display only.
-    safe_value: engineering value written by :meth:`Driver.write_safe_state` (shutdown,
-        watchdog); ``None``: the output is left as it is.
+    safe_value: engineering value written by :meth:`Driver.write_safe_state` (watchdog, and
+        a planned stop when ``on_stop`` is ``"safe"``); ``None``: the output is left as it is.
+    on_stop: what a *planned* stop does (:meth:`Driver.write_stop_state`): ``"safe"`` writes
+        ``safe_value``, ``"hold"`` leaves the device at its last value (a warm restart then
+        continues from it). A watchdog trip writes ``safe_value`` whatever ``on_stop`` says.
     """
 
     name: str
     scaling: Scaling = IDENTITY
     unit: str = ""
     safe_value: float | None = None
+    on_stop: str = "safe"
 
     def __post_init__(self) -> None:
         _check_name(self.name)
         _shared_identity(self)
         if self.safe_value is not None and not math.isfinite(self.safe_value):
             raise ValueError(f"safe_value of {self.name!r} must be finite")
+        if self.on_stop not in ON_STOP:
+            raise ValueError(f"on_stop of {self.name!r} must be one of {', '.join(ON_STOP)}, "
+                             f"got {self.on_stop!r}")
+
+
+@dataclass(frozen=True)
+class StopReport:
+    """What :meth:`Driver.write_stop_state` did, per output (engineering units).
+
+    safe: outputs with ``on_stop: safe`` written their ``safe_value`` (the write's sample:
+        ``BAD`` if it failed).
+    held: outputs with ``on_stop: hold`` -> the last value written in this run (``None``: not
+        written since the driver was built: the device keeps what it had).
+    untouched: ``on_stop: safe`` outputs without a ``safe_value`` (left as they are).
+    """
+
+    safe: dict[str, Sample] = field(default_factory=dict)
+    held: dict[str, float | None] = field(default_factory=dict)
+    untouched: list[str] = field(default_factory=list)
+
+    @property
+    def failed(self) -> list[str]:
+        """The safe outputs whose write failed."""
+        return [n for n, s in self.safe.items() if s.quality is Quality.BAD]
 
 
 # --------------------------------------------------------------------------------------------
@@ -408,6 +446,9 @@ class Driver(ABC):
     #: constructor is then its only check)
     config_schema: ClassVar[type | None] = None
 
+    #: True when the driver implements :meth:`_read_back_raw` (:meth:`read_outputs`)
+    reads_back: ClassVar[bool] = False
+
     #: a driver that simulates a plant exposes its handle here (``sensors``, ``actuators``,
     #: ``load(t, sensor, value)``, ``fault(t, target, kind, params, duration)``), which
     #: ``build()`` collects for scenarios; ``None`` for field drivers
@@ -446,6 +487,7 @@ class Driver(ABC):
             raise ValueError(f"point names used as both input and output: {sorted(dup)}")
         self.stats = DriverStats(ring=latency_ring)
         self._last: dict[str, Sample] = {}
+        self._sent: dict[str, float] = {}     # output -> last value written (EU), this run
         self._is_open = False
         self._open_lock = threading.Lock()
 
@@ -574,6 +616,7 @@ class Driver(ABC):
             if fault is None:
                 out[name] = new(Sample, (eu, quality,
                                          _NONE if quality is _GOOD else Reason.CLAMPED, now))
+                self._sent[name] = eu
             else:
                 out[name] = new(Sample, (NAN, _BAD, fault.reason, now))
         return out
@@ -582,6 +625,51 @@ class Driver(ABC):
         """Write every output's ``safe_value`` (those that have one). Never raises."""
         safe = {n: p.safe_value for n, p in self.outputs.items() if p.safe_value is not None}
         return self.write_outputs(safe, budget) if safe else {}
+
+    def write_stop_state(self, budget: float | None = None) -> StopReport:
+        """A planned stop: ``safe_value`` to the outputs with ``on_stop: safe``; those with
+        ``on_stop: hold`` are not written (the device keeps its last value). Never raises."""
+        rep = StopReport()
+        safe = {}
+        for n, p in self.outputs.items():
+            if p.on_stop == "hold":
+                rep.held[n] = self._sent.get(n)
+            elif p.safe_value is None:
+                rep.untouched.append(n)
+            else:
+                safe[n] = p.safe_value
+        if safe:
+            rep.safe.update(self.write_outputs(safe, budget))
+        return rep
+
+    def read_outputs(self, budget: float | None = None) -> dict[str, Sample]:
+        """The value the device has for each output, read back (engineering units: the
+        point's scaling inverted; quality as for an input, without staleness); ``{}`` when
+        the driver cannot read back (:attr:`reads_back` false). Never raises."""
+        if not self.reads_back or not self.outputs:
+            return {}
+        names = self.outputs.keys()
+        if not self._is_open:
+            return dict.fromkeys(names, Sample(NAN, _BAD, Reason.NOT_OPEN, self.clock()))
+        try:
+            raws = self._read_back_raw(names, budget)
+        except Exception as exc:
+            reason, detail = self._classify(exc)
+            self.stats.record_error(reason, f"{self.name}: read-back: {detail}")
+            return dict.fromkeys(names, Sample(NAN, _BAD, reason, self.clock()))
+        now = self.clock()
+        out: dict[str, Sample] = {}
+        for name, point in self.outputs.items():
+            raw = raws.get(name)
+            if raw is None:
+                out[name] = Sample(NAN, _BAD, Reason.NO_DATA, now)
+            elif type(raw) is PointFault:
+                out[name] = Sample(NAN, _BAD, raw.reason, now)
+            else:
+                value, quality, reason = point.scaling.to_eu(raw.value)
+                out[name] = Sample(NAN if quality is _BAD else value, quality, reason,
+                                   raw.timestamp)
+        return out
 
     def service(self) -> None:
         """Periodic work the scan grants the driver once per scan, after the write: heartbeat
@@ -618,6 +706,11 @@ class Driver(ABC):
     @abstractmethod
     def _read_raw(self, names: Iterable[str], budget: float | None) -> Mapping[str, Raw | PointFault]:
         """``{name: Raw | PointFault}`` for the inputs ``names``; a missing name means ``NO_DATA``."""
+
+    def _read_back_raw(self, names: Iterable[str], budget: float | None) -> Mapping[str, Raw | PointFault]:
+        """``{name: Raw | PointFault}``: the raw value the device holds for the outputs
+        ``names`` (only with :attr:`reads_back`)."""
+        raise NotImplementedError(f"{type(self).__name__} cannot read its outputs back")
 
     @abstractmethod
     def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> Mapping[str, PointFault] | None:

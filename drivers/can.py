@@ -107,9 +107,10 @@ _BYTE_ORDERS = {
 }  # fmt: skip
 _INLINE_KEYS = {
     "name", "id", "extended", "start", "length", "byte_order", "signed", "scale", "offset",
-    "min", "max", "dlc", "initial", "unit", "max_age", "safe_value", "scaling", "signal", "float",
+    "min", "max", "dlc", "initial", "unit", "max_age", "safe_value", "on_stop", "scaling", "signal",
+    "float",
 }  # fmt: skip
-_DBC_KEYS = {"name", "signal", "message", "unit", "max_age", "safe_value", "scaling"}
+_DBC_KEYS = {"name", "signal", "message", "unit", "max_age", "safe_value", "on_stop", "scaling"}
 
 
 class _Msg(can.Message):
@@ -305,7 +306,7 @@ class CanDriver(Driver):
             name = cfg["name"]
             where = f"CAN point {name!r}"
             from_dbc = self.db is not None and "id" not in cfg
-            allowed = (_DBC_KEYS if from_dbc else _INLINE_KEYS) - ({"max_age"} if output else {"safe_value"})
+            allowed = (_DBC_KEYS if from_dbc else _INLINE_KEYS) - ({"max_age"} if output else {"safe_value", "on_stop"})
             unknown = set(cfg) - allowed
             if unknown:
                 raise ConfigKeyError(at + (sorted(unknown)[0],), f"{where}: unknown keys {sorted(unknown)}")
@@ -332,7 +333,8 @@ class CanDriver(Driver):
             except ValueError as exc:
                 raise ConfigKeyError(at + ("scaling",), f"{where}: {exc}") from None
             if output:
-                points.append(AnalogOutput(name, scaling, cfg.get("unit", ""), cfg.get("safe_value")))
+                points.append(AnalogOutput(name, scaling, cfg.get("unit", ""), cfg.get("safe_value"),
+                                           cfg.get("on_stop", "safe")))
             else:
                 points.append(AnalogInput(name, scaling, cfg.get("unit", ""), cfg.get("max_age")))
         for key, items in inline.items():

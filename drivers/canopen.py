@@ -131,7 +131,7 @@ CAN_ERR_BUSOFF = 0x00000040
 _INT16 = RegisterFormat("int16")  # rounding and saturation rule shared with the Modbus driver
 _INT16_SPAN = Identity(-32768.0, 32767.0)  # default scaling: raw counts, OUT_OF_RANGE/CLAMPED past int16
 _INPUT_KEYS = {"name", "channel", "scaling", "unit", "max_age"}
-_OUTPUT_KEYS = {"name", "channel", "scaling", "unit", "safe_value"}
+_OUTPUT_KEYS = {"name", "channel", "scaling", "unit", "safe_value", "on_stop"}
 _PDO_KEYS = {"number", "cob_id", "channels"}
 
 
@@ -390,7 +390,8 @@ class CanopenDriver(Driver):
                     if lo < -32768.5 or hi > 32767.5:
                         raise ConfigKeyError(at + ("scaling",),
                                              f"{where}: scaling raw limits [{lo}, {hi}] do not fit INTEGER16")
-                points.append(AnalogOutput(name, scaling, cfg.get("unit", ""), cfg.get("safe_value")))
+                points.append(AnalogOutput(name, scaling, cfg.get("unit", ""), cfg.get("safe_value"),
+                                           cfg.get("on_stop", "safe")))
             else:
                 points.append(AnalogInput(name, scaling, cfg.get("unit", ""), cfg.get("max_age")))
         return points, channels

@@ -237,12 +237,14 @@ def _fit_output(where: str, fmt: RegisterFormat, scaling: Scaling) -> Scaling:
 
 _POINT_KEYS = {
     "name", "register", "address", "table", "encoding", "word_order", "byte_order",
-    "scaling", "unit", "max_age", "safe_value", "device_id",
+    "scaling", "unit", "max_age", "safe_value", "on_stop", "device_id",
 }  # fmt: skip
 
 
 class _ModbusDriver(Driver):
     """Shared logic of the Modbus kinds; subclasses implement :meth:`_new_client`."""
+
+    reads_back = True  # outputs are holding registers: read back with function 3
 
     def __init__(
         self,
@@ -302,8 +304,8 @@ class _ModbusDriver(Driver):
             unknown = set(cfg) - _POINT_KEYS - ({"max_age"} if not output else set())
             if output and "max_age" in cfg:
                 unknown.add("max_age")
-            if not output and "safe_value" in cfg:
-                unknown.add("safe_value")
+            if not output:
+                unknown.update({"safe_value", "on_stop"} & set(cfg))
             if unknown:
                 raise ConfigKeyError(at + (sorted(unknown)[0],), f"{where}: unknown keys {sorted(unknown)}")
             if "register" not in cfg and "address" not in cfg:
@@ -338,7 +340,8 @@ class _ModbusDriver(Driver):
                     if (dev, r) in used:  # at the point: its span of registers overlaps
                         raise ConfigKeyError(at, f"{where}: register {r} already used by {used[(dev, r)]!r}")
                     used[(dev, r)] = name
-                point: Any = AnalogOutput(name, scaling, cfg.get("unit", ""), cfg.get("safe_value"))
+                point: Any = AnalogOutput(name, scaling, cfg.get("unit", ""), cfg.get("safe_value"),
+                                          cfg.get("on_stop", "safe"))
             else:
                 point = AnalogInput(name, scaling, cfg.get("unit", ""), cfg.get("max_age"))
             points.append(point)
@@ -570,6 +573,11 @@ class _ModbusDriver(Driver):
             except DecodeError as exc:
                 self.stats.record_error(Reason.DECODE_ERROR, f"{self.name}: {n}: {exc}")
                 out[n] = PointFault(Reason.DECODE_ERROR, str(exc))
+
+    def _read_back_raw(self, names: Iterable[str], budget: float | None) -> dict[str, Raw | PointFault]:
+        """The outputs' holding registers read back (function 3, the fewest requests)."""
+        groups = plan_reads({n: self._out_addr[n] for n in names}, self._max_registers)
+        return self.read_groups(groups, None if budget is None else time.monotonic() + budget)
 
     def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> dict[str, PointFault]:
         t_end = None if budget is None else time.monotonic() + budget

@@ -99,6 +99,9 @@ class InputMixin(ConfigModel):
 
 
 class OutputMixin(ConfigModel):
-    """An output's own key: ``safe_value`` (engineering units; shutdown and watchdog)."""
+    """An output's own keys: ``safe_value`` (engineering units; shutdown and watchdog) and
+    ``on_stop`` (``safe``: a planned stop writes ``safe_value``; ``hold``: a planned stop
+    leaves the device at its last value; a watchdog trip writes ``safe_value`` either way)."""
 
     safe_value: Num | None = None
+    on_stop: Literal["safe", "hold"] = "safe"

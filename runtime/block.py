@@ -370,6 +370,14 @@ class LoopBlock:
         self._needs_init = True
         return True, f"{what} changed"
 
+    def start_from(self, op: float, mode: Mode) -> None:
+        """A (re)start continues from output ``op`` (OP units, within the limits) in ``mode``:
+        the law is initialised from it at the first automatic execution, so the first output
+        equals ``op`` (bumpless; :mod:`runtime.restart` decides ``op``)."""
+        self.mode = Mode(mode)
+        self.op = self.manual_op = float(op)
+        self._needs_init = True
+
     def acknowledge(self, alarm: str | None = None) -> tuple[bool, str]:
         n = self.alarms.acknowledge(alarm)
         if self.watchdog_tripped and (alarm in (None, "watchdog")):

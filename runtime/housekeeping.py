@@ -197,6 +197,15 @@ class StatsLogger:
                      lat["max_us"], exe["p99_us"], exe["max_us"])
 
 
+def retained_loops_of(record) -> dict | None:
+    """The ``loops`` of a :class:`~runtime.retain.RetainRecord` in :data:`RETAIN_FORMAT`
+    (``None``: no record, another format); what :func:`warm_start` restores from."""
+    if record is None or record.state.get("format", RETAIN_FORMAT) != RETAIN_FORMAT:
+        return None
+    loops = record.state.get("loops")
+    return loops if isinstance(loops, dict) else None
+
+
 def warm_start(blocks: Mapping[str, LoopBlock], store: RetainStore) -> list[str]:
     """Restore ``blocks`` (name -> block) from ``store``; returns notes for the operator:
     first where the state came from (or why this is a cold start), then every value refused.

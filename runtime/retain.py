@@ -339,6 +339,20 @@ class RetainStore:
             self.last_record = record
             return record
 
+    def peek(self) -> RetainRecord | None:
+        """What :meth:`load_record` would return, read only: no temporary removed, no corrupt
+        file renamed aside, :attr:`last_record` unchanged (``smcrt run --check-restart``).
+        :class:`RetainError` when a file exists but cannot be read."""
+        for path in (self.path, self.backup_path) if self.backup else (self.path,):
+            try:
+                return self._parse(path)
+            except (FileNotFoundError, _Corrupt):
+                continue
+            except OSError as exc:
+                raise RetainError(exc.errno, f"cannot read retained state file: {exc.strerror}",
+                                  str(path)) from exc
+        return None
+
     def _read_valid(self, path: Path) -> RetainRecord | None:
         try:
             record = self._parse(path)

@@ -207,8 +207,9 @@ def _point(cls: type, direction: str, i: int, p: Mapping[str, Any],
         scaling = scaling_from_config(p.get("scaling"))
     except ValueError as exc:
         raise ConfigKeyError(path + ("scaling",), str(exc)) from None
-    extra = p.get("max_age") if cls is AnalogInput else p.get("safe_value")
+    extra = ((p.get("max_age"),) if cls is AnalogInput
+             else (p.get("safe_value"), p.get("on_stop", "safe")))
     try:
-        return cls(p["name"], scaling, p.get("unit", ""), extra)
+        return cls(p["name"], scaling, p.get("unit", ""), *extra)
     except ValueError as exc:
         raise ConfigKeyError(path + ("name",), str(exc)) from None

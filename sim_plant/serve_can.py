@@ -78,7 +78,7 @@ __all__ = ["CanPlantNode", "mirror_config"]
 log = logging.getLogger("sim_plant.can")
 
 _BUS_KEYS = ("interface", "channel", "bitrate", "bus_options", "dbc")
-_DEVICE_SIDE_DROP = ("scaling", "max_age", "safe_value", "unit")
+_DEVICE_SIDE_DROP = ("scaling", "max_age", "safe_value", "on_stop", "unit")
 _SILENT = ("frames_stop", "server_down")
 
 

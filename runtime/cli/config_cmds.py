@@ -2,7 +2,7 @@
 
     smcrt validate CONFIG [--set KEY=VALUE ...] [--json]
     smcrt run CONFIG [--set KEY=VALUE ...] [--duration S] [--cold-start] [--status-every S]
-              [--socket PATH]
+              [--socket PATH] [--check-restart]
     smcrt sim CONFIG [--set KEY=VALUE ...] [--scenario FILE] [--duration S] [--out TREND.csv]
               [--json]
 
@@ -12,8 +12,11 @@ YAML value; repeatable), e.g. the port of a simulator started on an ephemeral po
 Exit codes: 0 success; 1 a run that failed after a valid start (a driver that cannot be
 opened, a refused required real-time option); 2 an invalid configuration, scenario or usage
 (every error printed as ``FILE:LINE:COL: key.path: message``, nothing started); 130 for an
-interrupt of ``sim``. ``run`` stops cleanly on SIGINT/SIGTERM (outputs to their safe values,
-drivers closed, retained state saved) and exits 0.
+interrupt of ``sim``. ``run`` stops cleanly on SIGINT/SIGTERM (each output as its ``on_stop``
+says: its safe value, or held at its last value; drivers closed, retained state saved) and
+exits 0; at start every loop continues from the output of :mod:`runtime.restart` (read back
+from the device, retained, or initial). ``run --check-restart`` prints what a restart would
+do to each output and writes nothing (``docs/restart.md``).
 
 Results go to stdout (a table, or JSON with ``--json``); logs and progress to stderr.
 """
@@ -97,6 +100,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         cfg = _load(args.config, args)
     except ConfigError as exc:
         return _errors(exc, args.config)
+    if getattr(args, "check_restart", False):
+        from runtime.cli.check_restart import check_restart
+        return check_restart(args, cfg)
     try:
         # real time, or a virtual clock paced by the simulator when drivers are in lockstep
         rt = build(cfg, cold_start=args.cold_start)
@@ -131,9 +137,12 @@ def _run(args, cfg, rt, ex) -> int:
     try:
         rt.open()
     except Exception as exc:
+        # a failed start is a planned stop: the drivers already open are closed by open();
+        # nothing was written in this run, held outputs stay as the devices have them
         log.error("cannot open the drivers: %s", exc)
         rt.shutdown()
         return 1
+    rt.start_outputs()
     # The interfaces' threads (and the interface process's supervisor, which starts OPC UA and
     # the Modbus view in a process of their own) start before the real-time options, so they
     # keep the normal scheduling policy and every CPU: only the scan (and its watchdog) run
@@ -183,17 +192,21 @@ def _run_scan(args, cfg, rt, ex, ifaces) -> int:
              _plural(len(rt.blocks), "loop"), cfg.period,
              f" for {args.duration:g} s" if args.duration else " until SIGINT/SIGTERM")
     ifaces.ready()
+    planned = False
     try:
         st = ex.run(duration=args.duration, open_drivers=False)
+        planned = True
     finally:
         ifaces.stopping()
-        failed = rt.shutdown()
+        failed = rt.shutdown(planned=planned)   # an exception out of the scan: all safe
     for drv, names in failed.items():
         log.error("driver %s: safe values not written to %s", drv, ", ".join(names))
     main = st["tasks"]
-    log.info("stopped after %d scans (%.3f s); overruns %s; outputs at safe values, drivers "
-             "closed", st["scans"], st["time"],
-             ", ".join(f"{n}: {t['overruns']}" for n, t in main.items()))
+    held = sum(len(r.held) for r in rt.stop_reports.values())
+    outputs = (f"{_plural(held, 'output')} held (on_stop: hold), the others at safe values"
+               if held else "outputs at safe values")
+    log.info("stopped after %d scans (%.3f s); overruns %s; %s, drivers closed", st["scans"],
+             st["time"], ", ".join(f"{n}: {t['overruns']}" for n, t in main.items()), outputs)
     return 0
 
 
@@ -372,9 +385,11 @@ def register(sub) -> None:
 
     p = sub.add_parser("run",
                        description="Run CONFIG in real time with its real drivers. Logs to "
-                                   "stderr. SIGINT/SIGTERM stop it cleanly: outputs to their "
-                                   "safe values, drivers closed, retained state saved (exit "
-                                   "0). Exit 2 on an invalid config (nothing started), 1 when "
+                                   "stderr. SIGINT/SIGTERM stop it cleanly: each output to its "
+                                   "safe value, or held at its last value with on_stop: hold; "
+                                   "drivers closed, retained state saved (exit 0). A start "
+                                   "continues each loop from its output read back from the "
+                                   "device, else the retained one (docs/restart.md). Exit 2 on an invalid config (nothing started), 1 when "
                                    "the start fails. Drivers in lockstep run on a virtual "
                                    "clock paced by their simulator.")
     p.add_argument("config", metavar="CONFIG", help="YAML configuration file")
@@ -387,6 +402,11 @@ def register(sub) -> None:
     p.add_argument("--socket", metavar="PATH", default=None,
                    help="serve the control socket at PATH (default: the config's "
                         "interfaces.control_socket, if any)")
+    p.add_argument("--check-restart", action="store_true",
+                   help="do not run: print what a stop and a restart would do to each output "
+                        "(on_stop; starting value and its source; mode), reading the retained "
+                        "state and the outputs' read-back; writes nothing (exit 0; 1 when "
+                        "something cannot be read)")
     _add_set(p)
     p.set_defaults(func=cmd_run)
 

@@ -36,7 +36,8 @@ from runtime.block import AlarmLimits, LawSpec, LoopBlock, LoopConfig
 from runtime.clock import Clock, RealTimeClock, VirtualClock
 from runtime.config.loader import ConfigError, Issue
 from runtime.config.validate import Config
-from runtime.housekeeping import RetainHook, TrendHook, retained_state, warm_start
+from runtime.housekeeping import (RetainHook, TrendHook, retained_loops_of, retained_state,
+                                  warm_start)
 from runtime.retain import RetainStore
 from runtime.scan import Executive, LoopBinding, Task
 from runtime.trend import TrendRecorder
@@ -105,6 +106,12 @@ class Runtime:
     history: History | None = None
     notes: list[str] = field(default_factory=list)
     lockstep: list[str] = field(default_factory=list)
+    #: the retained state's ``loops`` read at the warm start (``None``: none, or a cold start)
+    retained_loops: dict | None = None
+    #: a cold start: the configured values (no retained state, no read-back of outputs)
+    cold_start: bool = False
+    #: per driver, what the last :meth:`shutdown` did to its outputs
+    stop_reports: dict = field(default_factory=dict)
 
     def open(self) -> None:
         """Open every driver; on a failure, close those already open and re-raise."""
@@ -122,15 +129,58 @@ class Runtime:
         """What :attr:`retain` saves (:func:`runtime.housekeeping.retained_state`)."""
         return retained_state(self.blocks)
 
-    def shutdown(self) -> dict[str, list[str]]:
-        """Orderly stop: every output to its safe value, drivers closed, trend flushed,
-        retained state saved. Returns, per driver, the outputs that could not be written."""
+    def restart_facts(self, retained: dict | None, read_back: bool = True) -> list:
+        """What :func:`runtime.restart.plan_start` needs per loop: ``retained`` (the retained
+        state's ``loops``) and, with ``read_back``, the value each output has on its device
+        (:meth:`drivers.base.Driver.read_outputs`, open drivers only; one read per driver)."""
+        from runtime.restart import StartFacts
+
+        reads: dict[str, dict] = {}
+        facts = []
+        for b in self.executive.loops:
+            drv = next((n for n, d in self.drivers.items() if b.op in d.outputs), None)
+            if read_back and drv is not None and drv not in reads:
+                d = self.drivers[drv]
+                reads[drv] = d.read_outputs(budget=None) if d.is_open else {}
+            facts.append(StartFacts(b.block.name, b.op, drv, b.block.config,
+                                    (retained or {}).get(b.block.name),
+                                    reads.get(drv, {}).get(b.op)))
+        return facts
+
+    def start_outputs(self) -> list:
+        """After :meth:`open`, before the first scan: every loop continues from its starting
+        output (:mod:`runtime.restart`: read-back, retained, initial), logged per loop;
+        returns the :class:`~runtime.restart.StartPlan` of each loop."""
+        from runtime.restart import plan_start
+
+        plans = [plan_start(f) for f in self.restart_facts(
+            None if self.cold_start else self.retained_loops, read_back=not self.cold_start)]
+        for p in plans:
+            self.blocks[p.loop].start_from(p.value, p.mode)
+            log.info("start: %s", p.describe())
+        return plans
+
+    def shutdown(self, planned: bool = True) -> dict[str, list[str]]:
+        """Orderly stop: drivers closed, trend flushed, retained state saved. A ``planned``
+        stop (SIGINT/SIGTERM, end of ``--duration``, a failed start) treats each output as
+        its ``on_stop`` says (``safe``: its safe value; ``hold``: not written, the device
+        keeps its last value), logged per driver; otherwise (a failure of the scan) every
+        output goes to its safe value. Returns, per driver, the outputs that could not be
+        written; :attr:`stop_reports` keeps what was done."""
         failed: dict[str, list[str]] = {}
+        from drivers.base import StopReport
         from drivers.quality import Quality
+        self.stop_reports = {}
         for name, d in self.drivers.items():
             if d.is_open:
-                res = d.write_safe_state(budget=None)
-                bad = [n for n, s in res.items() if s.quality is Quality.BAD]
+                if planned:
+                    rep = d.write_stop_state(budget=None)
+                    _log_stop(name, rep)
+                else:
+                    rep = StopReport(safe=d.write_safe_state(budget=None))
+                    log.info("driver %s: unplanned stop: every output to its safe value", name)
+                self.stop_reports[name] = rep
+                bad = [n for n, s in rep.safe.items() if s.quality is Quality.BAD]
                 if bad:
                     failed[name] = bad
             d.close()
@@ -139,6 +189,24 @@ class Runtime:
         if self.retain is not None:
             self.retain.close(self.executive)   # the final save: synchronous, with fsync
         return failed
+
+
+def _log_stop(driver: str, rep) -> None:
+    """One log line per driver of a planned stop: outputs held (at which value), set safe,
+    left as they were."""
+    parts = []
+    if rep.held:
+        parts.append("held " + ", ".join(
+            f"{n} at {v:.6g}" if v is not None else f"{n} (not written in this run)"
+            for n, v in rep.held.items()))
+    if rep.safe:
+        parts.append("set safe " + ", ".join(f"{n} = {s.value:.6g}" + (
+            "" if s.quality.value != "bad" else f" (FAILED: {s.reason.value})")
+            for n, s in rep.safe.items()))
+    if rep.untouched:
+        parts.append("left as they are (no safe_value) " + ", ".join(rep.untouched))
+    if parts:
+        log.info("driver %s: planned stop: %s", driver, "; ".join(parts))
 
 
 def _point_facts(drivers: dict[str, Driver], pv: str, op: str) -> dict:
@@ -266,7 +334,9 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
         hooks.append(trend)
 
     retain = None
+    retained_loops = None
     rcfg = schema.retain if use_retain else None
+    cold = bool(cold_start or (rcfg is not None and rcfg.cold_start))
     if rcfg is not None:
         store = RetainStore(config.resolve(("retain", "path"), rcfg.path),
                             backup=rcfg.backup, fsync=rcfg.fsync)
@@ -274,6 +344,7 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
             rt_notes.append(f"retain: cold start (retained state in {store.path} not read)")
         else:
             rt_notes.extend(f"retain: {n}" for n in warm_start(blocks, store))
+            retained_loops = retained_loops_of(store.last_record)
         # lockstep (virtual clock): writes in the scan thread, at the same scans every run
         retain = RetainHook(store, period=rcfg.period, min_interval=rcfg.min_interval_s,
                             op_interval=rcfg.op_interval,
@@ -288,7 +359,7 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
                         f"{type(clock).__name__}: the simulator still advances one period per "
                         "scan")
     return Runtime(config, ex, drivers, blocks, devices, loads, sensors, trend, retain, hist,
-                   rt_notes, lockstep)
+                   rt_notes, lockstep, retained_loops, cold)
 
 
 def check_lockstep(config: Config) -> list[str]:

@@ -210,6 +210,7 @@ def _fields_at(cls: type[BaseModel], loc: tuple) -> list[str] | None:
 
 _HINTS = {
     "safe_value": " (safe_value is a key of outputs)",
+    "on_stop": " (on_stop is a key of outputs)",
     "max_age": " (max_age is a key of inputs)",
     "include": " (include device maps with the tag: KEY: !include FILE.yaml)",
 }
