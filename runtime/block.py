@@ -52,8 +52,8 @@ External output tracking (``track_output``, set per scan by the executive from a
 PLC that took over while the runtime was down), the output follows that element's actual
 output in every mode (MANUAL too: the manual output follows it), clamped to the output limits,
 and the law is initialized from it each execution; a watchdog trip still wins. When tracking
-ends the law starts from the tracked value, so the hand-back is bumpless. :meth:`start_from`
-sets the starting output (and manual output) before the first execution.
+ends the law starts from the tracked value, so the hand-back is bumpless. The start from a
+track input is :mod:`runtime.restart`'s first source (:meth:`start_from`).
 
 Commands (``set_mode``, ``set_sp``, ``set_output``, ``set_tuning``, ``acknowledge``) are
 validated and return ``(ok, message)``; the executive applies them at the start of a scan, so
@@ -380,6 +380,14 @@ class LoopBlock:
         self._needs_init = True
         return True, f"{what} changed"
 
+    def start_from(self, op: float, mode: Mode) -> None:
+        """A (re)start continues from output ``op`` (OP units, within the limits) in ``mode``:
+        the law is initialised from it at the first automatic execution, so the first output
+        equals ``op`` (bumpless; :mod:`runtime.restart` decides ``op``)."""
+        self.mode = Mode(mode)
+        self.op = self.manual_op = float(op)
+        self._needs_init = True
+
     def acknowledge(self, alarm: str | None = None) -> tuple[bool, str]:
         n = self.alarms.acknowledge(alarm)
         if self.watchdog_tripped and (alarm in (None, "watchdog")):
@@ -396,18 +404,6 @@ class LoopBlock:
         self.mode = Mode.MANUAL
         self.fallback = None        # MANUAL now: a bad-PV fallback no longer holds anything
         self.alarms.set("watchdog", True, now, "scan watchdog tripped: output to safe value")
-
-    def start_from(self, value: float) -> bool:
-        """Start from output ``value`` (OP units; the final element's actual output): the
-        output and the manual output become it (clamped to the output limits) and the law is
-        initialized from it at its first automatic execution. False (nothing changes) for a
-        non-finite value."""
-        v = _real(value)
-        if v is None or not _finite(v):
-            return False
-        self.op = self.manual_op = self._clamp_op(v)
-        self._needs_init = True
-        return True
 
     # -- execution ---------------------------------------------------------------------------
     def execute(self, now: float, pv: float, quality: Quality,

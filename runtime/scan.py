@@ -369,7 +369,7 @@ class Executive:
                         for b in self.loops}
         from runtime.track import TrackInput
         self._tracks = [TrackInput(b.block, b.track, b.track_active) for b in self.loops
-                        if b.track is not None]
+                        if b.track is not None and b.track_active is not None]
         self.heartbeats = list(heartbeats)
         for hb in self.heartbeats:
             if self._op_driver.get(hb.point) != hb.driver:

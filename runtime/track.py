@@ -6,12 +6,6 @@ units) and, optionally, an input telling whether that other controller is in con
 (non-zero: it is). The executive calls :meth:`TrackInput.apply` once per scan, before the
 loops execute (scan thread only):
 
-* **start**: until the loop's first execution with a GOOD track value, the loop's output
-  starts from it (:meth:`runtime.block.LoopBlock.start_from`: output and manual output, the
-  law initialized from it), so the first output after a (re)start equals what the element
-  has. Logged once, with the value. If the track input is still not GOOD at the scan after
-  the loop's first GOOD PV (a track input on another link, or a device that does not publish
-  it), the start keeps the configured or retained output and a warning says so;
 * **tracking**: while ``active`` reads non-zero, ``block.track_output`` is the track value
   (the output follows it in every mode, the law re-initialized each scan); when ``active``
   reads zero again tracking ends and the law continues from the tracked value (bumpless
@@ -19,8 +13,9 @@ loops execute (scan thread only):
   tell who drives the element, so it does not fight it); a track value that is not GOOD while
   tracking holds the last output. Transitions are logged.
 
-The start-output decision lives here only until the warm-restart module that orders every
-start source (read-back, retained, configured) takes it as its first source.
+The loop's output *starts* from the track input too, at (re)start: that is the first source
+of :mod:`runtime.restart` (track, read-back, retained, initial), decided once before the first
+scan, not here.
 """
 
 from __future__ import annotations
@@ -41,11 +36,11 @@ _MISSING = Sample(math.nan, Quality.BAD, Reason.NO_DATA, 0.0)
 
 class TrackInput:
     """The track input of one loop: ``signal`` (the element's actual output, OP units) and
-    ``active`` (``None``: no in-control signal; the track value is used at start only)."""
+    ``active`` (``None``: no in-control signal; then the track value is only the start
+    source of :mod:`runtime.restart` and nothing is done per scan)."""
 
     def __init__(self, block: LoopBlock, signal: str, active: str | None = None):
         self.block, self.signal, self.active = block, signal, active
-        self.started = False        # the start from the track value is decided
         self.in_control = False     # the other controller drives the element (last scan)
 
     def apply(self, image: dict[str, Sample], t: float) -> None:
@@ -53,17 +48,6 @@ class TrackInput:
         b = self.block
         s = image.get(self.signal, _MISSING)
         good = s.quality is Quality.GOOD and math.isfinite(s.value)
-        if not self.started:
-            if good:
-                self.started = True
-                if b.start_from(s.value):
-                    log.info("t=%.3f loop %s: output starts from track input %s = %.9g",
-                             t, b.name, self.signal, b.op)
-            elif b.executions > 0 and b.pv_quality is Quality.GOOD:
-                self.started = True
-                log.warning("t=%.3f loop %s: track input %s is %s at start; the output "
-                            "starts from %.9g (configured or retained)", t, b.name,
-                            self.signal, s.quality.value, b.op)
         if self.active is None:
             return
         a = image.get(self.active, _MISSING)

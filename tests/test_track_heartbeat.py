@@ -5,6 +5,8 @@ input. The real link and processes: tests/sil_wire/test_plc_handover.py."""
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from drivers.quality import Quality
@@ -52,12 +54,19 @@ def test_a_watchdog_trip_wins_over_tracking():
     assert b.execute(0.1, 39.0, Quality.GOOD) == 0.0
 
 
-def test_start_from_sets_the_output_and_refuses_non_numbers():
-    b = block(initial_output=0.0)
-    assert b.start_from(42.5) and b.op == b.manual_op == 42.5
-    assert not b.start_from(float("nan")) and b.op == 42.5
-    op = b.execute(0.0, 40.0, Quality.GOOD)      # PV at SP: the law continues from 42.5
-    assert op == pytest.approx(42.5)
+def test_the_track_input_is_the_first_start_source_when_good_and_within_limits():
+    from drivers.base import Sample
+    from drivers.quality import Reason
+    from runtime.restart import StartFacts, plan_start
+
+    c = LoopConfig(name="tic1", op_low=0.0, op_high=100.0)
+    good = Sample(42.5, Quality.GOOD, Reason.NONE, 0.0)
+    back = Sample(30.0, Quality.GOOD, Reason.NONE, 0.0)
+    assert plan_start(StartFacts("tic1", "u", "io", c, None, back, good)).source == "track"
+    for bad in (Sample(math.nan, Quality.BAD, Reason.TIMEOUT, 0.0),
+                Sample(140.0, Quality.GOOD, Reason.NONE, 0.0)):
+        p = plan_start(StartFacts("tic1", "u", "io", c, None, back, bad))
+        assert (p.source, p.value) == ("read-back", 30.0) and p.skipped[0][0] == "track"
 
 
 def test_heartbeat_counter_wraps_and_toggle_alternates():
@@ -104,6 +113,8 @@ def test_the_heartbeat_goes_out_in_the_loop_outputs_call_and_the_loop_starts_fro
                                                      write(values, budget))[1]
     rt.open()
     try:
+        (plan,) = rt.start_outputs()
+        assert (plan.source, plan.value) == ("track", 7.0)
         rt.executive.run(scans=5, open_drivers=False)
     finally:
         rt.shutdown()

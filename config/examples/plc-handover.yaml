@@ -25,7 +25,7 @@ drivers:
       - {name: plc_u, register: 2, encoding: float32}        # the PLC's selected output
       - {name: plc_active, register: 4, encoding: uint16}    # 1: the PLC drives the valve
     outputs:
-      - {name: u, register: 100, encoding: float32}          # the runtime's output, 100-101
+      - {name: u, register: 100, encoding: float32, on_stop: hold}   # runtime output 100-101
       - {name: hb, register: 102, encoding: uint16}          # heartbeat, same write request
 
 heartbeat:

@@ -182,12 +182,15 @@ def test_plc_takes_over_on_stop_and_the_restart_hands_back_without_a_bump(plant,
     assert rt2.returncode == 0, err2
 
     # the first output after the restart is the track value the runtime read
-    line = next(ln for ln in err2.splitlines() if "output starts from track input plc_u" in ln)
-    start_value = float(line.rpartition("= ")[2])
+    line = next(ln for ln in err2.splitlines() if "start: loop tic1:" in ln)
+    assert "from track" in line, line
+    start_value = float(line.split("starts at ")[1].split()[0])    # 6 digits
     tr = read_trend(trend2)["tic1"]
     first_op = tr["op"][0]
-    assert first_op == pytest.approx(start_value, rel=1e-8, abs=1e-8)
-    assert abs(start_value - track_before) < 0.05, "the PLC's output, not initial_output 0"
+    # the first output is the track value of the first scan (the PLC in control: tracked);
+    # the start read came one read earlier, the PLC's PI moves < 0.01 in between
+    assert first_op == pytest.approx(start_value, abs=0.01)
+    assert abs(first_op - track_before) < 0.05, "the PLC's output, not initial_output 0"
     assert set(tr["mode"]) == {"AUTO"}, "the loop stays in AUTO through the hand-over"
 
     # the documented hand-back: heartbeats, the PLC freezes, the runtime's output matches
