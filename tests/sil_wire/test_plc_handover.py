@@ -10,9 +10,10 @@ What is proved:
 * the heartbeat changes every scan while the runtime runs and freezes when it stops (SIGTERM)
   or stalls (SIGSTOP); the PLC then takes over within ``heartbeat_timeout`` (1 s) plus a PLC
   cycle and the probe's period, and holds the PV near the set point;
-* the runtime that comes back starts from the PLC's output (its first output equals the
-  track value it read: float32 registers, so exactly the float32 value) and not from its
-  configured ``initial_output`` (0, a 40 % bump);
+* the runtime that comes back starts from the PLC's output (the start source is ``track``,
+  its first output is the track value of its first scan, within 0.01 of the one read at
+  start: the PLC's PI moves that little in one read) and not from its configured
+  ``initial_output`` (0, a 40 % bump);
 * the hand-back follows the documented rule (heartbeats, then the PLC freezes and waits for
   the runtime's output to match within ``handback_tolerance``) and the actuator shows no bump
   around it: its largest move between probe samples, and the runtime's largest per-scan
