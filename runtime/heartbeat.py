@@ -144,8 +144,8 @@ class Heartbeat:
             self.writes += 1
             if self._failing:
                 self._failing = False
-                log.warning("t=%.3f heartbeat %s.%s: written again (%d failed write(s))",
-                            t, self.driver, self.point, self._unlogged)
+                log.warning("t=%.3f heartbeat %s.%s: written again (%d failed write(s) in "
+                            "all)", t, self.driver, self.point, self.failures)
                 self._unlogged = 0
                 self._log_next = -1.0
             return

@@ -50,6 +50,7 @@ from drivers.quality import Quality, Reason
 from runtime.alarms import AlarmSet
 from runtime.block import LoopBlock, Mode
 from runtime.clock import Clock, RealTimeClock, VirtualClock
+from runtime.track import TrackInput
 
 log = logging.getLogger("runtime.scan")
 
@@ -367,7 +368,6 @@ class Executive:
             self._out_by_driver.setdefault(self._op_driver[b.op], {})
         self._out_of = {b.block.name: self._out_by_driver[self._op_driver[b.op]]
                         for b in self.loops}
-        from runtime.track import TrackInput
         self._tracks = [TrackInput(b.block, b.track, b.track_active) for b in self.loops
                         if b.track is not None and b.track_active is not None]
         self.heartbeats = list(heartbeats)

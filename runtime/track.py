@@ -57,9 +57,9 @@ class TrackInput:
             self.in_control = in_control
             if in_control:
                 log.warning("t=%.3f loop %s: another controller drives the output (%s %s); "
-                            "the output tracks %s", t, b.name, self.active,
+                            "the output tracks %s = %.9g", t, b.name, self.active,
                             f"= {a.value:g}" if a_good else f"is {a.quality.value}",
-                            self.signal)
+                            self.signal, s.value)
             else:
                 log.warning("t=%.3f loop %s: %s = 0: control is back with the runtime, from "
                             "output %.9g", t, b.name, self.active, b.op)

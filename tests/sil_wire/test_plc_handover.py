@@ -10,9 +10,10 @@ What is proved:
 * the heartbeat changes every scan while the runtime runs and freezes when it stops (SIGTERM)
   or stalls (SIGSTOP); the PLC then takes over within ``heartbeat_timeout`` (1 s) plus a PLC
   cycle and the probe's period, and holds the PV near the set point;
-* the runtime that comes back starts from the PLC's output (the start source is ``track``,
-  its first output is the track value of its first scan, within 0.01 of the one read at
-  start: the PLC's PI moves that little in one read) and not from its configured
+* the runtime that comes back starts from the PLC's output (the start source is ``track``;
+  its first output is the track value of its first scan, equal within the float32 register's
+  resolution, and within 0.01 of the one read at start: the PLC's PI moves that little in
+  one read) and not from its configured
   ``initial_output`` (0, a 40 % bump);
 * the hand-back follows the documented rule (heartbeats, then the PLC freezes and waits for
   the runtime's output to match within ``handback_tolerance``) and the actuator shows no bump
@@ -31,6 +32,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -188,8 +190,13 @@ def test_plc_takes_over_on_stop_and_the_restart_hands_back_without_a_bump(plant,
     start_value = float(line.split("starts at ")[1].split()[0])    # 6 digits
     tr = read_trend(trend2)["tic1"]
     first_op = tr["op"][0]
-    # the first output is the track value of the first scan (the PLC in control: tracked);
-    # the start read came one read earlier, the PLC's PI moves < 0.01 in between
+    # the first output is the track value of the first scan (the PLC in control: tracked),
+    # to the float32 register's resolution; the start read came one read earlier (the PLC's
+    # PI moves < 0.01 in between)
+    line = next(ln for ln in err2.splitlines() if "another controller drives" in ln)
+    assert "t=0.000 " in line, line
+    tracked = float(line.rpartition("= ")[2])      # %.9g: a float32 exactly
+    assert np.float32(first_op) == np.float32(tracked)
     assert first_op == pytest.approx(start_value, abs=0.01)
     assert abs(first_op - track_before) < 0.05, "the PLC's output, not initial_output 0"
     assert set(tr["mode"]) == {"AUTO"}, "the loop stays in AUTO through the hand-over"
