@@ -54,6 +54,14 @@ input). While a secondary is not in CASCADE, its primary is put in *output track
 output follows the secondary's SP), so closing the cascade is bumpless too. A bad cascade
 source sheds the secondary to AUTO at its last SP.
 
+External output tracking (``track_output``, set per scan by the executive from a loop's
+``track`` input, :mod:`runtime.track`): while another controller drives the final element (a
+PLC that took over while the runtime was down), the output follows that element's actual
+output in every mode (MANUAL too: the manual output follows it), clamped to the output limits,
+and the law is initialized from it each execution; a watchdog trip still wins. When tracking
+ends the law starts from the tracked value, so the hand-back is bumpless. The start from a
+track input is :mod:`runtime.restart`'s first source (:meth:`start_from`).
+
 Commands (``set_mode``, ``set_sp``, ``set_output``, ``set_tuning``, ``acknowledge``) are
 validated and return ``(ok, message)``; the executive applies them at the start of a scan, so
 nothing races the execution.
@@ -254,6 +262,7 @@ class LoopBlock:
         self.limited = False
         self.fallback: BadPVAction | None = None
         self.tracking: float | None = None    # output tracking (cascade primary), set per scan
+        self.track_output: float | None = None  # external tracking (runtime.track), set per scan
         self.watchdog_tripped = False
         self._good_time = 0.0
         # start-up grace left, in executions, while the PV has never been GOOD; 0 once it has
@@ -294,7 +303,8 @@ class LoopBlock:
         """The law drives the output now (AUTO/CASCADE, no fallback, no tracking, no trip, not
         held by the start-up grace)."""
         return (self.mode is not Mode.MANUAL and self.fallback is None and self.tracking is None
-                and not self.watchdog_tripped and not self.awaiting_pv)
+                and self.track_output is None and not self.watchdog_tripped
+                and not self.awaiting_pv)
 
     # -- commands (applied by the executive at scan start) ---------------------------------
     def set_mode(self, mode: Mode | str, cascade_available: bool = True) -> tuple[bool, str]:
@@ -387,6 +397,14 @@ class LoopBlock:
         self.law = law
         self._needs_init = True
         return True, f"{what} changed"
+
+    def start_from(self, op: float, mode: Mode) -> None:
+        """A (re)start continues from output ``op`` (OP units, within the limits) in ``mode``:
+        the law is initialised from it at the first automatic execution, so the first output
+        equals ``op`` (bumpless; :mod:`runtime.restart` decides ``op``)."""
+        self.mode = Mode(mode)
+        self.op = self.manual_op = float(op)
+        self._needs_init = True
 
     def acknowledge(self, alarm: str | None = None) -> tuple[bool, str]:
         n = self.alarms.acknowledge(alarm)
@@ -489,7 +507,11 @@ class LoopBlock:
         op_prev = self.op
         limited = False
         fallback = self.fallback
-        if self.tracking is not None and mode is not _MANUAL and fallback is None \
+        if self.track_output is not None and not self.watchdog_tripped:
+            t = self.track_output       # another controller drives the element: follow it
+            op = self._clamp_op(t) if t - t == 0.0 else op_prev
+            self._needs_init = True
+        elif self.tracking is not None and mode is not _MANUAL and fallback is None \
                 and not self.watchdog_tripped:
             t = self.tracking
             op = self._clamp_op(t) if t - t == 0.0 else op_prev
@@ -566,6 +588,7 @@ class LoopBlock:
             "quality": self.pv_quality.value, "pv_time": self.pv_time, "limited": self.limited,
             "fallback": self.fallback.value if self.fallback else None,
             "tracking": self.tracking is not None, "watchdog_tripped": self.watchdog_tripped,
+            "track_active": self.track_output is not None,
             "awaiting_pv": self.awaiting_pv,
             "alarms": self.alarms.active_names(),
             "alarm_states": self.alarms.to_dict(),
