@@ -292,6 +292,34 @@ def test_plot_axes_carry_the_units_and_the_wall_clock(tmp_path):
     assert _plot([str(path), "--dpi", "50"]) == 0
 
 
+def test_plot_of_a_bump_test_record_overlays_the_identified_model(tmp_path, capsys):
+    """A step record of a known FOPTD plant (K 2, tau 8 s, theta 3 s, a little noise): the
+    plot's dashed line is the identified model's step response, close to the record."""
+    from runtime.cli.plot import step_figure
+    from runtime.identify import identify, load_step_csv, step_response
+    from runtime.models import FOPTD
+    rng = np.random.default_rng(1)
+    t = np.arange(0.0, 80.0, 0.2)
+    u = np.where(t >= 10.0, 15.0, 10.0)
+    y = 40.0 + step_response(FOPTD(2.0, 8.0, 3.0), t, 10.0, 5.0) + rng.normal(0, 0.02, t.size)
+    rec = tmp_path / "step.csv"
+    rec.write_text("t,u,y\n" + "".join(f"{float(a)!r},{float(b)!r},{float(c)!r}\n"
+                                        for a, b, c in zip(t, u, y)))
+    assert _plot([str(rec), "--dpi", "50"]) == 0
+    assert capsys.readouterr().out.strip() == str(tmp_path / "step.png")
+    assert png_size(tmp_path / "step.png") == (500, 210)
+    fit = identify(*load_step_csv(rec), "foptd")
+    top = step_figure(t, u, y, fit).axes[0]
+    data, model = top.get_lines()[0], top.get_lines()[1]
+    assert model.get_linestyle() == "--" and model.get_label().startswith("foptd: K 2")
+    gap = np.abs(np.asarray(model.get_ydata()) - np.asarray(data.get_ydata()))
+    assert gap.max() < 0.2                             # the fit lies on the record
+    flat = tmp_path / "flat.csv"
+    flat.write_text("t,u,y\n0,1,1\n1,1,1\n2,1,1\n")
+    assert _plot([str(flat)]) == 2
+    assert "no model fits this step record" in capsys.readouterr().err
+
+
 def test_plot_includes_rotated_files(tmp_path):
     path = tmp_path / "trend.csv"
     with TrendRecorder(path, max_bytes=3000, backups=20) as rec:

@@ -10,8 +10,16 @@ axes (a BAD PV is NaN, so its line has a gap there); samples where the output wa
 limit are marked on the OP axes. ``--all-files`` includes the rotated files ``TREND.csv.N``
 (oldest first). Default output: ``TREND.png`` beside the CSV.
 
-Exit codes: 0 written; 2 missing file, a CSV that is not a trend (missing columns, malformed
-row), an unknown ``--loop`` or no rows (message on stderr).
+A bump test's record (``smcrt bumptest --record STEP.csv``: columns ``t,u,y``) is drawn the
+same way, PV ``y`` over OP ``u`` against ``t`` (s), with the model identified from it
+(``--kind foptd|ifoptd``, default foptd) overlaid: its step response from the recorded step,
+and the model and fit (NRMSE, R^2) in the legend.
+
+    smcrt plot STEP.csv [--kind foptd|ifoptd] [--out PNG]
+
+Exit codes: 0 written; 2 missing file, a CSV that is neither a trend nor a step record (missing
+columns, malformed row), an unknown ``--loop``, no rows, or a record no model fits (message on
+stderr).
 """
 
 from __future__ import annotations
@@ -115,8 +123,66 @@ def figure(trend: dict[str, dict[str, list]], *, title: str = "", dpi: int = 100
     return fig
 
 
+def _is_step_record(path: Path) -> bool:
+    """A ``t,u,y`` CSV (a bump test's record) rather than a trend."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            names = [h.strip().lower() for h in f.readline().split(",")]
+    except (OSError, UnicodeDecodeError):
+        return False
+    return {"t", "u", "y"} <= set(names) and "loop" not in names
+
+
+def step_figure(t, u, y, fit, *, title: str = "", dpi: int = 100):
+    """PV ``y`` with the step response of ``fit`` (an
+    :class:`~runtime.identify.IdentificationResult`) over OP ``u``, against ``t`` (s)."""
+    from matplotlib.figure import Figure
+
+    from runtime.identify import step_response
+    fig = Figure(figsize=(10.0, 4.2), dpi=dpi, layout="constrained")
+    grid = fig.add_gridspec(2, 1, height_ratios=[2, 1])
+    top = fig.add_subplot(grid[0])
+    bottom = fig.add_subplot(grid[1], sharex=top)
+    d, m = fit.details, fit.model
+    top.plot(t, y, color="tab:green", lw=1.2, label="PV (recorded)")
+    top.plot(t, step_response(m, t, d["t_step"], d["du"], d["y0"]), color="k", lw=1.0,
+             ls="--", label=(f"{m.kind}: K {m.gain:.4g}, tau {m.tau:.4g} s, "
+                             f"theta {m.dead_time:.4g} s\nNRMSE {fit.nrmse:.3g}, "
+                             f"R^2 {fit.r_squared:.4f}"))
+    top.axvline(d["t_step"], color="0.5", lw=0.8, ls=":")
+    bottom.plot(t, u, color="tab:orange", lw=1.2, drawstyle="steps-post", label="OP")
+    top.set_title(f"bump test{f'  ({title})' if title else ''}", loc="left")
+    top.set_ylabel("PV")
+    bottom.set_ylabel("OP")
+    bottom.set_xlabel("t (s)")
+    for ax in (top, bottom):
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small",
+                  borderaxespad=0.0)
+    top.tick_params(labelbottom=False)
+    return fig
+
+
+def _run_step(args: argparse.Namespace, path: Path) -> int:
+    from runtime.identify import identify, load_step_csv
+    try:
+        t, u, y = load_step_csv(path)
+        fit = identify(t, u, y, args.kind)
+    except (ValueError, ArithmeticError) as exc:
+        return _error(f"{path}: no model fits this step record: {exc}")
+    out = Path(args.out) if args.out else path.with_suffix(".png")
+    try:
+        step_figure(t, u, y, fit, title=path.name, dpi=args.dpi).savefig(out, format="png")
+    except OSError as exc:
+        return _error(f"cannot write {out}: {exc}")
+    print(out)
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     path = Path(args.trend)
+    if _is_step_record(path):
+        return _run_step(args, path)
     try:
         trend = read_trend(path, include_rotated=args.all_files)
     except FileNotFoundError:
@@ -162,11 +228,14 @@ def _dpi(text: str) -> int:
 def register(sub) -> None:
     p = sub.add_parser("plot", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("trend", metavar="TREND.csv", help="trend file written by the runtime")
+    p.add_argument("trend", metavar="TREND.csv",
+                   help="trend file written by the runtime, or a bump test's record (t,u,y)")
     p.add_argument("--out", metavar="PNG", help="output image (default: TREND.png)")
     p.add_argument("--loop", action="append", metavar="NAME",
                    help="plot only this loop (repeatable; default: every loop)")
     p.add_argument("--all-files", action="store_true",
                    help="include the rotated files TREND.csv.N, oldest first")
     p.add_argument("--dpi", type=_dpi, default=100, help="resolution, dots per inch (100)")
+    p.add_argument("--kind", choices=("foptd", "ifoptd"), default="foptd",
+                   help="model fitted to a bump test's record (default foptd)")
     p.set_defaults(func=run)
