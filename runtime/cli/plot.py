@@ -110,17 +110,25 @@ def figure(trend: dict[str, dict[str, list]], *, title: str = "", dpi: int = 100
             lim_op = [op for op, lim in zip(c["op"], c["limited"]) if lim]
             bottom.plot(lim_t, lim_op, ls="none", marker="|", ms=6, color="tab:red",
                         label="output limited")
-        top.set_title(f"{name}" + (f"  ({title})" if title else ""), loc="left")
         pv_unit, op_unit = _unit(c.get("pv_unit")), _unit(c.get("op_unit"))
-        top.set_ylabel(f"SP, PV ({pv_unit})" if pv_unit else "SP, PV (no unit configured)")
-        bottom.set_ylabel(f"OP ({op_unit})" if op_unit else "OP (no unit configured)")
-        bottom.set_xlabel("UTC" if wall else "t (s), scan time of a lockstep run")
-        for ax in (top, bottom):
-            ax.grid(True, alpha=0.3)
-            ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small",
-                      borderaxespad=0.0)
-        top.tick_params(labelbottom=False)
+        _label(top, bottom, f"{name}" + (f"  ({title})" if title else ""),
+               f"SP, PV ({pv_unit})" if pv_unit else "SP, PV (no unit configured)",
+               f"OP ({op_unit})" if op_unit else "OP (no unit configured)",
+               "UTC" if wall else "t (s), scan time of a lockstep run")
     return fig
+
+
+def _label(top, bottom, title: str, top_y: str, bottom_y: str, x: str) -> None:
+    """Title, axis labels, grids and legends of a pair of axes (SP/PV over OP)."""
+    top.set_title(title, loc="left")
+    top.set_ylabel(top_y)
+    bottom.set_ylabel(bottom_y)
+    bottom.set_xlabel(x)
+    for ax in (top, bottom):
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small",
+                  borderaxespad=0.0)
+    top.tick_params(labelbottom=False)
 
 
 def _is_step_record(path: Path) -> bool:
@@ -151,15 +159,7 @@ def step_figure(t, u, y, fit, *, title: str = "", dpi: int = 100):
                              f"R^2 {fit.r_squared:.4f}"))
     top.axvline(d["t_step"], color="0.5", lw=0.8, ls=":")
     bottom.plot(t, u, color="tab:orange", lw=1.2, drawstyle="steps-post", label="OP")
-    top.set_title(f"bump test{f'  ({title})' if title else ''}", loc="left")
-    top.set_ylabel("PV")
-    bottom.set_ylabel("OP")
-    bottom.set_xlabel("t (s)")
-    for ax in (top, bottom):
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small",
-                  borderaxespad=0.0)
-    top.tick_params(labelbottom=False)
+    _label(top, bottom, f"bump test{f'  ({title})' if title else ''}", "PV", "OP", "t (s)")
     return fig
 
 
