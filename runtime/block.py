@@ -73,9 +73,10 @@ import enum
 import math
 import numbers
 from dataclasses import dataclass, field, replace
+from collections.abc import Mapping
 
 from drivers.quality import Quality
-from runtime.alarms import AlarmSet
+from runtime.alarms import SUPPRESS_IN_MANUAL, AlarmSet, AlarmSpec, default_priority
 from runtime.laws import create_law
 from runtime.laws.base import ControlLaw
 from runtime.models import ProcessModel
@@ -126,13 +127,32 @@ def _command_number(what: str, value) -> tuple[float | None, str]:
 
 @dataclass(frozen=True)
 class AlarmLimits:
-    """Alarm limits of a loop (``None`` disables one). Units: PV units."""
+    """Alarm limits of a loop (``None`` disables one; PV units) and how its alarms are managed
+    (:mod:`runtime.alarms`): ``priority`` alarm -> critical/high/medium/low, ``on_delay`` and
+    ``off_delay`` alarm -> s, ``suppress_in_manual`` alarm names, ``max_shelve`` s."""
 
+    pv_high_high: float | None = None
     pv_high: float | None = None
     pv_low: float | None = None
+    pv_low_low: float | None = None
     deviation: float | None = None      # |SP - PV| above this
     deadband: float = 0.0
     output_limited: bool = True         # alarm while the output is held at a limit
+    priority: Mapping[str, str] = field(default_factory=dict)
+    on_delay: Mapping[str, float] = field(default_factory=dict)
+    off_delay: Mapping[str, float] = field(default_factory=dict)
+    suppress_in_manual: tuple[str, ...] = SUPPRESS_IN_MANUAL
+    max_shelve: float = 8 * 3600.0
+
+    def alarm_set(self, source: str, period: float) -> AlarmSet:
+        """The :class:`AlarmSet` these settings describe, for a block of ``period`` s."""
+        names = set(self.priority) | set(self.on_delay) | set(self.off_delay)
+        specs = {n: AlarmSpec(self.priority.get(n, default_priority(n)),
+                              self.on_delay.get(n, 0.0), self.off_delay.get(n, 0.0))
+                 for n in names}
+        return AlarmSet(source, period=period, specs=specs,
+                        suppress_in_manual=tuple(self.suppress_in_manual),
+                        max_shelve=self.max_shelve)
 
 
 @dataclass(frozen=True)
@@ -248,7 +268,7 @@ class LoopBlock:
         self.law_spec = law
         self.configured_law = law       # as the configuration gave it (for warm starts)
         self.law = law.build(self.period)
-        self.alarms = AlarmSet(config.name)
+        self.alarms = config.alarms.alarm_set(config.name, self.period)
         c = config
         self.mode: Mode = c.initial_mode
         self.sp_target = self._clamp_sp(c.initial_sp)
@@ -406,8 +426,9 @@ class LoopBlock:
         self.op = self.manual_op = float(op)
         self._needs_init = True
 
-    def acknowledge(self, alarm: str | None = None) -> tuple[bool, str]:
-        n = self.alarms.acknowledge(alarm)
+    def acknowledge(self, alarm: str | None = None, now: float | None = None,
+                    by: str = "") -> tuple[bool, str]:
+        n = self.alarms.acknowledge(alarm, now, by)
         if self.watchdog_tripped and (alarm in (None, "watchdog")):
             self.watchdog_tripped = False
         return True, f"{n} alarm(s) acknowledged"
@@ -562,10 +583,14 @@ class LoopBlock:
         if good:
             dead = al.deadband
             pv_f = self.pv
+            if al.pv_high_high is not None:
+                alarms.limit_high("pv_high_high", pv_f, al.pv_high_high, dead, now)
             if al.pv_high is not None:
                 alarms.limit_high("pv_high", pv_f, al.pv_high, dead, now)
             if al.pv_low is not None:
                 alarms.limit_low("pv_low", pv_f, al.pv_low, dead, now)
+            if al.pv_low_low is not None:
+                alarms.limit_low("pv_low_low", pv_f, al.pv_low_low, dead, now)
             if al.deviation is not None:
                 dev = abs(self.sp - pv_f)
                 lim = al.deviation
@@ -575,6 +600,7 @@ class LoopBlock:
                     alarms.set("deviation", cond, now, f"|SP-PV| = {dev:.6g} > {lim:.6g}")
         if al.output_limited and limited != ("output_limited" in active):
             alarms.set("output_limited", limited, now, f"output held at {op:.6g}")
+        alarms.tick(now, self.mode is _MANUAL)
         return op
 
     # -- state for status, trends and retained state ----------------------------------------

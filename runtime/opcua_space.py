@@ -25,10 +25,11 @@ from asyncua.common.instantiate_util import instantiate
 from asyncua.common.node import Node
 from asyncua.common.structures104 import new_enum
 
+from runtime.alarms import SEVERITY, Priority
 from runtime.opcua_server import LOOP_TYPE, MODE_TYPE
 
 __all__ = ["CEFACT_NAMESPACE", "Conditions", "LOOP_METHODS", "LOOP_TAGS", "MODES", "SESSION_USER",
-           "SEVERITY", "create_types", "eu_information", "eu_ranges", "instantiate_loop",
+           "create_types", "eu_information", "eu_ranges", "instantiate_loop",
            "is_writer"]
 
 SESSION_USER: contextvars.ContextVar = contextvars.ContextVar("opcua_session_user", default=None)
@@ -206,10 +207,14 @@ async def instantiate_loop(parent, loop_type, name: str, idx: int):
 
 
 # ----------------------------------------------------------------------- alarms
-SEVERITY = {"watchdog": 900, "fallback": 800, "law_fault": 800, "bad_pv": 800,
-            "cascade_source_bad": 700,
-            "pv_high": 700, "pv_low": 700, "deviation": 500, "output_limited": 300}
-"""OPC UA Severity (1..1000) per loop alarm; another alarm name gets 500."""
+def severity(alarm_state: dict) -> int:
+    """OPC UA Severity (1..1000) of an alarm: its priority's (:data:`runtime.alarms.SEVERITY`;
+    critical 900, high 700, medium 500, low 300)."""
+    try:
+        return SEVERITY[Priority(alarm_state.get("priority", "medium"))]
+    except ValueError:
+        return SEVERITY[Priority.MEDIUM]
+
 
 
 _DERIVED = {ua.ObjectIds.UtcTime: ua.VariantType.DateTime,
@@ -266,7 +271,9 @@ class Conditions:
     async def update(self, loop: str, alarm_states: dict, wall_time: float) -> None:
         for alarm, st in alarm_states.items():
             key = (loop, alarm)
-            state = (bool(st["active"]), bool(st["acknowledged"]))
+            state = (bool(st["active"]), bool(st["acknowledged"]),
+                     st.get("shelved_until") is not None or bool(st.get("suppressed")),
+                     severity(st))
             if self._state.get(key) == state:
                 continue
             if key not in self._state:
@@ -288,8 +295,7 @@ class Conditions:
         self._by_node[nid] = (loop, alarm)
 
     async def _fire(self, loop, alarm, state, message, wall_time) -> None:
-        active, acked = state
-        severity = SEVERITY.get(alarm, 500)
+        active, acked, hidden, sev = state
         source = self._loop_nodes[loop]
         if self._template is None:
             # the event's fields and data types as the type node declares them
@@ -303,7 +309,8 @@ class Conditions:
         ev = copy.deepcopy(self._template)
         ev.NodeId = ua.NodeId(f"{loop}.Alarm.{alarm}", self._idx)
         ev.SourceNode = source
-        ev.Severity = severity
+        ev.Severity = sev
+        ev.SuppressedOrShelved = hidden
         when = datetime.fromtimestamp(wall_time, timezone.utc)
         eid = uuid.uuid4().bytes
         self._event_id[(loop, alarm)] = eid
@@ -316,7 +323,7 @@ class Conditions:
         ev.BranchId = ua.NodeId()
         ev.Retain = active or not acked
         ev.Quality = ua.StatusCode()
-        ev.LastSeverity = severity
+        ev.LastSeverity = sev
         ev.Comment = _text("")
         ev.ClientUserId = ""
         ev.EnabledState = _text("Enabled")

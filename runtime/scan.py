@@ -480,7 +480,7 @@ class Executive:
         while self._commands:
             cmd = self._commands.popleft()
             if cmd.take():
-                ok, msg = self._apply(cmd)
+                ok, msg = self._apply(cmd, t)
                 cmd.ok, cmd.message, cmd.state = ok, msg, "done"
                 verdict = "applied" if ok else "refused"
             else:                   # withdrawn by its requester before this scan: never applied
@@ -493,13 +493,15 @@ class Executive:
                 _short(cmd.value), verdict, f" ({msg})" if msg else "")
             cmd.done.set()
 
-    def _apply(self, cmd: Command) -> tuple[bool, str]:
+    def _apply(self, cmd: Command, t: float) -> tuple[bool, str]:
         if cmd.action == "ack" and cmd.loop is None:
             for b in self.blocks.values():
-                b.acknowledge(cmd.value)
-            self.alarms.acknowledge(cmd.value)
+                b.acknowledge(cmd.value, t, cmd.source)
+            self.alarms.acknowledge(cmd.value, t, cmd.source)
             self._tripped.clear()
             return True, "all alarms acknowledged"
+        if cmd.action in ("shelve", "unshelve"):
+            return self._shelve(cmd, t)
         block = self.blocks.get(cmd.loop or "")
         if block is None:
             return False, f"unknown loop {cmd.loop!r}"
@@ -521,13 +523,30 @@ class Executive:
                     return False, "model needs a mapping {model: {kind, gain, tau, dead_time}, tuning: {...}}"
                 return block.set_model(v["model"], v["tuning"])
             if cmd.action == "ack":
-                return block.acknowledge(cmd.value)
+                return block.acknowledge(cmd.value, t, cmd.source)
         except (TypeError, ValueError, OverflowError) as exc:
             return False, f"invalid value {_short(cmd.value)}: {exc}"
         except Exception as exc:            # a command must never stop the scan
             log.exception("command %s %s: unexpected error", cmd.loop, cmd.action)
             return False, f"refused: {type(exc).__name__}: {exc}"
         return False, f"unknown action {cmd.action!r}"
+
+    def _shelve(self, cmd: Command, t: float) -> tuple[bool, str]:
+        """``shelve`` (value ``{"alarm": NAME, "duration": S}``) or ``unshelve`` (value NAME)
+        of a loop's alarm, or of a runtime alarm (``loop`` empty: ``comms:<driver>``, ...)."""
+        alarms = self.alarms if not cmd.loop else getattr(self.blocks.get(cmd.loop), "alarms",
+                                                          None)
+        if alarms is None:
+            return False, f"unknown loop {cmd.loop!r}"
+        v = cmd.value
+        if cmd.action == "unshelve":
+            if not isinstance(v, str):
+                return False, "unshelve needs the alarm's name"
+            return alarms.unshelve(v, t, cmd.source)
+        if not (isinstance(v, dict) and set(v) == {"alarm", "duration"}
+                and isinstance(v["alarm"], str)):
+            return False, "shelve needs {alarm: NAME, duration: SECONDS}"
+        return alarms.shelve(v["alarm"], v["duration"], t, cmd.source)
 
     # -- the scan ------------------------------------------------------------------------------
     def _watchdog_trip(self, elapsed_s: float) -> None:

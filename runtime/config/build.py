@@ -260,8 +260,13 @@ def _loop_config(spec, drivers: dict[str, Driver]) -> LoopConfig:
         initial_mode=s.initial_mode,
         initial_sp=s.initial_sp,
         initial_output=s.initial_output,
-        alarms=AlarmLimits(pv_high=a.pv_high, pv_low=a.pv_low, deviation=a.deviation,
-                           deadband=a.deadband, output_limited=a.output_limited),
+        alarms=AlarmLimits(pv_high_high=a.pv_high_high, pv_high=a.pv_high, pv_low=a.pv_low,
+                           pv_low_low=a.pv_low_low, deviation=a.deviation,
+                           deadband=a.deadband, output_limited=a.output_limited,
+                           priority=dict(a.priority), on_delay=dict(a.on_delay),
+                           off_delay=dict(a.off_delay),
+                           suppress_in_manual=tuple(a.suppress_in_manual),
+                           max_shelve=a.max_shelve),
         **_point_facts(drivers, s.pv, s.op),
     )
 

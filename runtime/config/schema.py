@@ -82,12 +82,28 @@ class ModelSchema(_Model):
     dead_time: NonNeg
 
 
+AlarmName = Literal["pv_high_high", "pv_high", "pv_low", "pv_low_low", "deviation", "bad_pv",
+                    "fallback", "output_limited", "law_fault", "watchdog",
+                    "cascade_source_bad"]
+
+
 class AlarmsSchema(_Model):
+    """A loop's alarms (runtime/alarms.py): limits (PV units), their deadband, and how each
+    alarm is managed: ``priority`` per alarm (critical/high/medium/low), ``on_delay`` and
+    ``off_delay`` (s) per alarm, the alarms ``suppress_in_manual``, the longest shelving."""
+
+    pv_high_high: Num | None = None
     pv_high: Num | None = None
     pv_low: Num | None = None
+    pv_low_low: Num | None = None
     deviation: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
     deadband: NonNeg = 0.0
     output_limited: bool = True
+    priority: dict[AlarmName, Literal["critical", "high", "medium", "low"]] = {}
+    on_delay: dict[AlarmName, NonNeg] = {}
+    off_delay: dict[AlarmName, NonNeg] = {}
+    suppress_in_manual: list[AlarmName] = ["deviation", "output_limited"]
+    max_shelve: Annotated[float, Field(gt=0, le=7 * 86400, allow_inf_nan=False)] = 8 * 3600.0
 
 
 class TrackSchema(_Model):

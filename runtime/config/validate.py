@@ -703,10 +703,12 @@ class _Validator:
             self.err(p + ("sp_high",), f"must be >= sp_low {sp_lo:g} (got {sp_hi:g})")
             ok = False
         a = s.alarms
-        if a.pv_low is not None and a.pv_high is not None and not a.pv_low < a.pv_high:
-            self.err(p + ("alarms", "pv_high"), f"must be > pv_low {a.pv_low:g} "
-                                                f"(got {a.pv_high:g})")
-            ok = False
+        given = [(k, getattr(a, k)) for k in ("pv_low_low", "pv_low", "pv_high", "pv_high_high")
+                 if getattr(a, k) is not None]
+        for (lo_key, lo), (hi_key, hi) in zip(given, given[1:]):   # LL < L < H < HH
+            if not lo < hi:
+                self.err(p + ("alarms", hi_key), f"must be > {lo_key} {lo:g} (got {hi:g})")
+                ok = False
         if s.bad_pv_action == "safe" and s.safe_output is None:
             self.err(p + ("bad_pv_action",), "'safe' needs safe_output")
             ok = False
