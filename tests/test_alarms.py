@@ -12,6 +12,7 @@ from runtime.alarms import AlarmSet, AlarmSpec, Priority
 from runtime.block import AlarmLimits, LoopConfig
 from runtime.scan import Command
 from tests.sil import rig
+from tests.test_block import cmd
 
 T = 0.05
 
@@ -139,13 +140,6 @@ def test_config_alarm_keys_are_checked_at_their_line(tmp_path):
     with pytest.raises(ConfigError) as exc:
         load_config(path)
     assert "alarms.pv_high_high: must be > pv_high 2 (got 1.5)" in str(exc.value.issues[0])
-
-
-def cmd(r, action, value=None, loop="tic1"):
-    c = r.executive.submit(Command(loop, action, value, source="test"))
-    r.executive.run(scans=1, open_drivers=False)
-    assert c.done.is_set()
-    return c
 
 
 def test_priority_names_are_the_four_of_the_standard():
