@@ -365,10 +365,46 @@ class LoopBlock:
             law = spec.build(self.period)
         except (TypeError, ValueError, ArithmeticError) as exc:   # 10**400: OverflowError
             return False, f"{what} refused: {exc}"
+        self.install_law(spec, law)
+        return True, f"{what} changed"
+
+    def install_law(self, spec: LawSpec, law: ControlLaw) -> None:
+        """Put ``law`` (built from ``spec`` at this block's period, e.g. outside the scan)
+        in service, bumpless: initialized from the current output at the next automatic
+        execution."""
         self.law_spec = spec
         self.law = law
         self._needs_init = True
-        return True, f"{what} changed"
+
+    def reconfigure(self, config: LoopConfig) -> list[str]:
+        """Swap in new static settings (an online change), keeping the loop's state (mode,
+        SP, output, law and its state, alarms) and recomputing what derives from them (output
+        and SP steps per execution, the PV filter coefficient). Bumpless: the output stays
+        where it is unless it is outside the new OP limits, where it is clamped (and the law
+        re-initialized from there); an SP target outside the new SP limits is clamped (the
+        working SP ramps to it if ``sp_ramp`` is set). Returns a note per value clamped."""
+        if config.name != self.name:
+            raise ValueError(f"loop {self.name}: a configuration of {config.name!r}")
+        notes = []
+        self.config = c = config
+        self._pv_filter_a = math.exp(-self.period / c.pv_filter) if c.pv_filter > 0 else 0.0
+        self._op_step = c.op_rate * self.period if c.op_rate is not None else _INF
+        self._sp_step = c.sp_ramp * self.period if c.sp_ramp is not None else _INF
+        for key in ("op", "manual_op"):
+            v = getattr(self, key)
+            if _finite(v) and not c.op_low <= v <= c.op_high:
+                setattr(self, key, self._clamp_op(v))
+                notes.append(f"{self.name}: {key} {v:.6g} outside the new OP limits "
+                             f"[{c.op_low:g}, {c.op_high:g}]: clamped to {getattr(self, key):.6g}")
+                self._needs_init = True
+        v = self.sp_target
+        if _finite(v) and not c.sp_low <= v <= c.sp_high:
+            self.sp_target = self._clamp_sp(v)
+            notes.append(f"{self.name}: SP target {v:.6g} outside the new SP limits "
+                         f"[{c.sp_low:g}, {c.sp_high:g}]: clamped to {self.sp_target:.6g}")
+            if c.sp_ramp is None:
+                self.sp = self.sp_target
+        return notes
 
     def acknowledge(self, alarm: str | None = None) -> tuple[bool, str]:
         n = self.alarms.acknowledge(alarm)
@@ -538,6 +574,8 @@ class LoopBlock:
             "alarm_states": self.alarms.to_dict(),
             "law": self.law_spec.kind, "tuning": dict(self.law_spec.tuning),
             "model": self.law_spec.model.to_dict(),
+            "op_limits": [self.config.op_low, self.config.op_high],
+            "sp_limits": [self.config.sp_low, self.config.sp_high],
         }
 
     def retained(self) -> dict:

@@ -12,6 +12,10 @@ controls), speaking one JSON object per line in each direction::
     <- {"ok": true, "message": "set point 42.0"}
     -> {"op": "bumptest", "action": "start", "options": {...}}    # runtime.commission.live
     <- {"ok": true, "id": 1}
+    -> {"op": "reload", "config": null, "partial": false, "dry_run": false}
+    <- {"ok": true, "applied": true, "changes": [...], "restart": [...], "issues": [...]}
+    -> {"op": "diff", "config": "edited.yaml"}              # = reload with dry_run
+    -> {"op": "apply", "proposal": "tic1.proposal.yaml"}     # runtime.online_change
 
 Nothing here touches a loop directly: commands go through :meth:`Executive.submit` and are
 applied at the start of the next scan (the one command path), and status snapshots are taken
@@ -60,8 +64,9 @@ class ControlServer(Interface):
     config_schema = ControlSocketSchema
 
     def __init__(self, executive: Executive, path: str | os.PathLike, command_timeout: float = 5.0,
-                 allowed_uids: set[int] | None = None):
+                 allowed_uids: set[int] | None = None, online=None):
         self.executive = executive
+        self.online = online            # runtime.online_change.Reloader (reload, diff, apply)
         self.path = Path(path)
         self.command_timeout = command_timeout
         self.allowed_uids = allowed_uids if allowed_uids is not None else {os.getuid(), 0}
@@ -90,7 +95,7 @@ class ControlServer(Interface):
             path = context.resolve(("path",), section.path)
         else:
             path = default_socket_path()
-        return cls(executive, path)
+        return cls(executive, path, online=context.online)
 
     def describe(self) -> str:
         return f"control socket {self.path}"
@@ -260,7 +265,27 @@ class ControlServer(Interface):
                     from runtime.commission.live import LiveBumpTests
                     self._bumptests = LiveBumpTests(self.executive)
             return self._bumptests.handle(req, f"socket:uid={uid}")
-        return {"ok": False, "error": f"unknown op {op!r} (status, stats_reset, command, bumptest)"}
+        if op in ("reload", "diff", "apply"):
+            return self._online(op, req, f"socket:uid={uid}")
+        return {"ok": False, "error": f"unknown op {op!r} (status, stats_reset, command, "
+                                      f"bumptest, reload, diff, apply)"}
+
+    def _online(self, op: str, req: dict, source: str) -> dict:
+        """``reload``/``diff``/``apply`` (:mod:`runtime.online_change`), in this thread."""
+        if self.online is None:
+            return {"ok": False, "error": "this runtime was started without online change "
+                                          "(smcrt run provides it)"}
+        key = "proposal" if op == "apply" else "config"
+        path = req.get(key)
+        if path is not None and not isinstance(path, str) or op == "apply" and not path:
+            return {"ok": False, "error": f"{op} needs '{key}' as a file name"}
+        if op == "apply":
+            return self.online.apply(path, source=source)
+        flags = {k: req.get(k, False) for k in ("partial", "dry_run")}
+        if not all(isinstance(v, bool) for v in flags.values()):
+            return {"ok": False, "error": "partial and dry_run must be true or false"}
+        return self.online.reload(path, partial=flags["partial"],
+                                  dry_run=flags["dry_run"] or op == "diff", source=source)
 
 
 def _json_default(o):

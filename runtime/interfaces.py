@@ -127,12 +127,14 @@ class InterfaceContext:
     (``smcrt run --socket``), ``None`` without one; ``scan``: the
     :class:`~runtime.interface_channel.ScanLink` of a kind that runs in the interface process
     (``None`` for the others); ``served``: the kinds that run in the interface process
-    (:class:`runtime.interface_process.Kind`, for the ``interface_process`` kind)."""
+    (:class:`runtime.interface_process.Kind`, for the ``interface_process`` kind);
+    ``online``: the runtime's :class:`runtime.online_change.Reloader` (``None``: no reload)."""
 
     resolve: Callable[[tuple, str], Path]
     socket_path: Path | None = None
     scan: ScanLink | None = None
     served: tuple = ()
+    online: object = None
 
 
 class Interface:

@@ -208,7 +208,8 @@ class Command:
 
     ``action``: ``mode`` (value: manual/auto/cascade), ``sp``, ``output``, ``tuning``
     (value: dict), ``model`` (value: ``{"model": {kind, gain, tau, dead_time}, "tuning":
-    {...}}``, both replaced together), ``ack`` (value: alarm name or None).
+    {...}}``, both replaced together), ``ack`` (value: alarm name or None); with ``loop``
+    None, ``reload`` (value: a :class:`runtime.online_change.Plan`, applied whole).
 
     A requester that stops waiting withdraws the command with :meth:`cancel`, so that what it
     tells its user is true: either the command is withdrawn and will never be applied, or a
@@ -472,6 +473,9 @@ class Executive:
             self.alarms.acknowledge(cmd.value)
             self._tripped.clear()
             return True, "all alarms acknowledged"
+        if cmd.action == "reload" and cmd.loop is None:
+            # runtime.online_change.Plan: every online change of one reload, in this scan
+            return cmd.value.apply(self, cmd.source)
         block = self.blocks.get(cmd.loop or "")
         if block is None:
             return False, f"unknown loop {cmd.loop!r}"

@@ -13,7 +13,8 @@ Exit codes: 0 success; 1 a run that failed after a valid start (a driver that ca
 opened, a refused required real-time option); 2 an invalid configuration, scenario or usage
 (every error printed as ``FILE:LINE:COL: key.path: message``, nothing started); 130 for an
 interrupt of ``sim``. ``run`` stops cleanly on SIGINT/SIGTERM (outputs to their safe values,
-drivers closed, retained state saved) and exits 0.
+drivers closed, retained state saved) and exits 0; SIGHUP reloads the configuration file
+online (``smcrt reload``, :mod:`runtime.online_change`).
 
 Results go to stdout (a table, or JSON with ``--json``); logs and progress to stderr.
 """
@@ -114,10 +115,19 @@ def cmd_run(args: argparse.Namespace) -> int:
         log.info("%s received: stopping after the current scan", signal.Signals(signum).name)
         ex.stop()
 
+    from runtime.online_change import Reloader
+    rt.online = Reloader(rt, overrides=getattr(args, "set", None) or ())
+
+    def reload(signum, frame):
+        # the scan runs in this (main) thread: the reload loads and waits in a thread of its own
+        threading.Thread(target=rt.online.reload, kwargs={"source": "signal:SIGHUP"},
+                         name="reload-sighup", daemon=True).start()
+
     previous = {}
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, stop)
+        previous[signal.SIGHUP] = signal.signal(signal.SIGHUP, reload)
     try:
         return _run(args, cfg, rt, ex)
     finally:

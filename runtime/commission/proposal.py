@@ -39,7 +39,8 @@ from pathlib import Path
 import yaml
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
-__all__ = ["Proposal", "ProposalError", "backup_path", "flow", "make_proposal", "write_over"]
+__all__ = ["Proposal", "ProposalError", "backup_path", "edit_loop", "flow", "make_proposal",
+           "write_over"]
 
 
 class ProposalError(ValueError):
@@ -321,6 +322,14 @@ def make_proposal(cfg, loop: str, model, tuning, *, dest: str | os.PathLike,
             prop.pinned.append(n)
         prop.text = _apply(original, edits)
     raise AssertionError("unreachable")
+
+
+def edit_loop(text: str, file: str, loop: str, values: dict) -> str:
+    """``text`` (of ``file``) with ``loop``'s keys set to ``values`` (key -> plain data, written
+    as one-line flow YAML; a key replaces the loop's key whole), everything else as written
+    (``smcrt apply`` of a fragment)."""
+    return _apply(text, _loop_edits(text, file, loop, {k: flow(v) for k, v in values.items()},
+                                    {}))
 
 
 def backup_path(path: str | os.PathLike) -> Path:

@@ -105,6 +105,8 @@ class Runtime:
     history: History | None = None
     notes: list[str] = field(default_factory=list)
     lockstep: list[str] = field(default_factory=list)
+    online: object = None
+    """The :class:`runtime.online_change.Reloader` of ``smcrt run`` (reload, diff, apply)."""
 
     def open(self) -> None:
         """Open every driver; on a failure, close those already open and re-raise."""
@@ -357,7 +359,7 @@ def build_interfaces(rt: Runtime, socket_path: str | Path | None = None):
             log.warning("%s (not configured; skipped)", exc)
             continue
         resolve = _Resolver(config.doc, ("interfaces", kind))
-        ctx = InterfaceContext(resolve=resolve, socket_path=socket)
+        ctx = InterfaceContext(resolve=resolve, socket_path=socket, online=rt.online)
         section = given[kind] if kind in given else cls.implicit_section(ctx)
         if section is None:
             continue
