@@ -282,3 +282,25 @@ def test_sigkill_during_an_apply_leaves_the_old_or_the_new_config_never_a_mix(tm
     assert running_state == file_state
     if kill_after == "answer":
         assert running_state == NEW
+
+
+def test_the_retained_fingerprint_follows_a_reload(tmp_path):
+    """After a reload, an operator's online tuning is retained over a restart: the retained
+    ``configured`` fingerprint is the reloaded file's (were it the old file's, the warm start
+    would see an edited configuration and drop the operator's tuning)."""
+    cfg = write(tmp_path)
+    r = Running(cfg)
+    try:
+        write(tmp_path, edit(PLANT, tuning=NEW_TUNING))
+        assert r.cli("reload").returncode == 0
+        ans = request(r.sock, {"op": "command", "loop": "tic1", "action": "tuning",
+                               "value": {"lam": 1.1}})
+        assert ans["ok"], ans
+        time.sleep(0.5)                        # retain.min_interval 0.1 s: saved with fsync
+    finally:
+        r.stop()
+    again = Running(cfg)
+    try:
+        assert again.loop()["tuning"] == {"lam": 1.1, "kd": 0.5, "delta": 0.6}
+    finally:
+        again.stop()
