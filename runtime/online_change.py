@@ -316,41 +316,41 @@ def prepare(rt, new, changes: list[Change]) -> Plan:
     actions = {}
     for c in online:
         actions.setdefault(c.action, []).append(c)
-    # trial drivers of the new config (never opened): the new point definitions
+    # trial drivers (never opened) of the drivers whose points change: the new definitions
     safe = {s.schema.op: s.schema.safe_output for s in new.loops.values()
             if s.schema.safe_output is not None}
     trial = {}
-    point_drivers = {c.path[1] for c in actions.get("point", [])}
-    loop_names = {c.path[1] for c in actions.get("loop", []) + actions.get("law", [])}
-    if point_drivers or loop_names:
-        for name, spec in new.drivers.items():
-            if name in rt.drivers and spec.kind == rt.drivers[name].kind:
-                drv = create_driver(spec.kind, spec.section, name=name, clock=lambda: 0.0,
-                                    context=new.driver_context(name))
-                _default_safe_values(drv, safe)
-                trial[name] = drv
-    swapped = set()
     for c in actions.get("point", []):
-        dname, table, pname = c.path[1], c.path[2], c.path[3]
-        running = rt.drivers.get(dname)
-        if running is None or dname not in trial or running.kind != trial[dname].kind:
-            raise ValueError(f"point {pname}: driver {dname} does not run as kind "
-                             f"{new.drivers[dname].kind}: restart")
-        if (dname, pname) not in swapped:
-            swapped.add((dname, pname))
-            plan.points.append((running, table, pname, getattr(trial[dname], table)[pname]))
-    # a loop's safe_output is its output point's default safe value: the point follows it
-    for dname, drv in trial.items():
-        running = rt.drivers[dname]
-        for pname, point in drv.outputs.items():
-            cur = running.outputs.get(pname)
-            if cur is not None and cur.safe_value != point.safe_value \
-                    and (dname, pname) not in swapped:
-                plan.points.append((running, "outputs", pname,
-                                    replace(cur, safe_value=point.safe_value)))
-    drivers = trial or rt.drivers
+        dname = c.path[1]
+        running, spec = rt.drivers.get(dname), new.drivers.get(dname)
+        if running is None or spec is None or running.kind != spec.kind:
+            raise ValueError(f"point {c.path[3]}: driver {dname} does not run as kind "
+                             f"{spec.kind if spec else '?'}: restart")
+        if dname not in trial:
+            drv = create_driver(spec.kind, spec.section, name=dname, clock=lambda: 0.0,
+                                context=new.driver_context(dname))
+            _default_safe_values(drv, safe)
+            trial[dname] = drv
+            for table in ("inputs", "outputs"):
+                for pname, point in getattr(drv, table).items():
+                    if getattr(running, table).get(pname) not in (None, point):
+                        plan.points.append((running, table, pname, point))
+    # a loop's safe_output is its output point's safe value when the point has none of its own
+    swapped = {(d.name, n) for d, _, n, _ in plan.points}
+    for dname, running in rt.drivers.items():
+        if dname in trial or dname not in new.drivers:
+            continue
+        given = {p.get("name"): p.get("safe_value")
+                 for p in new.drivers[dname].section.get("outputs") or () if isinstance(p, dict)}
+        for pname, cur in running.outputs.items():
+            value = given.get(pname)
+            value = safe.get(pname) if value is None else value
+            if cur.safe_value != value and (dname, pname) not in swapped:
+                plan.points.append((running, "outputs", pname, replace(cur, safe_value=value)))
+    loop_names = {c.path[1] for c in actions.get("loop", []) + actions.get("law", [])}
+    drivers = {**rt.drivers, **trial}
     for name, block in rt.blocks.items():
-        if name not in new.loops or not (loop_names or point_drivers):
+        if name not in new.loops or not (loop_names or trial):
             continue
         spec, old_spec = new.loops[name], rt.config.loops[name]
         cfg = _loop_config(spec, drivers)

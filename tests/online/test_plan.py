@@ -78,3 +78,13 @@ def test_a_reload_the_scan_does_not_take_is_withdrawn(live):
     ans = reloader.reload(write(d, edit(PLANT, op_high="op_high: 18.0"), "b.yaml"))
     assert not ans["ok"] and "nothing changed" in ans["message"]
     assert rt.blocks["tic1"].config.op_high == 20.0
+
+
+def test_a_loop_safe_output_becomes_its_output_point_safe_value(live):
+    rt, reloader, d = live
+    text = PLANT.replace("    initial_output: 10.0\n",
+                         "    initial_output: 10.0\n    safe_output: 3.0\n")
+    ans = reloader.reload(write(d, text, "b.yaml"), source="test")
+    assert ans["applied"] and [c["path"] for c in ans["changes"]] == ["loops.tic1.safe_output"]
+    assert rt.drivers["plant"].outputs["u"].safe_value == 3.0
+    assert rt.blocks["tic1"].config.safe_output == 3.0
