@@ -24,12 +24,16 @@ class Running:
 
     def __init__(self, cfg: Path, *extra: str):
         self.cfg, self.sock = cfg, cfg.parent / "ctl" / "control.sock"
-        self.proc = subprocess.Popen(smcrt_argv("run", str(cfg), "--status-every", "0", *extra),
-                                     cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True)
+        # the log to a file: a pipe nobody reads while the test runs would block the logging
+        # scan thread once full
+        self.log = cfg.parent / f"run-{time.monotonic_ns()}.log"
+        with open(self.log, "w") as err:
+            self.proc = subprocess.Popen(smcrt_argv("run", str(cfg), "--status-every", "0",
+                                                    *extra),
+                                         cwd=REPO, stdout=subprocess.DEVNULL, stderr=err)
         for _ in range(300):
             if self.proc.poll() is not None:
-                raise RuntimeError(f"smcrt run exited: {self.proc.communicate()[1]}")
+                raise RuntimeError(f"smcrt run exited: {self.log.read_text()}")
             try:
                 if self.status()["scans"] > 0:
                     return
@@ -53,11 +57,11 @@ class Running:
         if self.proc.poll() is None:
             self.proc.terminate()
         try:
-            _, err = self.proc.communicate(timeout=20)
+            self.proc.wait(timeout=20)
         except subprocess.TimeoutExpired:
             self.proc.kill()
-            _, err = self.proc.communicate()
-        return err
+            self.proc.wait()
+        return self.log.read_text()
 
 
 @pytest.fixture
