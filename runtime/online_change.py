@@ -19,7 +19,9 @@ point definitions) and submits the plan as ONE :class:`~runtime.scan.Command` (`
 one scan applies all of it or, when any part is refused, none of it. Each applied change is
 logged with its source and before -> after (one line per change) and appended to the command
 log. After applying, ``rt.config`` is the new configuration and every changed loop's
-``configured_law`` (the retained ``configured`` fingerprint) is the law applied.
+``configured_law`` (the retained ``configured`` fingerprint) is the law applied. After a
+``partial`` reload, ``rt.config`` is the file reloaded although its changes that need a
+restart are not in force: :attr:`Reloader.restart_pending` lists them.
 
 Crash consistency: ``reload`` applies a file already on disk, so a restart after a kill at
 any moment runs that file, wholly; the retained state's fingerprint tells a warm start

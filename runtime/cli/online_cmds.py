@@ -40,7 +40,7 @@ def _print(reply: dict, what: str) -> None:
         print(f"{c['path']}: {_value(c['old'])} -> {_value(c['new'])}  [{how}]")
     pending = reply.get("restart_pending") or []
     if pending:
-        print(f"awaiting a restart from earlier --partial reloads: "
+        print("awaiting a restart from earlier --partial reloads: "
               + ", ".join(c["path"] for c in pending))
     print(f"{what}: {reply.get('message') or reply.get('error')}")
 

@@ -5,7 +5,6 @@ CLI and SIGHUP."""
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import time
