@@ -261,9 +261,12 @@ class Plan:
     notes: list = field(default_factory=list)
     t: float | None = None              # scan time (s) of the scan that applied it
 
+    def __post_init__(self) -> None:
+        self.path = str(self.config.path)
+
     def __repr__(self) -> str:
         n = sum(c.online for c in self.changes)
-        return f"<{n} online change(s) from {self.config.path}>"
+        return f"<{n} online change(s) from {self.path}>"
 
     def apply(self, ex, source: str) -> tuple[bool, str]:
         """Apply every prepared change (scan thread, at the start of a scan). Nothing here
@@ -298,6 +301,9 @@ class Plan:
         for n in notes:
             log.warning("t=%.3f reload from %s: %s", t, source, n)
         self.notes = notes
+        # the command log keeps this plan: let go of the runtime, the config and the laws
+        self.rt = self.config = None
+        self.loops, self.laws, self.points = {}, {}, []
         n = sum(c.online for c in self.changes)
         return True, f"{n} change(s) applied" + (f"; {'; '.join(notes)}" if notes else "")
 
@@ -416,6 +422,8 @@ class Reloader:
         level = logging.INFO if ans["ok"] else logging.WARNING
         if not dry_run:
             log.log(level, "reload of %s from %s: %s", ans["config"], source, ans["message"])
+            for issue in ans["issues"]:
+                log.warning("reload of %s from %s: %s", ans["config"], source, issue)
             for c in ans.get("restart", []) if not ans["ok"] else []:
                 log.warning("reload of %s from %s refused: %s: %s", ans["config"], source,
                             c["path"], c["reason"])

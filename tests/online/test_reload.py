@@ -236,6 +236,7 @@ def test_sighup_reloads_the_running_file(running, tmp_path):
     log = running.stop()
     assert "from signal:SIGHUP: loops.tic1.tuning.lam: 0.6 -> 0.9" in log
     assert "reload of" in log and "validation error(s): nothing changed" in log
+    assert f"{tmp_path / 'plant.yaml'}:" in log and "loops.tic1.op_high: " in log   # file:line
 
 
 FRAGMENT = ("loops:\n  tic1:\n    tuning: {lam: 0.8, kd: 0.6, delta: 0.65}\n"
