@@ -325,8 +325,12 @@ def prepare(rt, new, changes: list[Change]) -> Plan:
     for c in online:
         actions.setdefault(c.action, []).append(c)
     # trial drivers (never opened) of the drivers whose points change: the new definitions
-    safe = {s.schema.op: s.schema.safe_output for s in new.loops.values()
-            if s.schema.safe_output is not None}
+    safe = {}                    # output -> the safe_output of the loop that runs on it
+    for b in rt.executive.loops:
+        spec = new.loops.get(b.block.name)
+        value = spec.schema.safe_output if spec is not None else b.block.config.safe_output
+        if value is not None:
+            safe[b.op] = value
     trial = {}
     for c in actions.get("point", []):
         dname = c.path[1]
@@ -360,7 +364,8 @@ def prepare(rt, new, changes: list[Change]) -> Plan:
     for name, block in rt.blocks.items():
         if name not in new.loops or not (loop_names or trial):
             continue
-        spec, old_spec = new.loops[name], rt.config.loops[name]
+        spec = new.loops[name]
+        old_spec = rt.config.loops.get(name, spec)    # absent after a --partial removal
         cfg = _loop_config(spec, drivers)
         # under --partial a rewired loop keeps its old wiring: the units of its old points
         facts = _point_facts(drivers, old_spec.schema.pv, old_spec.schema.op)
