@@ -16,7 +16,8 @@ interrupt of ``sim``. ``run`` stops cleanly on SIGINT/SIGTERM (each output as it
 says: its safe value, or held at its last value; drivers closed, retained state saved) and
 exits 0; at start every loop continues from the output of :mod:`runtime.restart` (read back
 from the device, retained, or initial). ``run --check-restart`` prints what a restart would
-do to each output and writes nothing (``docs/restart.md``).
+do to each output and writes nothing (``docs/restart.md``). SIGHUP reloads the configuration
+file online (``smcrt reload``, :mod:`runtime.online_change`).
 
 Results go to stdout (a table, or JSON with ``--json``); logs and progress to stderr.
 """
@@ -120,10 +121,19 @@ def cmd_run(args: argparse.Namespace) -> int:
         log.info("%s received: stopping after the current scan", signal.Signals(signum).name)
         ex.stop()
 
+    from runtime.online_change import Reloader
+    rt.online = Reloader(rt, overrides=getattr(args, "set", None) or ())
+
+    def reload(signum, frame):
+        # the scan runs in this (main) thread: the reload loads and waits in a thread of its own
+        threading.Thread(target=rt.online.reload, kwargs={"source": "signal:SIGHUP"},
+                         name="reload-sighup", daemon=True).start()
+
     previous = {}
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, stop)
+        previous[signal.SIGHUP] = signal.signal(signal.SIGHUP, reload)
     try:
         return _run(args, cfg, rt, ex)
     finally:

@@ -113,6 +113,8 @@ class Runtime:
     cold_start: bool = False
     #: per driver, what the last :meth:`shutdown` did to its outputs
     stop_reports: dict = field(default_factory=dict)
+    online: object = None
+    """The :class:`runtime.online_change.Reloader` of ``smcrt run`` (reload, diff, apply)."""
 
     def open(self) -> None:
         """Open every driver; on a failure, close those already open and re-raise."""
@@ -450,7 +452,7 @@ def build_interfaces(rt: Runtime, socket_path: str | Path | None = None):
             log.warning("%s (not configured; skipped)", exc)
             continue
         resolve = _Resolver(config.doc, ("interfaces", kind))
-        ctx = InterfaceContext(resolve=resolve, socket_path=socket)
+        ctx = InterfaceContext(resolve=resolve, socket_path=socket, online=rt.online)
         section = given[kind] if kind in given else cls.implicit_section(ctx)
         if section is None:
             continue
