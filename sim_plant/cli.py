@@ -21,6 +21,8 @@ SPEC is a YAML (or JSON) file, read as the runtime reads its configuration
     runtime_config: plant.yaml    # optional: the runtime's config file, for 'driver:' below
     modbus:                       # the runtime's Modbus driver config (same keys) ...
       driver: io1                 # ... or the name of a driver in runtime_config
+      comm_timeout: 5             # optional, s: an actuator not written for 5 s goes to ...
+      comm_safe: {fcv: 0}         # ... its safe value (raw; default 0); real time only
     can:                          # the runtime's CAN driver config, or {driver: NAME}
       driver: can1
     scenario: faults.yaml         # optional: a scenario file (relative to SPEC) or mapping
@@ -178,6 +180,15 @@ def load_spec(path: str | Path) -> dict[str, Any]:
             spec[section] = {**base, **_relative_to(own, Path(doc.source_file((section,))).parent)}
         elif isinstance(sec, Mapping):
             spec[section] = _relative_to(dict(sec), Path(doc.source_file((section,))).parent)
+    if isinstance(spec.get("modbus"), Mapping):
+        from sim_plant.serve_modbus import comm_watchdog_errors
+
+        sec = spec["modbus"]
+        outputs = [o.get("name") for o in sec.get("outputs") or () if isinstance(o, Mapping)]
+        issues = [Issue(("modbus",) + at, msg, doc.mark(("modbus",) + at))
+                  for at, msg in comm_watchdog_errors(sec, outputs)]
+        if issues:
+            raise ConfigError(issues)
     sc = spec.get("scenario")
     if isinstance(sc, str):
         spec["scenario"] = str((Path(doc.source_file(("scenario",))).parent / sc).resolve())

@@ -40,6 +40,17 @@ none) and implements them:
   awaits before the request is applied);
 * ``frames_stop``: no response while the fault lasts (requests time out on the runtime's side).
 
+Communication watchdog
+----------------------
+A real device can be told to drive its outputs to a fallback value when the master stops
+writing (a comm-loss timeout). ``comm_timeout`` (s) in the SPEC's ``modbus`` section does the
+same here, in real time only: an actuator register not written by a client for
+``comm_timeout`` s, counted from its last write (the watchdog is armed by the first one), is
+set to its safe value ``comm_safe[NAME]`` (raw, as the register holds it; default 0) and the
+device applies it; logged (``modbus: comm watchdog: ...``). The next client write re-arms it.
+A runtime stopped with ``on_stop: hold`` that does not come back thus still gets its outputs
+safe, ``comm_timeout`` s after its last write (``docs/restart.md``).
+
 Durations: in real time the device's time is the wall clock, so a fault ends on the device's
 schedule. In lockstep the plant only moves on a tick, and no tick arrives while the link is
 broken, so the device's clock would never reach the fault's end: there a fault's ``duration``
@@ -67,7 +78,38 @@ from drivers.lockstep import LOCKSTEP_ACK, LOCKSTEP_TICK, LockstepPlant, in_lock
 from drivers.modbus import ModbusPointAddress, ModbusTcpDriver
 from drivers.scaling import RegisterFormat
 
-__all__ = ["ModbusPlantServer", "parse_driver_config"]
+__all__ = ["SERVER_KEYS", "ModbusPlantServer", "comm_watchdog_errors", "parse_driver_config"]
+
+SERVER_KEYS = ("comm_timeout", "comm_safe")
+"""Keys of the SPEC's ``modbus`` section that are the simulated device's, not the driver's."""
+
+
+def comm_watchdog_errors(section: Mapping[str, Any], actuators) -> list[tuple[tuple, str]]:
+    """``(path within the section, message)`` for every bad ``comm_timeout`` / ``comm_safe``
+    of a SPEC's ``modbus`` section (``actuators``: the names of the driver's outputs)."""
+    errors = []
+    t = section.get("comm_timeout")
+    if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float))
+                          or not (t > 0 and math.isfinite(t))):
+        errors.append((("comm_timeout",), f"must be a number of seconds > 0 (got {t!r})"))
+    if section.get("lockstep") is not None and t is not None:
+        errors.append((("comm_timeout",), "is for real time only (the plant of a lockstep run "
+                                          "moves only when the runtime ticks)"))
+    safe = section.get("comm_safe")
+    if safe is not None:
+        if not isinstance(safe, Mapping):
+            errors.append((("comm_safe",), f"must map actuator names to raw values (got "
+                                           f"{safe!r})"))
+        else:
+            if t is None:
+                errors.append((("comm_safe",), "needs comm_timeout"))
+            for name, v in safe.items():
+                if name not in actuators:
+                    errors.append((("comm_safe", name), f"{name!r} is not an output of the "
+                                   f"driver (outputs: {', '.join(actuators)})"))
+                elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                    errors.append((("comm_safe", name), f"must be a finite number (got {v!r})"))
+    return errors
 
 log = logging.getLogger("sim_plant.modbus")
 _U32 = RegisterFormat("uint32")
@@ -77,7 +119,8 @@ def parse_driver_config(config: Mapping[str, Any]) -> ModbusTcpDriver:
     """The runtime's Modbus driver built (not opened) from its config mapping: the register map
     both ends share (with ``lockstep``, the driver in lockstep: its ``ack_address`` and
     ``tick_address``). ``kind``, ``host`` and ``port`` are irrelevant to the map."""
-    cfg = {k: v for k, v in config.items() if k not in ("kind", "host", "port", "lockstep")}
+    cfg = {k: v for k, v in config.items() if k not in ("kind", "host", "port", "lockstep")
+           + SERVER_KEYS}
     if config.get("lockstep") is not None:
         return in_lockstep(ModbusTcpDriver, lockstep=config["lockstep"], host="127.0.0.1", port=502, **cfg)
     return ModbusTcpDriver(host="127.0.0.1", port=502, **cfg)
@@ -99,6 +142,14 @@ class ModbusPlantServer:
         if not (realtime_step > 0 and math.isfinite(realtime_step)):
             raise ValueError(f"realtime_step must be > 0 s, got {realtime_step!r}")
         drv = parse_driver_config(driver_config)
+        problems = comm_watchdog_errors(driver_config, drv.output_addresses)
+        if problems:
+            raise ValueError("; ".join(f"{'.'.join(map(str, p))}: {m}" for p, m in problems))
+        self.comm_timeout: float | None = driver_config.get("comm_timeout")
+        self.comm_safe = {n: float((driver_config.get("comm_safe") or {}).get(n, 0.0))
+                          for n in drv.output_addresses}
+        self._last_write: dict[str, float] = {}  # actuator -> time.monotonic() of its last write
+        self.comm_trips = 0
         self.device = device
         self.host, self.port = host, int(port)
         self.realtime_step = float(realtime_step)
@@ -256,9 +307,11 @@ class ModbusPlantServer:
         if set_values is None:
             return None
         end = address + count
+        now = time.monotonic()
         for name, a in self.actuators.items():
             if a.device_id == dev and address <= a.address and a.end <= end:
                 self._written.add(name)
+                self._last_write[name] = now
         tick = self.tick
         if tick is None or tick.device_id != dev or not (address <= tick.address and tick.end <= end):
             return None
@@ -341,6 +394,8 @@ class ModbusPlantServer:
             k += 1
             await asyncio.sleep(max(0.0, t0 + k * step - time.monotonic()))
             up = self.server is not None and not self.down
+            if up and self.comm_timeout is not None:
+                await self._comm_watchdog()
             if up:
                 acts = await self._actuator_values()
                 if acts:
@@ -349,6 +404,20 @@ class ModbusPlantServer:
             if up:
                 await self._publish()
                 self._check_outage()
+
+
+    async def _comm_watchdog(self) -> None:
+        """Actuators not written for ``comm_timeout`` s to their ``comm_safe`` raw value."""
+        now = time.monotonic()
+        for name, t in list(self._last_write.items()):
+            if now - t >= self.comm_timeout:
+                del self._last_write[name]      # tripped: re-armed by the next write
+                a = self.actuators[name]
+                await self._set(a.device_id, a.address, _encode(a.fmt, self.comm_safe[name]))
+                self.comm_trips += 1
+                log.info("modbus: comm watchdog: no write to %s for %.3f s (comm_timeout %g s): "
+                         "%s to its safe value %g", name, now - t, self.comm_timeout, name,
+                         self.comm_safe[name])
 
 
 def _encode(fmt: RegisterFormat, raw: float) -> list[int]:

@@ -179,3 +179,29 @@ def test_check_restart_says_what_a_restart_would_do_and_writes_nothing(rig, tmp_
     assert holding(sim.modbus_port, 100, 2) == regs
     assert (tmp_path / "state.json").read_bytes() == state
     assert not (tmp_path / "trend.csv").exists()
+
+
+def test_a_held_output_goes_safe_by_the_devices_watchdog_if_the_runtime_never_returns(tmp_path):
+    """``on_stop: hold`` + the simulated device's ``comm_timeout`` (1 s, safe value 1234 raw
+    for u): the register keeps the last output after the stop, then goes to its safe value
+    once nobody has written it for ``comm_timeout``, and the simulator logs it."""
+    cfg, spec = write_rig(tmp_path, spec_extra=", comm_timeout: 1.0, comm_safe: {u: 1234}")
+    sim = simulator(spec)
+    try:
+        rt = run_for(cfg, sim.modbus_port, "run", 1.5)
+        last_u = rt.trend("tic1")["op"][-1]
+        held = round(last_u * COUNTS)
+        assert held != 1234 and holding(sim.modbus_port, 100, 1) == [held]
+        while holding(sim.modbus_port, 100, 1) == [held]:
+            assert time.time() - rt.stamp("planned stop") < 5.0, "the watchdog did not trip"
+            time.sleep(0.01)
+        tripped_after = time.time() - rt.stamp("planned stop")
+        time.sleep(0.3)     # u2 was written (its safe 5 %) at the stop, a little later
+        assert holding(sim.modbus_port, 100, 2) == [1234, 0]     # u2: its default safe 0
+    finally:
+        sim.stop()
+    # u's last write came in the last scan, at most one period (0.1 s) before the stop's log
+    # line; the device checks every 0.01 s: the trip is comm_timeout after that write
+    assert 1.0 - 0.1 - 0.05 <= tripped_after <= 1.0 + 0.1, tripped_after
+    assert "modbus: comm watchdog: no write to u for" in sim.stderr
+    assert "u to its safe value 1234" in sim.stderr

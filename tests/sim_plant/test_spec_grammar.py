@@ -162,3 +162,22 @@ def test_sim_plant_on_a_busy_port_says_so_in_one_line(tmp_path):
             r = _run(*command, str(spec), "--modbus", f"127.0.0.1:{port}")
             assert r.returncode == 2 and r.stdout == ""
             assert r.stderr == f"sim-plant: cannot listen on 127.0.0.1:{port}: address in use\n"
+
+
+def test_comm_watchdog_keys_are_checked_at_their_line(tmp_path):
+    spec = _spec(tmp_path, "eq36")
+    spec.write_text(spec.read_text() + "  comm_timeout: 0\n  comm_safe: {v: 0, u: true}\n")
+    with pytest.raises(ConfigError) as exc:
+        load_spec(spec)
+    assert [str(i) for i in exc.value.issues] == [
+        f"{spec}:11:17: modbus.comm_timeout: must be a number of seconds > 0 (got 0)",
+        f"{spec}:12:18: modbus.comm_safe.v: 'v' is not an output of the driver (outputs: u)",
+        f"{spec}:12:24: modbus.comm_safe.u: must be a finite number (got True)"]
+    ok = _spec(tmp_path, "eq36", name="ok.yaml")
+    ok.write_text(ok.read_text() + "  comm_timeout: 2.5\n  comm_safe: {u: 0}\n")
+    assert load_spec(ok)["modbus"]["comm_timeout"] == 2.5
+    lockstep = _spec(tmp_path, "eq36", name="ls.yaml")
+    lockstep.write_text(lockstep.read_text() + "  comm_timeout: 2.5\n  lockstep: {tick_register: "
+                        "104, ack_register: 4, period: 0.1}\n")
+    with pytest.raises(ConfigError, match="comm_timeout: is for real time only"):
+        load_spec(lockstep)
