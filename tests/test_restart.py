@@ -162,3 +162,40 @@ def test_a_sim_driver_cannot_read_back():
     drv = SimDriver(dev, [AnalogInput("y")], [AnalogOutput("u", on_stop="hold")]).open()
     assert drv.reads_back is False and drv.read_outputs() == {}
     assert drv.write_stop_state().held == {"u": None}     # never written in this run
+
+
+def test_runtime_unplanned_stop_drives_even_hold_outputs_safe(modbus, tmp_path):
+    """``Runtime.shutdown(planned=False)`` (an exception out of the scan) is the fault path:
+    every safe_value, whatever on_stop says; ``start_outputs`` continues from the read-back."""
+    from runtime.clock import RealTimeClock
+    from runtime.config.build import build
+    from runtime.config.validate import load_config
+
+    server, drv = modbus
+    drv.write_outputs({"u": 42.37})
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(f"""\
+scan: {{period: 0.1}}
+drivers:
+  plc:
+    kind: modbus_tcp
+    host: 127.0.0.1
+    port: {server.port}
+    inputs: [{{name: y, register: 0, encoding: float32}}]
+    outputs:
+      - {{name: u, register: 100, scaling: {{raw: [0, 10000], eu: [0, 100]}}, on_stop: hold,
+         safe_value: 0.0}}
+      - {{name: v, register: 101, scaling: {{raw: [0, 10000], eu: [0, 100]}}, safe_value: 5.0}}
+loops:
+  tic1: {{law: imsmc, model: {{kind: foptd, gain: 1, tau: 1, dead_time: 0.1}}, tuning: auto,
+         pv: y, op: u, op_low: 0, op_high: 100, initial_mode: manual, initial_output: 3}}
+""")
+    rt = build(load_config(str(cfg)), clock=RealTimeClock())
+    rt.open()
+    (plan,) = rt.start_outputs()
+    assert (plan.source, plan.value, plan.mode) == ("read-back", 42.37, Mode.MANUAL)
+    rt.executive.run(scans=3, open_drivers=False)
+    assert registers(server.port, 100, 1) == [4237]      # MANUAL at the read-back value
+    rt.shutdown(planned=False)
+    assert registers(server.port, 100, 2) == [0, 500]
+    assert rt.stop_reports["plc"].held == {}

@@ -121,6 +121,10 @@ class Runtime:
 
     def stop(self, sig: int = signal.SIGTERM, timeout: float = 30.0) -> int:
         self.proc.send_signal(sig)
+        return self.wait(timeout)
+
+    def wait(self, timeout: float = 60.0) -> int:
+        """The exit status (the process ends by itself or was signalled)."""
         rc = self.proc.wait(timeout)
         self._out.close()
         return rc

@@ -205,3 +205,19 @@ def test_a_held_output_goes_safe_by_the_devices_watchdog_if_the_runtime_never_re
     assert 1.0 - 0.1 - 0.05 <= tripped_after <= 1.0 + 0.1, tripped_after
     assert "modbus: comm watchdog: no write to u for" in sim.stderr
     assert "u to its safe value 1234" in sim.stderr
+
+
+def test_a_failed_start_is_a_planned_stop_and_does_not_undo_a_hold(rig):
+    """The operator interfaces cannot start (their port is in use): exit 1, the held output
+    is not written (the device keeps it), the safe one gets its safe value."""
+    cfg, sim = rig
+    run_for(cfg, sim.modbus_port, "first", 1.0)
+    held = holding(sim.modbus_port, 100, 1)[0]
+    write_holding(sim.modbus_port, 101, [1000])         # u2 moved by hand to 10 %
+    rt = Runtime(cfg, sim.modbus_port, "failed", "--set",
+                 f"interfaces={{modbus_view: {{host: 127.0.0.1, port: {sim.modbus_port}}}}}")
+    assert rt.wait() == 1
+    log = rt.text()
+    assert "cannot start the operator interfaces" in log
+    assert "driver plc: planned stop: held u (not written in this run); set safe u2 = 5" in log
+    assert holding(sim.modbus_port, 100, 2) == [held, 500]
