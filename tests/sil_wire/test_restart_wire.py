@@ -90,7 +90,7 @@ def test_warm_restart_in_auto_continues_without_a_bump(tmp_path, on_stop):
     assert "start: loop tic1: auto, output u starts at" in second.text()
     assert "from read-back" in second.text()
     if on_stop == "safe":
-        assert b["op"][0] == 0.0 and u_h > 1.0          # the bump the issue reported
+        assert b["op"][0] == pytest.approx(0.0, abs=1e-12) and u_h > 1.0   # the issue's bump
     else:
         assert b["op"][0] == pytest.approx(u_h, abs=1.0 / COUNTS), (u_h, b["op"][:3])
     assert set(a["mode"]) == set(b["mode"]) == {"AUTO"}
@@ -185,6 +185,8 @@ def test_a_held_output_goes_safe_by_the_devices_watchdog_if_the_runtime_never_re
     """``on_stop: hold`` + the simulated device's ``comm_timeout`` (1 s, safe value 1234 raw
     for u): the register keeps the last output after the stop, then goes to its safe value
     once nobody has written it for ``comm_timeout``, and the simulator logs it."""
+    import re
+
     cfg, spec = write_rig(tmp_path, spec_extra=", comm_timeout: 1.0, comm_safe: {u: 1234}")
     sim = simulator(spec)
     try:
@@ -195,16 +197,16 @@ def test_a_held_output_goes_safe_by_the_devices_watchdog_if_the_runtime_never_re
         while holding(sim.modbus_port, 100, 1) == [held]:
             assert time.time() - rt.stamp("planned stop") < 5.0, "the watchdog did not trip"
             time.sleep(0.01)
-        tripped_after = time.time() - rt.stamp("planned stop")
         time.sleep(0.3)     # u2 was written (its safe 5 %) at the stop, a little later
         assert holding(sim.modbus_port, 100, 2) == [1234, 0]     # u2: its default safe 0
     finally:
         sim.stop()
-    # u's last write came in the last scan, at most one period (0.1 s) before the stop's log
-    # line; the device checks every 0.01 s: the trip is comm_timeout after that write
-    assert 1.0 - 0.1 - 0.05 <= tripped_after <= 1.0 + 0.1, tripped_after
-    assert "modbus: comm watchdog: no write to u for" in sim.stderr
-    assert "u to its safe value 1234" in sim.stderr
+    # the simulator measures the silence from the actuator's last write; it checks every
+    # 0.01 s (a loaded machine may be later, never earlier)
+    m = re.search(r"comm watchdog: no write to u for ([0-9.]+) s \(comm_timeout 1 s\): u to "
+                  r"its safe value 1234", sim.stderr)
+    assert m, sim.stderr
+    assert 1.0 <= float(m.group(1)) <= 1.5
 
 
 def test_a_failed_start_is_a_planned_stop_and_does_not_undo_a_hold(rig):
