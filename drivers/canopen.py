@@ -65,6 +65,15 @@ Quality (in addition to the base rules)
   CiA 301 lets a receiver do) and counted ``pdo_too_long``.
 * bus-off error frames: ``BAD``/``BUS_OFF`` until a frame of the node is received again.
 
+Heartbeat producer (``producer_heartbeat: {node_id, period}``, off by default): the driver
+sends its own heartbeat, ``0x700 + node_id`` with the NMT state OPERATIONAL (0x05), every
+``period`` s of the driver clock from :meth:`service`, i.e. from the scan thread after the
+outputs are written: a scan that stops (a planned stop, a crash, a hung scan) stops the
+heartbeat. A node configured to consume it (CiA 301 object 0x1016: the producer's node id and
+a time) detects the loss and reacts as its error behaviour (0x1029) and device profile say,
+e.g. outputs to their error values: the backstop for outputs held with ``on_stop: hold``
+(``docs/restart.md``). Counted ``heartbeats_tx``.
+
 Emergency messages (``0x80 + node_id``) are counted (``emcy``) and the last error code kept
 in ``stats.last_error``.
 
@@ -261,7 +270,8 @@ class CanopenDriver(Driver):
     transmission_type: of the configured TPDOs (255: event-driven, device profile).
     event_timer: s, TPDO event timer (0 or None: not written). heartbeat_time: s, node's
     heartbeat producer time (None: not written). heartbeat_timeout: s, consumer time (None:
-    no heartbeat supervision). check_device / expect_profile: read 0x1000 at open and require
+    no heartbeat supervision). producer_heartbeat: ``{"node_id", "period"}`` (s) of the
+    runtime's own heartbeat (None: none; see the module docstring). check_device / expect_profile: read 0x1000 at open and require
     this profile number (None: any). start_node: send NMT start. sdo_timeout: s per SDO
     response. restart_backoff: s between re-initialisation attempts. tx_mode, tx_period (s),
     send_timeout (s): output transmission.
@@ -288,6 +298,7 @@ class CanopenDriver(Driver):
         event_timer: float | None = 0.1,
         heartbeat_time: float | None = 0.1,
         heartbeat_timeout: float | None = 0.5,
+        producer_heartbeat: Mapping[str, Any] | None = None,
         check_device: bool = True,
         expect_profile: int | None = 401,
         start_node: bool = True,
@@ -311,6 +322,18 @@ class CanopenDriver(Driver):
                 self.heartbeat_timeout <= self.heartbeat_time:  # fmt: skip
             raise ConfigKeyError(("heartbeat_timeout",), f"heartbeat_timeout ({heartbeat_timeout} s) must exceed heartbeat_time "
                              f"({heartbeat_time} s), or every heartbeat period would be a loss")  # fmt: skip
+        self.producer: tuple[int, float] | None = None   # (node id, period s)
+        if producer_heartbeat is not None:
+            pid = _check("producer_heartbeat.node_id", producer_heartbeat.get("node_id"), 1, 127,
+                         integer=True, path=("producer_heartbeat", "node_id"))
+            if pid == self.node_id:
+                raise ConfigKeyError(("producer_heartbeat", "node_id"),
+                                     f"producer_heartbeat.node_id must differ from the node's "
+                                     f"node_id {self.node_id}")
+            period = _check("producer_heartbeat.period", producer_heartbeat.get("period"), 0.001,
+                            65.535, path=("producer_heartbeat", "period"))
+            self.producer = (int(pid), float(period))
+        self._hb_sent = -math.inf
         for key, v in (("sdo_timeout", sdo_timeout), ("restart_backoff", restart_backoff),
                        ("tx_period", tx_period), ("send_timeout", send_timeout)):  # fmt: skip
             _check(key, v, 1e-6, math.inf)
@@ -516,6 +539,7 @@ class CanopenDriver(Driver):
         for pdo in self._tx.values():
             pdo.armed = False
         self._bus_fault, self._nmt_state = None, None
+        self._hb_sent = -math.inf
         self._reinit.clear()
         try:
             net.connect()
@@ -743,8 +767,34 @@ class CanopenDriver(Driver):
         return faults
 
     def service(self) -> None:
-        """Once per scan (the executive calls it): :meth:`send_due`."""
+        """Once per scan (the executive calls it): :meth:`send_due`, then the runtime's own
+        heartbeat when it is due (``producer_heartbeat``)."""
         self.send_due()
+        if self.producer is not None and self._is_open:
+            self.produce_heartbeat()
+
+    def produce_heartbeat(self) -> bool:
+        """Send the runtime's heartbeat if ``period`` has passed since the last one (driver
+        clock); ``True`` if sent. Never raises (a failure is counted)."""
+        node, period = self.producer  # type: ignore[misc]
+        now = self.clock()
+        if now - self._hb_sent < period:
+            return False
+        bus, net = self.bus, self.network
+        if bus is None or net is None or not net.send_lock.acquire(timeout=self.send_timeout):
+            self.stats.record_error(Reason.TIMEOUT, f"{self.name}: heartbeat: bus busy or closed")
+            return False
+        try:
+            bus.send(can.Message(arbitration_id=0x700 + node, is_extended_id=False,
+                                 data=bytes([OPERATIONAL])), timeout=self.send_timeout)
+        except (can.CanError, OSError) as exc:
+            self.stats.record_error(Reason.BUS_ERROR, f"{self.name}: heartbeat: {exc}")
+            return False
+        finally:
+            net.send_lock.release()
+        self._hb_sent = now
+        self.stats.count("heartbeats_tx")
+        return True
 
     def send_due(self) -> dict[str, PointFault]:
         """In ``on_change`` mode, resend the RPDOs whose ``tx_period`` has elapsed (call once

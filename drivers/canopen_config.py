@@ -13,7 +13,16 @@ from pydantic import Field
 from drivers.can_config import CanBusSchema
 from drivers.point_config import ConfigModel, InputMixin, OutputMixin, PointSchema, Seconds
 
-__all__ = ["CanopenDriverSchema", "CanopenInput", "CanopenOutput", "CanopenPdoSchema"]
+__all__ = ["CanopenDriverSchema", "CanopenHeartbeatProducer", "CanopenInput", "CanopenOutput",
+           "CanopenPdoSchema"]
+
+
+class CanopenHeartbeatProducer(ConfigModel):
+    """The runtime's own heartbeat (``0x700 + node_id``, NMT state OPERATIONAL), sent from
+    the scan every ``period`` s: a node consuming it (its object 0x1016) sees the runtime stop."""
+
+    node_id: Annotated[int, Field(ge=1, le=127)]
+    period: Annotated[float, Field(ge=0.001, le=65.535, allow_inf_nan=False)]
 
 
 class CanopenPdoSchema(ConfigModel):
@@ -52,6 +61,7 @@ class CanopenDriverSchema(CanBusSchema):
     heartbeat_time: Annotated[float, Field(ge=0.001, le=65.535,
                                            allow_inf_nan=False)] | None = 0.1
     heartbeat_timeout: Seconds | None = 0.5
+    producer_heartbeat: CanopenHeartbeatProducer | None = None
     check_device: bool = True
     expect_profile: Annotated[int, Field(ge=0, le=0xFFFF)] | None = 401
     start_node: bool = True

@@ -245,6 +245,29 @@ def test_outputs_on_change_with_period(channel, slave):
         assert d.stats.counters["pdos_tx"] == 3
 
 
+def test_runtime_heartbeat_producer_sends_from_service_at_its_period(channel, slave):
+    """``producer_heartbeat``: 0x700 + the runtime's node id, state OPERATIONAL, sent by
+    ``service()`` (the scan) once per ``period`` of the driver clock; none once closed."""
+    seen = []
+    listener = can.Bus(interface="virtual", channel=channel)
+    clock = FakeClock(0.0)
+    try:
+        with driver(channel, clock=clock, producer_heartbeat={"node_id": 100, "period": 0.5}) as d:
+            slave.wait_started()
+            for _ in range(3):              # t = 0, 0.2, 0.4: one heartbeat
+                d.service()
+                clock.t += 0.2
+            d.service()                     # t = 0.6: the second
+            assert d.stats.counters["heartbeats_tx"] == 2
+        d.service()                         # closed: nothing
+        while (m := listener.recv(timeout=0.2)) is not None:
+            if m.arbitration_id == 0x700 + 100:
+                seen.append(bytes(m.data))
+    finally:
+        listener.shutdown()
+    assert seen == [b"\x05", b"\x05"]
+
+
 def test_heartbeat_loss_is_bad_then_good_on_resume(channel, slave):
     clock = FakeClock(0.0)
     with driver(channel, clock, heartbeat_timeout=0.5) as d:
@@ -439,6 +462,8 @@ def test_registry_and_closed_driver(channel, slave):
         ({"heartbeat_time": 0.5, "heartbeat_timeout": 0.5}, "heartbeat_timeout"),
         ({"tx_mode": "sometimes"}, "tx_mode"),
         ({"sdo_timeout": 0}, "sdo_timeout"),
+        ({"producer_heartbeat": {"node_id": NODE, "period": 0.1}}, "must differ from the node"),
+        ({"producer_heartbeat": {"node_id": 1, "period": 0}}, "producer_heartbeat.period"),
     ],
 )
 def test_config_errors(kw, match):
