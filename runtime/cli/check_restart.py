@@ -50,7 +50,11 @@ def check_restart(args: argparse.Namespace, cfg) -> int:
     from runtime.config.build import build
     from runtime.restart import plan_start
 
-    rt = build(cfg, use_retain=False, use_config_trend=False)
+    try:
+        rt = build(cfg, use_retain=False, use_config_trend=False)
+    except Exception as exc:       # as 'run': a driver refusing its section
+        print(f"check-restart: cannot build the runtime: {exc}", file=sys.stderr)
+        return 1
     rcfg = cfg.schema.retain
     cold = bool(args.cold_start or (rcfg is not None and rcfg.cold_start))
     problems: list[str] = []
@@ -73,7 +77,7 @@ def check_restart(args: argparse.Namespace, cfg) -> int:
     plans = {f.output: plan_start(f) for f in facts}
     for f in facts:
         rb = f.read_back
-        if rb is not None and rb.quality is Quality.BAD:
+        if rb is not None and rb.quality is Quality.BAD and rt.drivers[f.driver] in opened:
             problems.append(f"driver {f.driver}: read-back of {f.output} is bad "
                             f"({rb.reason.value})")
     print(f"check-restart {args.config}: {where}; nothing is written")
