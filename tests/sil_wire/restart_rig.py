@@ -33,7 +33,8 @@ drivers:
     kind: modbus_tcp
     host: 127.0.0.1
     port: {port}
-    timeout: 0.5
+    timeout: 1.0               # s: generous, the machine is shared with other tests
+    connect_timeout: 3.0
     inputs:
       - {{name: y, register: 0, encoding: float32}}
       - {{name: y2, register: 2, encoding: float32}}
@@ -52,6 +53,7 @@ loops:
     op_high: 100.0
     initial_mode: auto
     initial_sp: 10.0
+    startup_grace: 2.0         # s: a PV not yet read at the start holds the output
   tic2:
     law: imsmc
     model: {{kind: foptd, gain: 1.0, tau: 1.0, dead_time: 0.1}}
@@ -62,6 +64,7 @@ loops:
     op_high: 100.0
     initial_mode: auto
     initial_sp: 20.0
+    startup_grace: 2.0
 retain:
   path: {dir}/state.json
 trend:

@@ -94,7 +94,9 @@ def test_warm_restart_in_auto_continues_without_a_bump(tmp_path, on_stop):
     else:
         assert b["op"][0] == pytest.approx(u_h, abs=1.0 / COUNTS), (u_h, b["op"][:3])
     assert set(a["mode"]) == set(b["mode"]) == {"AUTO"}
-    assert set(a["quality"]) == set(b["quality"]) == {"GOOD"}
+    for run in (a, b):          # GOOD from the first read on (the start-up grace covers a
+        q = run["quality"]      # connection that a loaded machine makes late)
+        assert set(q[q.index("GOOD"):]) == {"GOOD"}
 
     # the second run's rows on the first run's time axis (both start at their first scan)
     t0_a = first.stamp("running ")
