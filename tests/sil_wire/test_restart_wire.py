@@ -90,11 +90,13 @@ def test_warm_restart_in_auto_continues_without_a_bump(tmp_path, on_stop):
     assert "start: loop tic1: auto, output u starts at" in second.text()
     assert "from read-back" in second.text()
     if on_stop == "safe":
-        assert b["op"][0] == 0.0 and u_h > 1.0          # the bump the issue reported
+        assert b["op"][0] == pytest.approx(0.0, abs=1e-12) and u_h > 1.0   # the issue's bump
     else:
         assert b["op"][0] == pytest.approx(u_h, abs=1.0 / COUNTS), (u_h, b["op"][:3])
     assert set(a["mode"]) == set(b["mode"]) == {"AUTO"}
-    assert set(a["quality"]) == set(b["quality"]) == {"GOOD"}
+    for run in (a, b):          # GOOD from the first read on (the start-up grace covers a
+        q = run["quality"]      # connection that a loaded machine makes late)
+        assert set(q[q.index("GOOD"):]) == {"GOOD"}
 
     # the second run's rows on the first run's time axis (both start at their first scan)
     t0_a = first.stamp("running ")
@@ -179,3 +181,47 @@ def test_check_restart_says_what_a_restart_would_do_and_writes_nothing(rig, tmp_
     assert holding(sim.modbus_port, 100, 2) == regs
     assert (tmp_path / "state.json").read_bytes() == state
     assert not (tmp_path / "trend.csv").exists()
+
+
+def test_a_held_output_goes_safe_by_the_devices_watchdog_if_the_runtime_never_returns(tmp_path):
+    """``on_stop: hold`` + the simulated device's ``comm_timeout`` (1 s, safe value 1234 raw
+    for u): the register keeps the last output after the stop, then goes to its safe value
+    once nobody has written it for ``comm_timeout``, and the simulator logs it."""
+    import re
+
+    cfg, spec = write_rig(tmp_path, spec_extra=", comm_timeout: 1.0, comm_safe: {u: 1234}")
+    sim = simulator(spec)
+    try:
+        rt = run_for(cfg, sim.modbus_port, "run", 1.5)
+        last_u = rt.trend("tic1")["op"][-1]
+        held = round(last_u * COUNTS)
+        assert held != 1234 and holding(sim.modbus_port, 100, 1) == [held]
+        while holding(sim.modbus_port, 100, 1) == [held]:
+            assert time.time() - rt.stamp("planned stop") < 5.0, "the watchdog did not trip"
+            time.sleep(0.01)
+        time.sleep(0.3)     # u2 was written (its safe 5 %) at the stop, a little later
+        assert holding(sim.modbus_port, 100, 2) == [1234, 0]     # u2: its default safe 0
+    finally:
+        sim.stop()
+    # the simulator measures the silence from the actuator's last write; it checks every
+    # 0.01 s (a loaded machine may be later, never earlier)
+    m = re.search(r"comm watchdog: no write to u for ([0-9.]+) s \(comm_timeout 1 s\): u to "
+                  r"its safe value 1234", sim.stderr)
+    assert m, sim.stderr
+    assert 1.0 <= float(m.group(1)) <= 1.5
+
+
+def test_a_failed_start_is_a_planned_stop_and_does_not_undo_a_hold(rig):
+    """The operator interfaces cannot start (their port is in use): exit 1, the held output
+    is not written (the device keeps it), the safe one gets its safe value."""
+    cfg, sim = rig
+    run_for(cfg, sim.modbus_port, "first", 1.0)
+    held = holding(sim.modbus_port, 100, 1)[0]
+    write_holding(sim.modbus_port, 101, [1000])         # u2 moved by hand to 10 %
+    rt = Runtime(cfg, sim.modbus_port, "failed", "--set",
+                 f"interfaces={{modbus_view: {{host: 127.0.0.1, port: {sim.modbus_port}}}}}")
+    assert rt.wait() == 1
+    log = rt.text()
+    assert "cannot start the operator interfaces" in log
+    assert "driver plc: planned stop: held u (not written in this run); set safe u2 = 5" in log
+    assert holding(sim.modbus_port, 100, 2) == [held, 500]
