@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import struct
 import time
+from pathlib import Path
 
 
 def reference_regs(code: str, value, word_order: str = "big", byte_order: str = "big") -> list[int]:
@@ -36,3 +37,18 @@ class FakeClock:
 
     def __call__(self) -> float:
         return self.t
+
+
+_STATES = {"01": "ESTABLISHED", "02": "SYN_SENT"}
+
+
+def client_sockets(port: int) -> dict[int, str]:
+    """The client ends of TCP connections to ``port`` (remote port ``port``) that are open or
+    opening, from the kernel's table (/proc/net/tcp, every process): local port -> state."""
+    out = {}
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        f = line.split()
+        local, remote, state = f[1], f[2], f[3]
+        if int(remote.split(":")[1], 16) == port and state in _STATES:
+            out[int(local.split(":")[1], 16)] = _STATES[state]
+    return out

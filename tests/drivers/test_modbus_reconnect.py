@@ -19,25 +19,11 @@ import pytest
 
 from drivers.base import Quality
 from drivers.modbus import ModbusTcpDriver
+from tests.drivers.helpers import client_sockets
 
 REPO = Path(__file__).resolve().parents[2]
 SERVER = ("import time; from tests.drivers.modbus_server import ServerThread; "
           "s = ServerThread().start(); print(s.port, flush=True); time.sleep(3600)")
-_STATES = {"01": "ESTABLISHED", "02": "SYN_SENT"}
-
-
-def _client_sockets(port: int) -> dict[int, str]:
-    """This process's TCP sockets to 127.0.0.1:``port`` that are open or opening: local port
-    -> state (every socket of the machine is listed; ours are those with the remote port)."""
-    out = {}
-    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
-        f = line.split()
-        local, remote, state = f[1], f[2], f[3]
-        if int(remote.split(":")[1], 16) == port and state in _STATES:
-            out[int(local.split(":")[1], 16)] = _STATES[state]
-    return out
-
-
 @pytest.fixture
 def server():
     p = subprocess.Popen([sys.executable, "-c", SERVER], cwd=REPO, stdout=subprocess.PIPE,
@@ -67,7 +53,7 @@ def test_a_hung_server_gets_connections_at_the_backoff_never_two_at_once(server)
         while time.monotonic() < t_end:
             d.read_inputs(budget=0.06)
             scans += 1
-            now = _client_sockets(port)
+            now = client_sockets(port)
             seen |= set(now)
             most_at_once = max(most_at_once, len(now))
             time.sleep(period)
