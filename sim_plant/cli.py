@@ -59,8 +59,8 @@ from typing import Any
 from drivers.base import ConfigKeyError
 from drivers.point_config import suggest
 
-__all__ = ["ListenError", "add_serve_arguments", "apply_scenario", "build_device", "load_spec", "main",
-           "register", "run_serve"]
+__all__ = ["ListenError", "add_serve_arguments", "apply_scenario", "build_device",
+           "check_point_units", "load_spec", "main", "register", "run_serve"]
 
 log = logging.getLogger("sim_plant")
 
@@ -244,6 +244,9 @@ async def serve(spec: Mapping[str, Any], modbus: tuple[str, int] | None = None,
         raise ValueError("one device behind both Modbus and CAN would be ticked twice per scan; "
                          "run one simulator per transport")
     device = build_device(spec["device"], period)
+    for transport in ("modbus", "can"):
+        if spec.get(transport):
+            check_point_units(device, spec[transport], transport)
     scenario = scenario if scenario is not None else spec.get("scenario")
     if scenario is not None:
         apply_scenario(device, scenario)
@@ -292,6 +295,34 @@ async def serve(spec: Mapping[str, Any], modbus: tuple[str, int] | None = None,
         if server is not None:
             await server.stop()
     return 0
+
+
+def check_point_units(device: Any, section: Mapping[str, Any], transport: str) -> None:
+    """``ValueError`` when a point of the shared driver config and the device disagree on what
+    the wire carries: the point has a ``scaling`` (raw <-> EU) but the device gives (sensor)
+    or takes (actuator) the signal in EU, so the runtime would read 20 % as 20 counts; or the
+    device is raw (a transmitter, an actuator scaling) and the point has none. A device
+    without ``units()`` (a factory's) keeps its own contract."""
+    from drivers.scaling import Identity, scaling_from_config
+
+    units = device.units() if callable(getattr(device, "units", None)) else {}
+    wrong = []
+    for key, model in (("inputs", "sensor_model transmitter"),
+                       ("outputs", "actuator_model scaling")):
+        for point in section.get(key) or ():
+            if not isinstance(point, Mapping) or point.get("name") not in units:
+                continue
+            name, unit = point["name"], units[point["name"]]
+            scaled = not isinstance(scaling_from_config(point.get("scaling")), Identity)
+            if unit == "eu" and scaled:
+                wrong.append(f"{name!r} has a scaling but its channel has no {model}, so the "
+                             f"EU number would go on the wire as the raw value")
+            elif unit == "raw" and not scaled:
+                wrong.append(f"{name!r} has no scaling but its channel has a {model}, so the "
+                             f"runtime would take the raw value as EU")
+    if wrong:
+        raise ValueError(f"{transport}: the driver points and the device disagree: "
+                         + "; ".join(wrong))
 
 
 class ListenError(OSError):

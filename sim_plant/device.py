@@ -214,6 +214,17 @@ class PlantDevice:
                 r.sensor.step(r.y_add + r.sim.y)
 
     # -- I/O -------------------------------------------------------------------------------
+    def units(self) -> dict[str, str]:
+        """Per sensor and actuator signal, what :meth:`read` gives / :meth:`write` takes:
+        ``"raw"`` (a sensor with a transmitter, an actuator whose model has a ``scaling``) or
+        ``"eu"``."""
+        out = {n: "raw" if r.sensor is not None and r.sensor.sensor.transmitter is not None else "eu"
+               for n, r in self._by_y.items()}
+        for n in self._u:
+            model = self._act_models.get(n)
+            out[n] = "raw" if model is not None and model.scaling is not None else "eu"
+        return out
+
     def read(self, names: Iterable[str]) -> dict[str, float | tuple[float, float] | None]:
         """Raw sensor values: the transmitter's raw value (or EU without a transmitter);
         ``None`` for an unknown name or a sensor giving no value; ``(value, t)`` for a

@@ -11,14 +11,19 @@ register, so BADC/DCBA are checked against libmodbus in tests/drivers/test_modbu
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
+import sys
 import time
+from pathlib import Path
 
 import pytest
 
 from tests.peers import peer_program
 from tests.sil_wire.rig import SimProcess
+
+REPO = Path(__file__).resolve().parents[2]
 
 SPEC = {
     "description": "three channels behind float32 ABCD / CDAB and S7-card int16 registers",
@@ -113,3 +118,28 @@ def test_mbpoll_writes_the_actuators_and_the_plant_answers(plant):
     assert settles(plant, 0, 155.0, *Y_ABCD) == pytest.approx(155.0, abs=1e-3)   # 150 + 2 * 2.5
     assert settles(plant, 2, 12442, "-t", "3", tol=0) == 12442   # round(27648 * 45 / 100)
     assert settles(plant, 4, -10.0, *W_CDAB) == pytest.approx(-10.0, abs=1e-3)  # -7.5 - 2.5
+
+
+def test_a_scaling_the_device_does_not_apply_is_refused(tmp_path):
+    """Found by the mbpoll test: the simulator serves raw values, so an S7-scaled point on a
+    channel without a transmitter put 20 (EU) in the register, which the runtime read as 20
+    counts (0.07 %) without a word. Now ``smcrt sim-plant`` refuses such a SPEC, naming each
+    point, and starts nothing; a raw channel behind an unscaled point likewise."""
+    spec = json.loads(json.dumps(SPEC))
+    channels = spec["device"]["channels"]
+    del channels[1]["sensor_model"], channels[1]["actuator_model"]          # z, v now in EU
+    channels[2]["sensor_model"] = {"transmitter": {"eu": [-20, 0]}}         # w now raw mA
+    path = tmp_path / "spec.json"
+    path.write_text(json.dumps(spec))
+    r = subprocess.run([sys.executable, "-m", "runtime.cli.main", "sim-plant", str(path),
+                        "--modbus", "127.0.0.1:0"], cwd=REPO, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2 and r.stdout == "", r.stdout
+    assert r.stderr == (
+        "sim-plant: error: modbus: the driver points and the device disagree: "
+        "'z' has a scaling but its channel has no sensor_model transmitter, so the EU number "
+        "would go on the wire as the raw value; "
+        "'w' has no scaling but its channel has a sensor_model transmitter, so the runtime "
+        "would take the raw value as EU; "
+        "'v' has a scaling but its channel has no actuator_model scaling, so the EU number "
+        "would go on the wire as the raw value\n")
