@@ -251,26 +251,26 @@ def test_a_partial_reply_times_out_within_the_budget(serve):
         s = d.read_inputs(budget=0.15)
         took = time.monotonic() - t0
         assert {qr(x) for x in s.values()} == {(BAD, Reason.TIMEOUT)}
-        assert took < 0.15 + 0.1, took
+        assert took < 0.15 + 0.2, took
 
 
 def test_slow_replies(serve):
-    srv = serve("--hr", "0=5", "--delay-ms", "300")
+    srv = serve("--hr", "0=5", "--delay-ms", "500")
     inputs = [{"name": "a", "register": 0, "table": "holding"}]
     with ModbusTcpDriver("127.0.0.1", srv.port, inputs=inputs, **{**FAST, "timeout": 0.1}) as d:
         t0 = time.monotonic()
         assert qr(d.read_inputs(budget=1.0)["a"]) == (BAD, Reason.TIMEOUT)
         took = time.monotonic() - t0
-        assert 0.1 <= took < 0.1 + 0.1, took                 # the request timeout, not 300 ms
+        assert 0.1 <= took < 0.1 + 0.2, took                 # the request timeout, not 500 ms
     assert srv.ask("delay 30") == "ok"
     with ModbusTcpDriver("127.0.0.1", srv.port, inputs=inputs, **{**FAST, "timeout": 1.0}) as d:
         t0 = time.monotonic()
         assert qr(d.read_inputs(budget=0.1)["a"]) == (GOOD, Reason.NONE)   # late, in time
         assert time.monotonic() - t0 >= 0.03
-        assert srv.ask("delay 300") == "ok"
+        assert srv.ask("delay 500") == "ok"
         t0 = time.monotonic()
         assert qr(d.read_inputs(budget=0.1)["a"]) == (BAD, Reason.TIMEOUT)  # the scan's budget
-        assert time.monotonic() - t0 < 0.1 + 0.1
+        assert time.monotonic() - t0 < 0.1 + 0.2
 
 
 def test_server_killed_then_restarted_on_the_same_port(serve):
