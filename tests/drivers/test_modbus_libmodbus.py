@@ -314,3 +314,22 @@ def test_a_hung_server_gets_no_reconnect_storm(serve):
     assert len(seen) <= bound and most_at_once <= 1, (len(seen), most_at_once)
     # the server's own count: its first link, those queued while stopped, the one now answered
     assert srv.stats()["accepted"] <= 1 + bound + 1
+
+
+def test_a_server_that_reads_and_never_answers(serve):
+    """``--fault hang``: the process runs and reads every request, answering none (a hung
+    application, not a stopped process): TIMEOUT each call, new connections at the backoff."""
+    srv = serve("--hr", "0=4", "--fault", "hang")
+    inputs = [{"name": "a", "register": 0, "table": "holding"}]
+    with ModbusTcpDriver("127.0.0.1", srv.port, inputs=inputs, timeout=0.05,
+                         connect_timeout=0.5, backoff_min=0.1, backoff_max=1.0) as d:
+        t_end, reasons = time.monotonic() + 2.0, set()
+        while time.monotonic() < t_end:
+            reasons.add(d.read_inputs(budget=0.06)["a"].reason)
+            time.sleep(0.01)
+        assert reasons <= {Reason.TIMEOUT, Reason.COMMS_LOST} and Reason.TIMEOUT in reasons
+        got = srv.stats()
+        # backoff 0.1, 0.2, 0.4, 0.8, 1 s after each timeout: at most 6 links in 2 s
+        assert 2 <= got["accepted"] <= 6 and got["requests"] == got["accepted"], got
+        assert srv.ask("fault normal") == "ok"
+        assert wait_until(lambda: d.read_inputs(budget=0.5)["a"].good, 5.0)
