@@ -123,10 +123,12 @@ def expected(dbc: Path, points: list[dict], d: CanDriver, msgs, age: float) -> d
             elif m.arbitration_id & CAN_ERR_RESTARTED:
                 bus_off = False
             continue
+        if m.is_remote_frame:          # no data: counted and ignored (drivers/can.py)
+            continue
         key = (m.arbitration_id, m.is_extended_id)
         if key in keys:
             bus_off = False
-            last[key] = bytes(m.data) if not m.is_remote_frame else b""
+            last[key] = bytes(m.data)
     out = {}
     for p in points:
         msg = by_signal[p["signal"]]
