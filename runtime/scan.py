@@ -344,7 +344,7 @@ class Executive:
                  tasks: Iterable[Task] = (Task(),), clock: Clock | None = None,
                  watchdog_factor: float | None = None, io_budget: float = 0.4,
                  housekeeping: Iterable[Callable[[Executive, float], None]] = (),
-                 heartbeats: Iterable = ()):
+                 heartbeats: Iterable = (), events: deque | None = None):
         if not (period > 0 and math.isfinite(period)):
             raise ValueError(f"period must be > 0 s, got {period!r}")
         self.period_ns = int(round(period * 1e9))
@@ -395,7 +395,8 @@ class Executive:
         self._overrun_log_next = 0.0
         self._overruns_unlogged = 0
         self.write_results: dict[str, Sample] = {}
-        self.events: deque = deque(maxlen=1000)
+        #: every alarm event of the blocks and the runtime (bounded; a journal may follow it)
+        self.events: deque = events if events is not None else deque(maxlen=1000)
         self.command_log: deque = deque(maxlen=1000)
         for b in self.loops:
             b.block.alarms.events = self.events

@@ -278,7 +278,7 @@ def cmd_bumptest(args: argparse.Namespace) -> int:
     clock_name = "lockstep simulation" if args.lockstep else "real time"
     rt = build(cfg, clock=VirtualClock() if args.lockstep else RealTimeClock(),
                trend_path=args.trend, trend_append=False, use_retain=False,
-               use_config_trend=False)
+               use_config_trend=False, use_journal=False)
     notes = list(rt.notes)
     if args.scenario:
         from runtime.config.scenario import load_scenario

@@ -51,7 +51,7 @@ def check_restart(args: argparse.Namespace, cfg) -> int:
     from runtime.restart import plan_start
 
     try:
-        rt = build(cfg, use_retain=False, use_config_trend=False)
+        rt = build(cfg, use_retain=False, use_config_trend=False, use_journal=False)
     except Exception as exc:       # as 'run': a driver refusing its section
         print(f"check-restart: cannot build the runtime: {exc}", file=sys.stderr)
         return 1

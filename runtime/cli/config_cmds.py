@@ -335,7 +335,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         print("sim: the config's trend is not written in a simulation (use --out)",
               file=sys.stderr)
     rt = build(cfg, clock=VirtualClock(), trend_path=args.out, trend_append=False,
-               use_retain=False, history=True, use_config_trend=False)
+               use_retain=False, history=True, use_config_trend=False, use_journal=False)
     for note in rt.notes:
         print(f"sim: {note}", file=sys.stderr)
     if rt.lockstep:

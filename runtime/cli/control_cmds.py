@@ -1,4 +1,4 @@
-"""``smcrt status | set | mode | output | ack``: talk to a running runtime's control socket.
+"""``smcrt status | set | mode | output | ack | shelve | unshelve``: talk to a running runtime's control socket.
 
 Exit codes: 0 applied / status read, 1 refused by the runtime, 2 bad usage, 3 no runtime
 listening on the socket.
@@ -131,3 +131,18 @@ def register(sub) -> None:
     p.add_argument("loop", nargs="?", default=None)
     p.add_argument("--alarm", default=None, help="only this alarm")
     p.set_defaults(func=lambda a: _command(a, a.loop, "ack", a.alarm))
+
+    p = sub.add_parser("shelve")
+    _add_socket(p)
+    p.add_argument("loop", help="the loop, or - for a runtime alarm (comms:DRIVER, ...)")
+    p.add_argument("alarm")
+    p.add_argument("seconds", type=float, help="how long (at most the loop's max_shelve)")
+    p.set_defaults(func=lambda a: _command(a, None if a.loop == "-" else a.loop, "shelve",
+                                           {"alarm": a.alarm, "duration": a.seconds}))
+
+    p = sub.add_parser("unshelve")
+    _add_socket(p)
+    p.add_argument("loop", help="the loop, or - for a runtime alarm")
+    p.add_argument("alarm")
+    p.set_defaults(func=lambda a: _command(a, None if a.loop == "-" else a.loop, "unshelve",
+                                           a.alarm))

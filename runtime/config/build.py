@@ -32,6 +32,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from drivers.base import Driver
+from runtime.alarm_journal import AlarmJournal, JournalEvents
 from runtime.block import AlarmLimits, LawSpec, LoopBlock, LoopConfig
 from runtime.clock import Clock, RealTimeClock, VirtualClock
 from runtime.config.loader import ConfigError, Issue
@@ -113,6 +114,8 @@ class Runtime:
     cold_start: bool = False
     #: per driver, what the last :meth:`shutdown` did to its outputs
     stop_reports: dict = field(default_factory=dict)
+    journal: AlarmJournal | None = None
+    """The alarm journal (``alarm_journal`` section), closed by :meth:`shutdown`."""
     online: object = None
     """The :class:`runtime.online_change.Reloader` of ``smcrt run`` (reload, diff, apply)."""
 
@@ -202,6 +205,8 @@ class Runtime:
             self.trend.close()
         if self.retain is not None:
             self.retain.close(self.executive)   # the final save: synchronous, with fsync
+        if self.journal is not None:
+            self.journal.close()
         return failed
 
 
@@ -282,7 +287,8 @@ def _default_safe_values(driver: Driver, safe: dict[str, float]) -> None:
 
 def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path | None = None,
           trend_append: bool = True, use_retain: bool = True, cold_start: bool = False,
-          history: bool = False, use_config_trend: bool = True) -> Runtime:
+          history: bool = False, use_config_trend: bool = True,
+          use_journal: bool = True) -> Runtime:
     """Build the runtime of ``config`` on ``clock``; nothing is opened.
 
     Args:
@@ -294,6 +300,8 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
             ``cold_start`` or the config's ``retain.cold_start``).
         history: keep every scan's SP/PV/OP in memory (:class:`History`) for metrics.
         use_config_trend: honour the config's ``trend`` section.
+        use_journal: honour the config's ``alarm_journal`` section (the plant's alarm history:
+            a simulation or a test on the side does not write it).
     """
     from drivers.registry import create_driver
 
@@ -374,16 +382,25 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
                             background=not isinstance(clock, VirtualClock))
         hooks.append(retain)
 
+    journal = events = None
+    jcfg = schema.alarm_journal if use_journal else None
+    if jcfg is not None:
+        journal = AlarmJournal(config.resolve(("alarm_journal", "path"), jcfg.path),
+                               max_bytes=jcfg.max_bytes, backups=jcfg.backups)
+        events = JournalEvents(journal)
     ex = Executive(period, drivers, bindings, tasks=tasks, clock=clock,
                    watchdog_factor=schema.scan.watchdog_factor,
                    io_budget=schema.scan.io_budget, housekeeping=hooks,
-                   heartbeats=heartbeats_from_config(schema.heartbeat, config.drivers))
+                   heartbeats=heartbeats_from_config(schema.heartbeat, config.drivers),
+                   events=events)
     if lockstep and not isinstance(clock, VirtualClock):
         rt_notes.append(f"lockstep driver(s) {', '.join(lockstep)} on a "
                         f"{type(clock).__name__}: the simulator still advances one period per "
                         "scan")
-    return Runtime(config, ex, drivers, blocks, devices, loads, sensors, trend, retain, hist,
-                   rt_notes, lockstep, retained_loops, cold)
+    rt = Runtime(config, ex, drivers, blocks, devices, loads, sensors, trend, retain, hist,
+                 rt_notes, lockstep, retained_loops, cold)
+    rt.journal = journal
+    return rt
 
 
 def check_lockstep(config: Config) -> list[str]:

@@ -181,6 +181,15 @@ class TrendSchema(_Model):
     flush_every: Seconds | None = 1.0
 
 
+class AlarmJournalSchema(_Model):
+    """The alarm journal (:mod:`runtime.alarm_journal`): ``path`` (relative to the config's
+    directory), rotated above ``max_bytes`` (0: never) keeping ``backups`` files."""
+
+    path: str
+    max_bytes: Annotated[int, Field(ge=0)] = 10 * 1024 * 1024
+    backups: Annotated[int, Field(ge=0, le=1000)] = 5
+
+
 class SimSchema(_Model):
     """Defaults of ``smcrt sim`` for this configuration."""
 
@@ -195,6 +204,7 @@ class ConfigSchema(_Model):
     loops: dict[Name, LoopSchema] = {}
     retain: RetainSchema | None = None
     trend: TrendSchema | None = None
+    alarm_journal: AlarmJournalSchema | None = None
     sim: SimSchema | None = None
     heartbeat: dict[Name, HeartbeatSchema] | None = None
     """Driver name -> its heartbeat point (:mod:`runtime.heartbeat`)."""

@@ -48,7 +48,8 @@ from drivers.base import DriverContext
 from drivers.point_config import suggest
 from runtime.config.loader import ConfigError, Document, Issue, Path_, apply_overrides, load_yaml
 from runtime.config.schema import (
-    NAME_RE, ConfigSchema, LoopSchema, RetainSchema, ScanSchema, SimSchema, TrendSchema,
+    NAME_RE, AlarmJournalSchema, ConfigSchema, LoopSchema, RetainSchema, ScanSchema, SimSchema,
+    TrendSchema,
 )
 from runtime.models import MAX_DEAD_TIME_SAMPLES, ProcessModel
 
@@ -356,6 +357,7 @@ class _Validator:
             specs = self.loops(loop_schemas, scan, tasks, drivers)
         retain = self.file_section("retain", RetainSchema, data)
         trend = self.file_section("trend", TrendSchema, data)
+        journal = self.file_section("alarm_journal", AlarmJournalSchema, data)
         sim = None
         if data.get("sim") is not None:
             sim = validate_model(SimSchema, data["sim"], ("sim",), self.doc, self.issues)
@@ -371,7 +373,8 @@ class _Validator:
             return None
         schema = ConfigSchema.model_construct(
             description=data.get("description", ""), scan=scan, drivers=dict(data["drivers"]),
-            loops=loop_schemas, retain=retain, trend=trend, sim=sim, heartbeat=heartbeat,
+            loops=loop_schemas, retain=retain, trend=trend, alarm_journal=journal, sim=sim,
+            heartbeat=heartbeat,
             interfaces=interfaces)
         return Config(self.doc.file, self.doc, schema, drivers or {}, specs, tasks or {})
 

@@ -33,11 +33,13 @@ def test_every_offline_row_needs_a_restart_with_its_reason(pattern):
 
 
 @pytest.mark.parametrize("path", [
-    ("drivers", "plant", "outputs", "u", "on_stop"),      # being added on another branch
-    ("loops", "tic1", "track"),                            # idem
+    ("drivers", "plant", "outputs", "u", "comm_timeout"),  # no such key: not in the table
+    ("loops", "tic1", "track"),                            # a new input: a restart
+    ("heartbeat", "plc"),
     ("a_section_added_later",),
 ])
 def test_a_setting_not_in_the_table_needs_a_restart(path):
+    """(``on_stop`` is in the table: a point setting, applied with the point)."""
     online, reason = classify(path, "safe", "hold")
     assert not online and "restart" in reason
 
