@@ -29,7 +29,10 @@ opens a session and reads (and a fresh Modbus connection reads): a refusal is a 
 The scan's figures per phase come from the runtime itself, through the control socket:
 ``stats_reset`` at the window's start and at its end returns the task statistics of exactly
 the scans in between (start latency and execution time p50/p99/p99.9/max, overruns, skipped
-periods) and starts them afresh. The 1-minute load average is read at each phase's start and
+periods) and starts them afresh. Per phase, the CPU share of the runtime's two processes and
+the machine's steal time (the hypervisor running another guest while this one had work:
+/proc/stat; on a shared virtual machine it, not the load average, decides whether a phase's
+latencies say anything about the runtime). The 1-minute load average is read at each phase's start and
 end (other jobs may share the machine).
 
 ``status_cost`` (in this process, before the run): what serving one control-socket ``status``
@@ -617,6 +620,13 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / _TICK       # utime, stime (proc(5))
 
 
+def _cpu_ticks() -> tuple[int, int]:
+    """(all, steal) CPU ticks of the machine since boot (/proc/stat, ``cpu`` line): steal is
+    the time the hypervisor ran another guest while this one had work (proc(5))."""
+    f = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    return sum(f[:8]), f[7]
+
+
 def _processes(runtime_pid: int) -> dict[str, int]:
     """The runtime's processes: ``scan`` (``smcrt run``) and its child, ``interfaces``."""
     procs = {"scan": runtime_pid}
@@ -723,6 +733,7 @@ def run(args) -> dict:
                 load0 = loadavg1()
                 procs = _processes(proc.pid)
                 cpu0 = {k: _cpu_seconds(pid) for k, pid in procs.items()}
+                ticks0 = _cpu_ticks()
                 trips = control(sock, "stats_reset")["watchdog_trips"]
                 t0 = time.monotonic()
                 time.sleep(args.phase)
@@ -730,6 +741,8 @@ def run(args) -> dict:
                 t1 = time.monotonic()
                 cpu = {k: (_cpu_seconds(pid) - cpu0[k]) / (t1 - t0) * 100
                        for k, pid in procs.items()}
+                ticks1 = _cpu_ticks()
+                steal = 100.0 * (ticks1[1] - ticks0[1]) / max(1, ticks1[0] - ticks0[0])
                 load1 = loadavg1()
                 lockout = asyncio.run(probe(url, "127.0.0.1", modbus_port))
                 results: dict[str, list] = {}
@@ -739,7 +752,7 @@ def run(args) -> dict:
                 phases[name] = {"seconds": t1 - t0, "attackers_not_ready": not_ready,
                                 "loadavg1_start": load0,
                                 "loadavg1_end": load1, "scan": _scan_figures(status, trips),
-                                "cpu_percent": cpu,
+                                "cpu_percent": cpu, "steal_percent": steal,
                                 "window": [t0, t1], "probe": lockout,
                                 "attacks": {r: _attack_summary(r, v) for r, v in results.items()}}
                 print(f"phase {name}: done", file=sys.stderr)
@@ -825,7 +838,8 @@ def _table(res: dict) -> str:
         + (f"scan SCHED_FIFO {res['scan_priority']}" if res["scan_priority"]
            else "scan at normal scheduling"),
         "phase      load  scans overruns wd  lat p50   p99  p99.9    max us  p99/idle  "
-        "opcua p99/max ms fail  modbus p99/max ms fail  lockout  cpu % (scan, interfaces)",
+        "opcua p99/max ms fail  modbus p99/max ms fail  lockout  cpu % (scan, interfaces)  "
+        "steal %",
     ]
     for name, ph in res["phases"].items():
         s, lat = ph["scan"], ph["scan"]["start_latency_us"]
@@ -841,7 +855,8 @@ def _table(res: dict) -> str:
             f"{ua_r.get('failed', 0):4d}  {mb_r.get('p99_ms', math.nan):8.1f}/"
             f"{mb_r.get('max_ms', math.nan):7.1f} {mb_r.get('failed', 0):4d}  "
             f"{','.join(locked) or 'no':7s}  "
-            + ", ".join(f"{v:.0f}" for v in ph.get("cpu_percent", {}).values()))
+            + ", ".join(f"{v:.0f}" for v in ph.get("cpu_percent", {}).values())
+            + f"  {ph.get('steal_percent', math.nan):.0f}")
     for name, ph in res["phases"].items():
         for role, a in ph["attacks"].items():
             lines.append(f"  {name}/{role}: " + json.dumps(a, default=str))

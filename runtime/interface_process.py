@@ -9,9 +9,11 @@ options, so it and its children keep the normal policy and every CPU) starts::
 
 with two inherited ``SOCK_SEQPACKET`` sockets: ``DATA`` is the channel of
 :mod:`runtime.interface_channel` (snapshots and commands, read by the scan thread);
-``CONTROL`` carries the child's ``["ready", [description, ...]]``, ``["error", text]`` and
-``["heartbeat"]`` to the supervisor (JSON: the scan process never unpickles what the process
-facing the network sends). The static facts (every kind's validated section and
+``CONTROL`` carries the child's ``["ready", [description, ...]]``, ``["error", text]``,
+``["heartbeat"]`` and ``["reconfigured", kind, ok, message]`` to the supervisor (JSON: the scan
+process never unpickles what the process facing the network sends), and the supervisor's
+``["reconfigure", kind, SECTION]`` (an online change, :meth:`InterfaceProcess.reconfigure`;
+the section pickled, base64) to the child. The static facts (every kind's validated section and
 its file-name resolver, :class:`~runtime.interface_channel.ScanFacts`, the newest snapshot,
 the heartbeat interval) are pickled on the child's stdin: the child never reads the YAML.
 
@@ -26,18 +28,20 @@ of file on its sockets). Its log lines go to the same stderr, prefixed ``interfa
 
 from __future__ import annotations
 
+import base64
 import ctypes
 import json
 import logging
 import os
 import pickle
+import queue
 import signal
 import socket
 import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from runtime.interface_channel import ScanEnd, ScanFacts, ScanLink, channel
 from runtime.interfaces import Interface, InterfaceContext, Interfaces, InterfaceSchema, Seconds
@@ -130,6 +134,8 @@ class InterfaceProcess(Interface):
         self._ctl: socket.socket | None = None
         self._retired: socket.socket | None = None      # the last child's data socket
         self._stop = threading.Event()
+        self._replies: queue.Queue = queue.Queue()      # the child's "reconfigured" answers
+        self._reconfiguring = threading.Lock()
         self._first = threading.Event()
         self._first_error: str | None = None
         self._thread: threading.Thread | None = None
@@ -245,11 +251,35 @@ class InterfaceProcess(Interface):
                 return f"{proc.pid} exited ({_exit_text(proc.wait())})"
             if msg:
                 last = time.monotonic()
+                if msg[0] == "reconfigured":
+                    self._replies.put(msg[1:])
             elif time.monotonic() - last > self.heartbeat_timeout:
                 proc.kill()
                 return (f"{proc.pid} sent no heartbeat for {self.heartbeat_timeout:g} s (hung): "
                         "killed")
         return "stopped"
+
+    def reconfigure(self, kind: str, section, timeout: float = 5.0) -> tuple[bool, str]:
+        """Serve ``kind`` with ``section`` from now on (an online change of what the
+        interface can change without a new process: :mod:`runtime.online_change` decides):
+        the running child applies it in place, a child started later starts with it.
+        ``(ok, message)``; the caller's thread waits at most ``timeout`` s."""
+        self.kinds = tuple(replace(k, section=section) if k.kind == kind else k
+                           for k in self.kinds)
+        with self._reconfiguring:
+            ctl = self._ctl
+            if ctl is None or self.end is None or self.end.fault is not None:
+                return True, f"{kind}: the interface process restarts with the new settings"
+            while not self._replies.empty():
+                self._replies.get_nowait()              # a late answer to an earlier call
+            body = base64.b64encode(pickle.dumps(section)).decode()
+            try:
+                ctl.send(json.dumps(["reconfigure", kind, body]).encode())
+                got, ok, message = self._replies.get(timeout=timeout)
+            except (OSError, queue.Empty):
+                return False, (f"{kind}: the interface process did not answer within "
+                               f"{timeout:g} s; its next start takes the new settings")
+            return bool(ok), f"{got}: {message}"
 
     def _recv(self):
         """The next control message; ``None`` at end of file (the child is gone)."""
@@ -334,6 +364,29 @@ def build_served(kinds, link: ScanLink) -> Interfaces:
     return Interfaces(None, members)
 
 
+def _reconfigurations(ctl: socket.socket, ifaces: Interfaces) -> None:
+    """The child's side of :meth:`InterfaceProcess.reconfigure`: apply, answer."""
+    while True:
+        try:
+            data = ctl.recv(1 << 20)
+        except OSError:
+            return
+        if not data:
+            return
+        try:
+            _, kind, body = json.loads(data)
+            section = pickle.loads(base64.b64decode(body))
+            notes = ifaces[kind].reconfigure(section)
+            answer = ["reconfigured", kind, True, "; ".join(notes) or "applied"]
+        except Exception as exc:            # an interface refusing must not end the child
+            log.exception("reconfigure: %s", exc)
+            answer = ["reconfigured", locals().get("kind", "?"), False, str(exc)]
+        try:
+            ctl.send(json.dumps(answer).encode())
+        except OSError:
+            return
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     _die_with_parent()
@@ -358,6 +411,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         ctl.send(json.dumps(["ready", [d for d in (i.describe() for i in ifaces.values())
                                        if d]]).encode())
+        threading.Thread(target=_reconfigurations, args=(ctl, ifaces), daemon=True,
+                         name="reconfigure").start()
         threads = [i for i in ifaces.values() if hasattr(i, "responsive")]
         while not (stop.wait(facts.heartbeat) or link.closed.is_set()):
             if all(i.responsive(facts.heartbeat) for i in threads):

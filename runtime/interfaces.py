@@ -197,6 +197,12 @@ class Interface:
     def stop(self) -> None:
         raise NotImplementedError
 
+    def reconfigure(self, section: BaseModel) -> list[str]:
+        """Take the settings of ``section`` that change without a new process (an online
+        change: :data:`runtime.online_change.ONLINE` lists them); notes of what changed.
+        ``ValueError`` when this interface changes nothing online."""
+        raise ValueError(f"{type(self).__name__} takes its settings when it starts: restart")
+
     def describe(self) -> str | None:
         """Where it serves, for the READY status (``"OPC UA opc.tcp://..."``), after start."""
         return None
@@ -294,6 +300,22 @@ class Interfaces(Mapping):
             self.stop()
             raise
 
+    def reconfigure(self, kind: str, section: BaseModel) -> tuple[bool, str]:
+        """An online change of ``kind``'s settings: by the member in this process, or by the
+        interface process serving it. ``(ok, message)``."""
+        member = self._members.get(kind)
+        if member is None:
+            member = next((m for m in self._members.values()
+                           if kind in (k.kind for k in getattr(m, "kinds", ()))), None)
+            if member is None:
+                return False, f"no interface {kind!r} runs"
+            return member.reconfigure(kind, section)
+        try:
+            notes = member.reconfigure(section)
+        except ValueError as exc:
+            return False, f"{kind}: {exc}"
+        return True, f"{kind}: " + ("; ".join(notes) or "no change")
+
     def status(self) -> str:
         """``running: N loop(s), <each interface's description>``."""
         parts = [f"{len(self.executive.blocks)} loop(s)"]
@@ -360,6 +382,14 @@ class InterfaceThread(Interface):
             raise TimeoutError(f"{self.thread_name} did not start within {timeout} s")
         if self._error is not None:
             raise self._error
+
+    def reconfigure(self, section: BaseModel) -> list[str]:
+        """``write_timeout`` (s) of the writes from now on."""
+        notes = []
+        if section.write_timeout != self.write_timeout:
+            notes.append(f"write_timeout {self.write_timeout:g} -> {section.write_timeout:g} s")
+            self.write_timeout = float(section.write_timeout)
+        return notes
 
     def stop(self, timeout: float = 10.0) -> None:
         self.scan.unsubscribe(self._on_snapshot)

@@ -113,6 +113,10 @@ class ModbusViewSchema(InterfaceSchema):
     max_connections: Annotated[int, Field(ge=1, le=1024)] = 16
 
 
+def _show_writable(writable: dict[str, set[str]]) -> dict[str, list[str]]:
+    return {loop: sorted(actions) for loop, actions in sorted(writable.items())}
+
+
 def _networks(allow) -> list:
     """The ``allow`` entries as networks (:class:`ConfigKeyError` at the entry that is no
     address or network)."""
@@ -175,28 +179,35 @@ class ModbusView(InterfaceThread):
         self.u32 = RegisterFormat("uint32", word_order)
         self.u16 = RegisterFormat("uint16")
         self.loops = list(self._configs)
-        self.writable: dict[str, set[str]] = {}
-        for loop, actions in (writable or {}).items():
-            if loop not in self._configs:
-                raise ValueError(f"writable: unknown loop {loop!r}")
-            bad = set(actions) - set(WRITABLE)
-            if bad:
-                raise ValueError(f"writable.{loop}: {sorted(bad)} not among {list(WRITABLE)}")
-            self.writable[loop] = set(actions)
+        self.writable = self._writable(writable or {})
         self.size = loop_base(len(self.loops))
-        # register -> (loop, field) for every register of a writable field
-        self._write_map: dict[int, tuple[str, str]] = {}
-        for i, loop in enumerate(self.loops):
-            for fname, (off, enc, action) in LOOP_FIELDS.items():
-                if action in self.writable.get(loop, ()):
-                    n = 2 if enc == "float32" else 1
-                    for r in range(n):
-                        self._write_map[loop_base(i) + off + r] = (loop, fname)
+        self._write_map = self._writable_registers(self.writable)
         self.registers = [0] * self.size
         self.server = ModbusTcpServer(self.registers, self._write, host=host, port=self.port,
                                       unit_ids=self.unit_ids, allowed=self.allowed,
                                       idle_timeout=idle_timeout,
                                       max_connections=max_connections)
+
+    def _writable(self, writable: dict) -> dict[str, set[str]]:
+        out = {}
+        for loop, actions in writable.items():
+            if loop not in self._configs:
+                raise ValueError(f"writable: unknown loop {loop!r}")
+            bad = set(actions) - set(WRITABLE)
+            if bad:
+                raise ValueError(f"writable.{loop}: {sorted(bad)} not among {list(WRITABLE)}")
+            out[loop] = set(actions)
+        return out
+
+    def _writable_registers(self, writable: dict[str, set[str]]) -> dict[int, tuple[str, str]]:
+        """register -> (loop, field) for every register of a writable field."""
+        out = {}
+        for i, loop in enumerate(self.loops):
+            for fname, (off, enc, action) in LOOP_FIELDS.items():
+                if action in writable.get(loop, ()):
+                    for r in range(2 if enc == "float32" else 1):
+                        out[loop_base(i) + off + r] = (loop, fname)
+        return out
 
     thread_name = "modbus-view"
     config_schema = ModbusViewSchema
@@ -220,6 +231,37 @@ class ModbusView(InterfaceThread):
 
     def describe(self) -> str:
         return f"Modbus {self.host}:{self.port}"
+
+    def reconfigure(self, section: ModbusViewSchema) -> list[str]:
+        """Online: ``allow``, ``accept_unit_ff``, ``writable``, ``write_timeout``,
+        ``idle_timeout``, ``max_connections`` (a connection already open stays; the new
+        limits apply to what comes next). Everything else needs a new process."""
+        fixed = {"host": self.host, "port": self.port, "device_id": self.device_id,
+                 "word_order": self.f32.word_order}
+        moved = [k for k, v in fixed.items() if getattr(section, k) != v]
+        if moved:
+            raise ValueError(f"{', '.join(moved)} change(s) need a restart")
+        notes = super().reconfigure(section)
+        allow, writable = _networks(section.allow), self._writable(section.writable)
+        write_map = self._writable_registers(writable)
+        srv = self.server
+        if allow != self.allow:
+            notes.append(f"allow {[str(a) for a in self.allow]} -> {section.allow}")
+        self.allow = allow
+        unit_ids = (self.device_id, UNIT_THIS_DEVICE) if section.accept_unit_ff else (self.device_id,)
+        if unit_ids != self.unit_ids:
+            notes.append(f"unit ids {self.unit_ids} -> {unit_ids}")
+        self.unit_ids = srv.unit_ids = unit_ids
+        if writable != self.writable:
+            notes.append(f"writable {_show_writable(self.writable)} -> "
+                         f"{_show_writable(writable)}")
+        self.writable, self._write_map = writable, write_map
+        for key in ("idle_timeout", "max_connections"):
+            new = getattr(section, key)
+            if getattr(srv, key) != new:
+                notes.append(f"{key} {getattr(srv, key):g} -> {new:g}")
+                setattr(srv, key, type(getattr(srv, key))(new))
+        return notes
 
     # -- the register image --------------------------------------------------------------------
     def _header_regs(self, snap: dict) -> list[int]:

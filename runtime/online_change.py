@@ -81,6 +81,13 @@ ONLINE: dict[str, str] = {
     "retain.period": "retain", "retain.min_interval": "retain",
     "retain.op_interval": "retain", "retain.backup": "retain", "retain.fsync": "retain",
     "retain.cold_start": "none",                    # read at start only
+    # interface settings that change without a new process (each interface's reconfigure)
+    "interfaces.modbus_view.allow": "interface", "interfaces.modbus_view.writable": "interface",
+    "interfaces.modbus_view.accept_unit_ff": "interface",
+    "interfaces.modbus_view.write_timeout": "interface",
+    "interfaces.modbus_view.idle_timeout": "interface",
+    "interfaces.modbus_view.max_connections": "interface",
+    "interfaces.opcua.write_timeout": "interface",
 }
 """What may change online: a path pattern -> how :meth:`Plan.apply` applies it."""
 
@@ -258,6 +265,7 @@ class Plan:
     trend: dict = field(default_factory=dict)
     retain: dict = field(default_factory=dict)
     store: dict = field(default_factory=dict)
+    interfaces: dict = field(default_factory=dict)   # kind -> new section (after the scan)
     notes: list = field(default_factory=list)
     t: float | None = None              # scan time (s) of the scan that applied it
 
@@ -384,6 +392,11 @@ def prepare(rt, new, changes: list[Change]) -> Plan:
     if actions.get("trend") and rt.trend is not None and tr is not None:
         plan.trend = {"max_bytes": tr.max_bytes, "backups": tr.backups,
                       "flush_every_s": tr.flush_every}
+    for c in actions.get("interface", []):
+        kind = c.path[1]
+        if getattr(rt, "interfaces", None) is None:
+            raise ValueError(f"interfaces.{kind}: no interfaces run in this process: restart")
+        plan.interfaces[kind] = (new.schema.interfaces or {})[kind]
     rs = new.schema.retain
     if actions.get("retain") and rt.retain is not None and rs is not None:
         plan.retain = {"period": rs.period, "min_interval": rs.min_interval_s,
@@ -483,6 +496,13 @@ class Reloader:
             cmd.done.wait(self.timeout)
         ans["ok"] = ans["applied"] = bool(cmd.ok)
         ans["scan_time"] = plan.t
+        if cmd.ok:                    # the interfaces' part, after the scan took the rest
+            for kind, section in plan.interfaces.items():
+                ok, msg = self.rt.interfaces.reconfigure(kind, section)
+                (log.info if ok else log.error)("reload from %s: interface %s", source, msg)
+                cmd.message += f"; interface {msg}"
+                if not ok:
+                    ans["ok"] = False
         ans["message"] = cmd.message + (f"; {len(offline)} change(s) need a restart and were "
                                         f"not applied" if offline else "")
         if cmd.ok and Path(path).resolve() != Path(self.started).resolve():

@@ -160,6 +160,7 @@ def _run(args, cfg, rt, ex) -> int:
     try:
         ifaces = build_interfaces(rt, socket_path=getattr(args, "socket", None))
         ifaces.start()
+        rt.interfaces = ifaces
     except Exception as exc:       # a port in use, a missing password file, no asyncua
         log.error("cannot start the operator interfaces: %s", exc)
         rt.shutdown()

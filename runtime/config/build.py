@@ -114,6 +114,8 @@ class Runtime:
     cold_start: bool = False
     #: per driver, what the last :meth:`shutdown` did to its outputs
     stop_reports: dict = field(default_factory=dict)
+    interfaces: object = None
+    """The :class:`~runtime.interfaces.Interfaces` of ``smcrt run`` (online changes)."""
     journal: AlarmJournal | None = None
     """The alarm journal (``alarm_journal`` section), closed by :meth:`shutdown`."""
     online: object = None
