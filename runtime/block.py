@@ -650,6 +650,14 @@ class LoopBlock:
         return op
 
     # -- state for status, trends and retained state ----------------------------------------
+    @property
+    def fallback_state(self) -> str:
+        """The bad-PV fallback latched (``hold``/``safe``), ``manual`` when ``bad_pv_action:
+        manual`` shed the loop to MANUAL (until an operator sets a mode), else ``""``."""
+        if self.fallback is not None:
+            return self.fallback.value
+        return "manual" if self._shed_manual else ""
+
     def status(self) -> dict:
         """Plain data: the loop's state; ``alarms`` the active alarm names, ``alarm_states``
         every alarm raised since start (name -> active, acknowledged, since (scan s),

@@ -59,7 +59,7 @@ class TrendHook:
                     utc = "" if ex.clock.virtual else utc_now()
                 c = b.config
                 rec(t, name, b.sp, b.pv, b.op, b.mode.name, b.pv_quality.name, b.limited,
-                    utc=utc, pv_unit=c.pv_unit, op_unit=c.op_unit)
+                    utc=utc, fallback=b.fallback_state, pv_unit=c.pv_unit, op_unit=c.op_unit)
 
     def close(self) -> None:
         self.recorder.close()

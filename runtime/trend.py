@@ -2,9 +2,9 @@
 
 File format (UTF-8, ``\\n`` line ends, no quoting)::
 
-    t,utc,loop,sp,pv,op,mode,quality,limited,pv_unit,op_unit
-    0.0,2026-12-20T10:45:01.120Z,TIC101,50.0,49.87,31.2,AUTO,GOOD,0,degC,%
-    0.1,2026-12-20T10:45:01.220Z,TIC101,50.0,nan,31.2,AUTO,BAD,1,degC,%
+    t,utc,loop,sp,pv,op,mode,quality,limited,fallback,pv_unit,op_unit
+    0.0,2026-12-20T10:45:01.120Z,TIC101,50.0,49.87,31.2,AUTO,GOOD,0,,degC,%
+    0.1,2026-12-20T10:45:01.220Z,TIC101,50.0,nan,0.0,AUTO,BAD,0,safe,degC,%
 
 * ``t``: scan time, s (the executive's clock: virtual in lockstep, monotonic in real time). A
   run that appends to a trend with wall-clock times continues its time: its ``t`` is offset so
@@ -21,7 +21,9 @@ File format (UTF-8, ``\\n`` line ends, no quoting)::
   numbers write byte-identical files. ``nan`` for NaN (a BAD PV), ``inf``/``-inf`` for
   infinities (kept rather than folded into ``nan`` so nothing is lost);
 * ``mode`` and ``quality``: labels, the ``name`` of an enum member (``AUTO``, ``GOOD``) or the
-  string given; ``limited``: ``1`` when the output was held at a limit, else ``0``.
+  string given; ``limited``: ``1`` when the output was held at a limit, else ``0``;
+  ``fallback``: the bad-PV fallback latched (``hold``, ``safe``, or ``manual`` when
+  ``bad_pv_action: manual`` shed the loop to MANUAL), empty in normal control.
 
 Loop names, labels and units must not contain ``,``, ``"``, CR or LF (``ValueError`` naming the
 value at its first use): rows are then valid CSV without quoting, and the per-row cost stays a
@@ -54,12 +56,12 @@ __all__ = ["COLUMNS", "HEADER", "NAN", "TrendRecorder", "read_trend", "trend_fil
 
 log = logging.getLogger(__name__)
 
-COLUMNS = ("t", "utc", "loop", "sp", "pv", "op", "mode", "quality", "limited", "pv_unit",
-           "op_unit")
+COLUMNS = ("t", "utc", "loop", "sp", "pv", "op", "mode", "quality", "limited", "fallback",
+           "pv_unit", "op_unit")
 HEADER = ",".join(COLUMNS) + "\n"
 REQUIRED = ("t", "loop", "sp", "pv", "op", "mode", "quality", "limited")
-"""The columns of the first format, which every trend has; ``utc`` and the units may be
-missing (read as empty)."""
+"""The columns of the first format, which every trend has; ``utc``, ``fallback`` and the units
+may be missing (read as empty)."""
 FLOAT_COLUMNS = ("t", "sp", "pv", "op")
 
 NAN = math.nan
@@ -211,11 +213,12 @@ class TrendRecorder:
     # -- public ----------------------------------------------------------------------------
 
     def record(self, t: float, loop, sp: float, pv: float, op: float, mode, quality,
-               limited: bool, *, utc: str = "", pv_unit: str = "", op_unit: str = "") -> None:
+               limited: bool, *, utc: str = "", fallback: str = "", pv_unit: str = "",
+               op_unit: str = "") -> None:
         """Append one row: scan time ``t`` (s), loop name, SP and PV (PV units), OP (OP units),
         ``mode`` and ``quality`` (enum member or str), ``limited`` (truthy when held at a
-        limit), the scan's wall-clock ``utc`` (ISO 8601 with ``Z``, or empty) and the loop's
-        units. Values are converted with ``float`` (numpy scalars are accepted)."""
+        limit), the scan's wall-clock ``utc`` (ISO 8601 with ``Z``, or empty), the latched
+        ``fallback`` (or empty) and the loop's units. Values are converted with ``float`` (numpy scalars are accepted)."""
         if self._file is None:
             raise ValueError(f"trend {self.path} is closed")
         entry = self._names.get(loop)
@@ -227,11 +230,13 @@ class TrendRecorder:
         q = self._labels.get(quality)
         if q is None:
             q = self._labels[quality] = _checked_label(quality, "quality")
-        units = self._labels.get((pv_unit, op_unit))
+        units = self._labels.get((fallback, pv_unit, op_unit))
         if units is None:
+            f = _checked_label(fallback, "fallback", empty=True)
             a = _checked_label(pv_unit, "unit", empty=True)
             b = _checked_label(op_unit, "unit", empty=True)
-            units = self._labels[(pv_unit, op_unit)] = (f"{a[0]},{b[0]}", a[1] + b[1])
+            units = self._labels[(fallback, pv_unit, op_unit)] = (f"{f[0]},{a[0]},{b[0]}",
+                                                                  f[1] + a[1] + b[1])
         if self._t_offset is None:
             self._t_offset = self._continue_at(float(t), utc)
         t = float(t) + self._t_offset
@@ -338,7 +343,8 @@ def read_trend(path: str | os.PathLike, *, include_rotated: bool = False
                ) -> dict[str, dict[str, list]]:
     """Read a trend back: ``{loop: {column: list}}`` for the columns ``t``, ``sp``, ``pv``,
     ``op`` (floats, bit-identical to what was recorded; NaN as :data:`NAN`), ``utc``,
-    ``mode``, ``quality``, ``pv_unit``, ``op_unit`` (str) and ``limited`` (bool), loops in
+    ``mode``, ``quality``, ``fallback``, ``pv_unit``, ``op_unit`` (str) and ``limited``
+    (bool), loops in
     order of first appearance.
 
     ``include_rotated`` reads the rotated files too, oldest first, as one trend.
@@ -374,8 +380,8 @@ def _read_one(path: Path, out: dict[str, dict[str, list]]) -> None:
         raise ValueError(f"{path}:1: missing column(s) {', '.join(missing)}; a trend needs "
                          f"the columns {HEADER.strip()}")
     i_t, i_loop, i_sp, i_pv, i_op, i_mode, i_q, i_lim = (header.index(c) for c in REQUIRED)
-    optional = [(c, header.index(c) if c in header else None) for c in ("utc", "pv_unit",
-                                                                        "op_unit")]
+    optional = [(c, header.index(c) if c in header else None)
+                for c in ("utc", "fallback", "pv_unit", "op_unit")]
     width = len(header)
     for lineno, row in enumerate(reader, start=2):
         if not row:

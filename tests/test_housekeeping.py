@@ -55,7 +55,7 @@ def test_build_trends_each_loop_once_per_execution_in_the_trend_format(tmp_path)
     rt.executive.run(scans=40, open_drivers=False)
     rt.shutdown()
     rows = (tmp_path / "t.csv").read_text().splitlines()
-    assert rows[0] == "t,utc,loop,sp,pv,op,mode,quality,limited,pv_unit,op_unit"
+    assert rows[0] == "t,utc,loop,sp,pv,op,mode,quality,limited,fallback,pv_unit,op_unit"
     assert len(rows) == 1 + 10 and rows[2].startswith("0.2,,tic1,")   # lockstep: no UTC
     assert all(r.split(",")[6:8] == ["AUTO", "GOOD"] for r in rows[1:])
 
@@ -67,3 +67,29 @@ def test_stats_logger_logs_a_line_per_period(caplog):
         r.run(35.0)
     lines = [m for m in caplog.messages if "task main" in m]
     assert len(lines) == 3 and "overruns" in lines[0]
+
+
+def test_the_trend_shows_a_latched_fallback(tmp_path):
+    """A bad PV with ``bad_pv_action: safe``: the rows say ``safe`` while it is latched (the
+    mode column alone would say AUTO), empty again once the operator returns the loop."""
+    import math
+
+    from runtime.block import LoopConfig
+    r = rig(LoopConfig("tic1", op_low=-2.0, op_high=3.0, initial_mode="auto", initial_sp=1.0,
+                       bad_pv_action="safe", safe_output=0.0))
+    hook = TrendHook(TrendRecorder(tmp_path / "t.csv"))
+    r.executive.housekeeping.append(hook)
+    r.run(1.0)
+    r.device.override["y"] = math.nan
+    r.run(0.5)
+    r.device.override.clear()
+    r.run(0.5)
+    r.executive.submit(Command("tic1", "mode", "auto", source="test"))
+    r.run(0.5)
+    hook.close()
+    tr = read_trend(tmp_path / "t.csv")["tic1"]
+    states = [(m, f) for m, f in zip(tr["mode"], tr["fallback"])]
+    assert states[0] == ("AUTO", "") and ("AUTO", "safe") in states
+    first = states.index(("AUTO", "safe"))
+    assert all(f == "safe" for _, f in states[first:first + 15])     # latched while PV good
+    assert states[-1] == ("AUTO", "")

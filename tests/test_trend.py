@@ -160,7 +160,7 @@ def test_wall_clock_and_units_and_time_continued_across_a_restart(tmp_path):
     assert a["utc"][2] == "2026-12-20T10:00:10.500Z"
     assert a["pv_unit"] == ["degC"] * 4 and a["op_unit"] == ["%"] * 4
     assert path.read_text().splitlines()[1] == "0.0,2026-12-20T10:00:00.000Z,A,1.0,2.0,3.0," \
-                                               "AUTO,GOOD,0,degC,%"
+                                               "AUTO,GOOD,0,,degC,%"
     with pytest.raises(ValueError, match="unit"):
         TrendRecorder(tmp_path / "u.csv").record(0.0, "A", 1, 2, 3, "AUTO", "GOOD", False,
                                                  pv_unit="m3,h")
@@ -171,6 +171,7 @@ def test_a_trend_of_the_first_format_is_still_read(tmp_path):
     old.write_text("t,loop,sp,pv,op,mode,quality,limited\n0.0,A,1.0,2.0,3.0,AUTO,GOOD,0\n")
     a = read_trend(old)["A"]
     assert a["t"] == [0.0] and a["utc"] == [""] and a["pv_unit"] == [""]
+    assert a["fallback"] == [""]
 
 
 def test_new_run_or_foreign_file_rotates_the_old_one_away(tmp_path):
@@ -220,13 +221,13 @@ def test_read_errors_name_the_file_and_line(tmp_path):
     bad.write_text("t,loop,sp,pv\n0,A,1,2\n")
     with pytest.raises(ValueError, match=r"missing column\(s\) op, mode, quality, limited"):
         read_trend(bad)
-    bad.write_text(HEADER + "0.0,,A,1.0,2.0,3.0,AUTO,GOOD,0,,\n0.1,,A,x,2.0,3.0,AUTO,GOOD,0,,\n")
+    bad.write_text(HEADER + "0.0,,A,1.0,2.0,3.0,AUTO,GOOD,0,,,\n0.1,,A,x,2.0,3.0,AUTO,GOOD,0,,,\n")
     with pytest.raises(ValueError, match=r"bad.csv:3"):
         read_trend(bad)
     bad.write_text(HEADER + "0.0,A,1.0,2.0,AUTO,GOOD,0\n")
-    with pytest.raises(ValueError, match=r"bad.csv:2: expected 11 fields"):
+    with pytest.raises(ValueError, match=r"bad.csv:2: expected 12 fields"):
         read_trend(bad)
-    bad.write_text(HEADER + "0.0,,A,1.0,2.0,3.0,AUTO,GOOD,yes,,\n")
+    bad.write_text(HEADER + "0.0,,A,1.0,2.0,3.0,AUTO,GOOD,yes,,,\n")
     with pytest.raises(ValueError, match="limited"):
         read_trend(bad)
 

@@ -125,7 +125,7 @@ def test_sim_is_bit_identical_across_runs(tmp_path, capsys):
     assert outs[0][0] == outs[1][0]
     assert outs[0][1] == outs[1][1]
     lines = outs[0][0].decode().splitlines()
-    assert lines[0] == "t,utc,loop,sp,pv,op,mode,quality,limited,pv_unit,op_unit"
+    assert lines[0] == "t,utc,loop,sp,pv,op,mode,quality,limited,fallback,pv_unit,op_unit"
     assert len(lines) == 1 + 2 * int(90 / 0.05)      # every scan, both loops
 
 
