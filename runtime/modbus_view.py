@@ -72,7 +72,8 @@ LOOP_BASE = 100
 LOOP_STRIDE = 32
 MODES = ("manual", "auto", "cascade")
 QUALITIES = ("good", "stale", "out_of_range", "bad")
-STATUS_BITS = ("limited", "fallback", "tracking", "watchdog_tripped", "automatic", "awaiting_pv")
+STATUS_BITS = ("limited", "fallback", "tracking", "watchdog_tripped", "automatic", "awaiting_pv",
+               "alarm_shelved", "alarm_suppressed")
 ALARM_BITS = ("pv_high", "pv_low", "deviation", "bad_pv", "output_limited", "law_fault",
               "watchdog", "cascade_source_bad", "fallback")
 """Bit ``i`` of the alarm word is ``ALARM_BITS[i]``; bit 15 is any other alarm."""
@@ -282,8 +283,13 @@ class ModbusView(InterfaceThread):
         awaiting = bool(st.get("awaiting_pv"))
         automatic = (st["mode"] != "manual" and st["fallback"] is None and not st["tracking"]
                      and not st["watchdog_tripped"] and not awaiting)
+        alarms = (st.get("alarm_states") or {}).values()
         status = _bits([k for k in STATUS_BITS[:4] if st[k]] + (["automatic"] if automatic else [])
-                       + (["awaiting_pv"] if awaiting else []), STATUS_BITS)
+                       + (["awaiting_pv"] if awaiting else [])
+                       + (["alarm_shelved"] if any(a.get("shelved_until") is not None
+                                                   for a in alarms) else [])
+                       + (["alarm_suppressed"] if any(a.get("suppressed") for a in alarms)
+                          else []), STATUS_BITS)
         values = {"pv": st["pv"], "sp": st["sp_target"], "working_sp": st["sp"], "op": st["op"],
                   "manual_op": st.get("manual_op", st["op"]),
                   "mode": MODES.index(st["mode"]),

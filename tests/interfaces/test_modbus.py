@@ -223,3 +223,41 @@ def test_status_word_shows_the_start_up_grace():
                 break
     assert waiting & (1 << 5) and not waiting & (1 << 4)
     assert running & (1 << 4) and not running & (1 << 5)
+
+
+def test_status_word_shows_a_shelved_and_a_suppressed_alarm():
+    """Bits 6 and 7: an alarm shelved, an alarm suppressed in MANUAL; the alarm word then
+    shows only the annunciated ones."""
+    from runtime.block import AlarmLimits
+    from runtime.modbus_view import ALARM_BITS, STATUS_BITS
+    from runtime.scan import Command
+    from tests.interfaces.helpers import loop_config
+    from tests.sil import rig
+
+    r = rig(config=loop_config(alarms=AlarmLimits(deviation=0.2)))
+    v = ModbusView(scan_link(r.executive), port=0, allow=["127.0.0.1"])
+    r.executive.scan_once()                        # SP step: deviation active
+
+    def words():
+        st = r.executive.status()
+        snap = {"t": 1.0, "scan": {"period": 0.01, "scans": 1, "overruns": 0,
+                                   "skipped_periods": 0, "watchdog_trips": 0, "commands": 0},
+                "loops": {n: {**lp, "manual_op": lp["op"]} for n, lp in st["loops"].items()}}
+        regs = v.image(snap)
+        return regs[loop_base(0) + 12], regs[loop_base(0) + 13]
+
+    def command(action, value):
+        r.executive.submit(Command("tic1", action, value, source="test"))
+        r.executive.scan_once()
+    status, alarms = words()
+    assert alarms & (1 << ALARM_BITS.index("deviation"))
+    assert not status & (1 << STATUS_BITS.index("alarm_shelved"))
+    command("shelve", {"alarm": "deviation", "duration": 60})
+    status, alarms = words()
+    assert status & (1 << STATUS_BITS.index("alarm_shelved"))
+    assert not alarms & (1 << ALARM_BITS.index("deviation"))
+    command("unshelve", "deviation")
+    command("mode", "manual")
+    status, alarms = words()
+    assert status & (1 << STATUS_BITS.index("alarm_suppressed"))
+    assert not status & (1 << STATUS_BITS.index("alarm_shelved"))
