@@ -59,6 +59,8 @@ the simulator's node in :mod:`sim_plant.serve_can`) uses these and nothing else:
   bytes (a layer strips what it appended);
 * ``last_frame_hook``: transforms the last frame of every write (a layer appends a trailer);
   ``last_frame_hooked`` says whether that frame was sent;
+* ``frame_hook``: transforms the signal bytes of every frame a write sends, before
+  ``last_frame_hook`` (the simulator's node cuts frames short for a ``wrong_dlc`` fault);
 * :attr:`received_frames`, :attr:`sent_frames` (signal bytes per frame id), :attr:`latest`
   (the last value or fault stored per input).
 """
@@ -97,7 +99,7 @@ from drivers.base import (
 )
 from drivers.scaling import IDENTITY, Identity, scaling_from_config
 
-__all__ = ["CanDriver", "CAN_ERR_BUSOFF"]
+__all__ = ["CanDriver", "CAN_ERR_BUSOFF", "CAN_ERR_RESTARTED"]
 
 #: linux/can/error.h: error class bits in the id of an error frame
 CAN_ERR_BUSOFF = 0x00000040
@@ -292,6 +294,8 @@ class CanDriver(Driver):
         #: the latest write sent a frame the hook changed
         self.last_frame_hook: Callable[[bytes], tuple[bytes, bool] | None] | None = None
         self.last_frame_hooked = False
+        #: ``hook(signal bytes) -> bytes`` applied to every frame a write sends (``None``: none)
+        self.frame_hook: Callable[[bytes], bytes] | None = None
 
     # ---- config ------------------------------------------------------------------------------
     def _parse(self, cfgs: Iterable[Mapping[str, Any]], frames: dict, output: bool) -> list[Any]:
@@ -642,6 +646,9 @@ class CanDriver(Driver):
                 if last is not None and last[0] == data and now - last[1] < self.heartbeat:
                     continue
             sends.append((key, frame, data))
+        each = self.frame_hook
+        if each is not None:
+            sends = [(key, frame, each(data)) for key, frame, data in sends]
         hook = self.last_frame_hook
         self.last_frame_hooked = False
         bus, stats, tx_last, monotonic = self.bus, self.stats, self._tx_last, time.monotonic

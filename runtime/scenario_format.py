@@ -79,7 +79,7 @@ from drivers.point_config import suggest
 from drivers.scaling import NE43_FAIL_HIGH, NE43_FAIL_LOW
 
 __all__ = ["ACTIONS", "DEVICE_ACTIONS", "FAULT_DOMAINS", "LOOP_ACTIONS", "LoopCommand",
-           "ScenarioError", "ScenarioEvent", "ScenarioFile", "check_fault", "load_scenario",
+           "ScenarioError", "ScenarioEvent", "ScenarioFile", "TRANSPORT_OF", "check_fault", "load_scenario",
            "parse_scenario", "scenario_from_data", "schedule"]
 
 # fault kinds by domain, kind -> {param: required} (what each does: :mod:`sim_plant.faults`)
@@ -98,8 +98,15 @@ TRANSPORT_FAULTS: dict[str, dict[str, bool]] = {
     "frames_stop": {},
     "frames_delay": {"delay": True},
     "server_down": {},
+    "malformed": {},
+    "wrong_dlc": {"dlc": False},
+    "remote_frames": {},
+    "bus_off": {},
     "clear": {},
 }
+#: transport faults that only one transport has (the others are the same on every transport)
+TRANSPORT_OF: dict[str, str] = {"malformed": "modbus", "wrong_dlc": "can", "remote_frames": "can",
+                                "bus_off": "can"}
 FAULT_DOMAINS: dict[str, dict[str, dict[str, bool]]] = {
     "sensor": SENSOR_FAULTS,
     "actuator": ACTUATOR_FAULTS,
@@ -280,6 +287,15 @@ def check_fault(domain: str, kind: str, target: str | None,
                          f"[{NE43_FAIL_HIGH}, 30) mA (NE 43 failure signal), got {params['ma']}")
     if kind == "frames_delay" and not params["delay"] > 0:
         raise ValueError(f"fault 'frames_delay' delay must be > 0 s, got {params['delay']}")
+    if kind == "wrong_dlc" and "dlc" in params and params["dlc"] not in range(0, 8):
+        raise ValueError(f"fault 'wrong_dlc' dlc must be a whole number of bytes in 0..7 (shorter "
+                         f"than a classic frame), got {params['dlc']:g}")
+    if "dlc" in params:
+        params["dlc"] = int(params["dlc"])
+    only = TRANSPORT_OF.get(kind) if domain == "transport" else None
+    if only is not None and target is not None and target != only:
+        raise ValueError(f"fault {kind!r} is a {only} fault: its target must be {only!r} (or none), "
+                         f"got {target!r}")
     if duration is not None:
         duration = _number(f"fault {kind!r} duration", duration)
         if not duration > 0:

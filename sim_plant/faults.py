@@ -40,7 +40,15 @@ Not applied by the device: the serving side (``serve_modbus``, ``serve_can``) as
 * ``frames_stop``: send no frames (CAN) / no responses (Modbus: requests time out);
 * ``frames_delay``: delay every frame or response by ``delay`` (s);
 * ``server_down``: the Modbus server closes its socket and refuses connections (for CAN: the
-  node goes silent, as ``frames_stop``); with ``duration``, it comes back after it.
+  node goes silent, as ``frames_stop``); with ``duration``, it comes back after it;
+* ``malformed`` (Modbus only): every read reply carries one register fewer than asked, in a
+  frame that is otherwise well formed (byte count and MBAP length agree with it);
+* ``wrong_dlc`` (CAN only): every sensor frame is cut to ``dlc`` bytes (default 4);
+* ``remote_frames`` (CAN only): a remote (RTR) frame on each sensor frame's id before each
+  data frame; the data frames go on as usual;
+* ``bus_off`` (CAN only): the controller's view of a bus that went down: an error frame
+  ``CAN_ERR_BUSOFF`` when the fault starts, no frame while it lasts, ``CAN_ERR_RESTARTED``
+  when it ends (on a real bus the runtime's own controller reports these).
 
 ``device.transport_faults(transport=None)`` returns the active :class:`InjectedFault` objects
 (kind, target, params, start, end) whose target is ``transport`` or every transport. ``clear``

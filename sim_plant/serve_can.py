@@ -42,6 +42,16 @@ none) and applies them to the *sensor frames* it sends:
   ``d`` states of the fault, and when it ends the frames still in flight are dropped, overtaken
   by the current ones).
 
+* ``wrong_dlc`` (``dlc`` bytes, default 4): every sensor frame is cut to ``dlc`` bytes (the
+  runtime reads ``BAD``/``WRONG_DLC``);
+* ``remote_frames``: before each publication, a remote (RTR) frame on the id of every sensor
+  frame (DLC as the data frame's), as a node asking for the frames would send; the data frames
+  go on (the runtime counts and ignores the remote ones: nothing changes);
+* ``bus_off``: the controller's report of a bus that went down: an error frame
+  ``CAN_ERR_BUSOFF`` when the fault starts, no sensor frame while it lasts, an error frame
+  ``CAN_ERR_RESTARTED`` when it ends (on a real bus the runtime's own controller raises these;
+  here the node sends them on the shared bus). Counted in ``error_frames``.
+
 In lockstep the tick/ack exchange itself is never faulted (it is the simulation's machinery, not
 the device's): the ack still goes out (as an ack frame when no sensor frame carries it), so the
 simulated time runs on and a fault with a ``duration`` ends on the device's schedule.
@@ -58,7 +68,9 @@ from collections.abc import Mapping
 from typing import Any
 
 from drivers.base import Raw
-from drivers.can import CanDriver
+import can
+
+from drivers.can import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED, CanDriver
 from drivers.lockstep import (
     KIND_ACK,
     TICK_ADVANCE,
@@ -79,7 +91,7 @@ log = logging.getLogger("sim_plant.can")
 
 _BUS_KEYS = ("interface", "channel", "bitrate", "bus_options", "dbc")
 _DEVICE_SIDE_DROP = ("scaling", "max_age", "safe_value", "on_stop", "unit")
-_SILENT = ("frames_stop", "server_down")
+_SILENT = ("frames_stop", "server_down", "bus_off")
 
 
 def mirror_config(driver_config: Mapping[str, Any]) -> dict[str, Any]:
@@ -111,7 +123,8 @@ class CanPlantNode:
     Counters: ``publishes`` (sensor publications, sent or suppressed by a fault),
     ``suppressed`` (publications a ``frames_stop``/``server_down`` fault kept off the bus),
     ``delayed`` (publications sent late by ``frames_delay``), ``ack_frames`` (acks sent as
-    frames of their own: all of them in version 1), ``bad_ticks``.
+    frames of their own: all of them in version 1), ``bad_ticks``, ``remote_frames`` and
+    ``error_frames`` (sent for ``remote_frames`` and ``bus_off`` faults).
     """
 
     def __init__(self, device: Any, driver_config: Mapping[str, Any], *, interface: str | None = None,
@@ -160,6 +173,9 @@ class CanPlantNode:
         self.delayed = 0
         self.ack_frames = 0
         self.bad_ticks = 0
+        self.remote_frames = 0
+        self.error_frames = 0
+        self._bus_off = False  # a bus_off fault is active (its error frame was sent)
 
     # ---- lifecycle -----------------------------------------------------------------------
     def start(self) -> CanPlantNode:
@@ -206,16 +222,47 @@ class CanPlantNode:
                 if type(r := latest.get(n)) is Raw and r.value - r.value == 0.0}
 
     def _active_faults(self) -> tuple[bool, float]:
-        """``(silent, delay s)`` from the device's active CAN transport faults."""
+        """``(silent, delay s)`` from the device's active CAN transport faults; the frame
+        faults (``wrong_dlc``, ``remote_frames``, ``bus_off``) take effect here."""
         if self._faults is None:
             return False, 0.0
-        silent, delay = False, 0.0
+        silent, delay, dlc, remote, bus_off = False, 0.0, None, False, False
         for f in self._faults("can"):
             if f.kind in _SILENT:
                 silent = True
+                bus_off = bus_off or f.kind == "bus_off"
             elif f.kind == "frames_delay":
                 delay = max(delay, float(f.params["delay"]))
+            elif f.kind == "wrong_dlc":
+                dlc = int(f.params.get("dlc", 4))
+            elif f.kind == "remote_frames":
+                remote = True
+        if bus_off != self._bus_off:
+            self._bus_off = bus_off
+            self._error_frame(CAN_ERR_BUSOFF if bus_off else CAN_ERR_RESTARTED)
+        self.node.frame_hook = None if dlc is None else (lambda data, n=dlc: data[:n])
+        if remote and not silent:
+            self._remote_frames()
         return silent, delay
+
+    def _send(self, msg: can.Message) -> bool:
+        try:
+            self.node.bus.send(msg, timeout=self.node.send_timeout)  # type: ignore[union-attr]
+        except (can.CanError, OSError) as exc:
+            log.warning("sim-plant CAN: cannot send a fault frame: %s", exc)
+            return False
+        return True
+
+    def _error_frame(self, bits: int) -> None:
+        if self._send(can.Message(arbitration_id=bits, is_error_frame=True, dlc=8,
+                                  is_extended_id=False)):
+            self.error_frames += 1
+
+    def _remote_frames(self) -> None:
+        for (arbitration_id, extended), length in self.node.sent_frames.items():
+            if self._send(can.Message(arbitration_id=arbitration_id, is_extended_id=extended,
+                                      is_remote_frame=True, dlc=min(length, 8))):
+                self.remote_frames += 1
 
     def _sensor_values(self) -> dict[str, float]:
         raw = (self.plant.sensors_now() if self.plant is not None
@@ -258,7 +305,8 @@ class CanPlantNode:
         while len(history) > lag + 1:
             history.popleft()
         node = self.node
-        self._ack_out = self.plant.state if ls.embed else None
+        # a frame fault cuts the sensor frames: the ack then goes in a frame of its own
+        self._ack_out = self.plant.state if ls.embed and node.frame_hook is None else None
         sent = False
         if silent:
             self.suppressed += 1

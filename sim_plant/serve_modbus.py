@@ -38,7 +38,11 @@ none) and implements them:
   sensors;
 * ``frames_delay`` (``delay`` s): every response leaves ``delay`` s late (the device action
   awaits before the request is applied);
-* ``frames_stop``: no response while the fault lasts (requests time out on the runtime's side).
+* ``frames_stop``: no response while the fault lasts (requests time out on the runtime's side);
+* ``malformed``: every reply to a register read (function 3 or 4) carries one register fewer
+  than asked, in an otherwise well-formed frame (byte count and MBAP length agree with it;
+  pymodbus's ``trace_packet`` hook rewrites the bytes): the driver reads
+  ``BAD``/``MALFORMED_REPLY`` and drops the connection. Counted in ``malformed``.
 
 Communication watchdog
 ----------------------
@@ -181,6 +185,7 @@ class ModbusPlantServer:
         self.down = False  # the server is down (server_down fault)
         self.outages = 0
         self.delayed = 0
+        self.malformed = 0
 
     # ---- lifecycle -----------------------------------------------------------------------
     def _new_server(self) -> ModbusTcpServer:
@@ -188,7 +193,8 @@ class ModbusPlantServer:
                              simdata=[SimData(a, count=n, values=0, datatype=DataType.REGISTERS)
                                       for a, n in _runs(sorted(regs))])
                    for dev, regs in sorted(self._regs.items())]
-        return ModbusTcpServer(devices, address=(self.host, self.port))
+        return ModbusTcpServer(devices, address=(self.host, self.port),
+                               trace_packet=self._trace_packet)
 
     async def start(self) -> None:
         """Bring the plant to its initial state, publish it, then listen (on the running loop)."""
@@ -342,6 +348,18 @@ class ModbusPlantServer:
                 out.append(f)
         return out
 
+    def _trace_packet(self, sending: bool, data: bytes) -> bytes:
+        """pymodbus's hook on every packet received or sent: a ``malformed`` fault cuts the
+        last register off each read reply (:func:`_one_register_short`)."""
+        if not sending or self._faults is None:
+            return data
+        if any(f.kind == "malformed" for f in self._active()):
+            short = _one_register_short(data)
+            if short is not data:
+                self.malformed += 1
+                return short
+        return data
+
     async def _hold_response(self) -> None:
         """frames_stop: hold the request while the fault lasts; frames_delay: ``delay`` s."""
         faults = self._active()
@@ -418,6 +436,16 @@ class ModbusPlantServer:
                 log.info("modbus: comm watchdog: no write to %s for %.3f s (comm_timeout %g s): "
                          "%s to its safe value %g", name, now - t, self.comm_timeout, name,
                          self.comm_safe[name])
+
+
+def _one_register_short(adu: bytes) -> bytes:
+    """A Modbus TCP read reply (function 3/4: MBAP, function, byte count, registers) with its
+    last register removed and byte count and MBAP length lowered to match; any other frame
+    (a write reply, an exception, a reply of one register) as it is."""
+    if len(adu) < 13 or adu[7] not in (3, 4) or adu[8] != len(adu) - 9 or adu[8] < 4:
+        return adu
+    n = adu[8] - 2
+    return adu[:4] + (n + 3).to_bytes(2, "big") + adu[6:8] + bytes([n]) + adu[9:9 + n]
 
 
 def _encode(fmt: RegisterFormat, raw: float) -> list[int]:

@@ -134,11 +134,11 @@ def _modbus_cfg(**kw):
             "outputs": [{"name": "u", "register": 100, "encoding": "float64", "safe_value": 0.0}]}
 
 
-@pytest.mark.parametrize("kind", ["server_down", "frames_stop"])
+@pytest.mark.parametrize("kind", ["server_down", "frames_stop", "malformed"])
 def test_modbus_server_down_is_bad_hold_then_back_on_the_same_port(kind):
-    """Real time: the server closes its socket (server_down) or stops answering (frames_stop)
-    for 0.6 s at t = 0.5 s, then serves again on the same port; the driver reconnects by
-    itself and the loop returns to automatic."""
+    """Real time: the server closes its socket (server_down), stops answering (frames_stop) or
+    answers reads one register short (malformed) for 0.6 s at t = 0.5 s, then serves again on
+    the same port; the driver reconnects by itself and the loop returns to automatic."""
     dev = _device(lags(1.0, [0.5], 0.0), dt=0.01)
     apply_scenario(dev, _scenario(f"{{at: 0.5, transport: modbus, fault: {kind}, duration: 0.6}}"))
     server = ModbusPlantServer(dev, _modbus_cfg(), realtime_step=0.01).start_in_thread()
@@ -175,6 +175,9 @@ def test_modbus_server_down_is_bad_hold_then_back_on_the_same_port(kind):
     held = {op for _, _, op in seen[first_bad:back]}
     assert len(held) == 1  # hold: the last good output, frozen through the outage
     assert server.outages == (kind == "server_down") and server.port == port
+    assert (server.malformed > 0) == (kind == "malformed")
+    if kind == "malformed":
+        assert Reason.MALFORMED_REPLY in {r for q, r, _ in seen[first_bad:back]}
     assert run.driver.stats.reconnects >= 1
 
 
@@ -256,3 +259,61 @@ def test_can_faults_in_real_time(kind):
         assert node.suppressed > 0
     else:
         assert node.delayed > 0 and node.suppressed == 0
+
+
+def _counters(run) -> dict:
+    return run.driver.stats.snapshot()["counters"]
+
+
+@pytest.mark.parametrize("embed", [False, True], ids=["v1", "v2"])
+def test_can_wrong_dlc_is_bad_then_good(embed):
+    """Sensor frames cut to 4 bytes for 2 s (lockstep): the PV is BAD from the first cut frame
+    (the double needs 8), the loop holds, and is back in automatic once whole frames return.
+    With version 2 the ack leaves the cut frame and goes in a frame of its own."""
+    run = _can_stop_run(embed, "{at: 10, transport: can, fault: wrong_dlc, duration: 2}", 16.0)
+    rows = _by_time(run.trend)
+    q = {t: r[5] for t, r in rows.items()}
+    bad = sorted(t for t, v in q.items() if v == "bad")
+    # the frames of state 100 (t = 10.0, the fault applied) are the first cut ones: the scan
+    # at t = 10.0 reads them; state 120 (the fault over) is whole again
+    assert bad[0] == 10.0 and bad[-1] == 11.9 and len(bad) == 20
+    assert {rows[t][3] for t in bad} == {rows[9.9][3]}        # hold
+    assert run.block.fallback is None and run.block.mode is Mode.AUTO
+    c = _counters(run)
+    assert c["wrong_dlc"] == 20 and run.driver.stats.errors == 0
+
+
+def test_can_remote_frames_change_nothing():
+    """RTR frames on the sensor's id beside every data frame: counted, ignored; the trend is
+    the one without the fault, bit for bit."""
+    plain = _can_stop_run(False, "{at: 100, transport: can, fault: clear}", 8.0)
+    rtr = _can_stop_run(False, "{at: 2, transport: can, fault: remote_frames, duration: 3}", 8.0)
+    assert rtr.trend == plain.trend
+    assert _counters(rtr)["remote_frames"] == 30 and "remote_frames" not in _counters(plain)
+
+
+def test_can_bus_off_is_bad_bus_off_then_restarted():
+    """bus_off for 2 s: an error frame CAN_ERR_BUSOFF makes every input BAD/BUS_OFF at once
+    (no max_age to wait for), silence, CAN_ERR_RESTARTED and frames again: automatic."""
+    from drivers.quality import Reason
+
+    io = _can_io(False, max_age=0.35)
+    dev = _device()
+    apply_scenario(dev, _scenario("{at: 10, transport: can, fault: bus_off, duration: 2}"))
+    node = CanPlantNode(dev, io).start()
+    run = can_runtime(io, config=loop_config(auto_return=1.0))
+    reasons = {}
+    try:
+        for k in range(160):
+            run.executive.run(scans=1, open_drivers=False)
+            reasons[k] = run.executive.image["y"].reason
+    finally:
+        run.driver.close()
+        node.stop()
+    rows = _by_time(run.trend)
+    bad = sorted(t for t, r in rows.items() if r[5] == "bad")
+    assert bad[0] == 10.0 and bad[-1] == 11.9      # the scan at t = 10.0 reads after the frame
+    assert {reasons[k] for k in range(100, 120)} == {Reason.BUS_OFF}
+    assert node.error_frames == 2 and _counters(run)["bus_off"] == 1
+    assert run.block.fallback is None and run.block.mode is Mode.AUTO
+

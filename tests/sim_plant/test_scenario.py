@@ -139,6 +139,15 @@ BAD = [
     ("events:\n  - {at: 1, fault: clear}",
      "events[0] (line 2): a clear fault needs 'sensor', 'actuator' or 'transport'", 0, None),
     ("events: {at: 1}", "events (line 1): must be a list of events", None, "events"),
+    ("events:\n  - {at: 1, transport: can, fault: wrong_dlc, dlc: 8}",
+     "fault 'wrong_dlc' dlc must be a whole number of bytes in 0..7", 0, "dlc"),
+    ("events:\n  - {at: 1, transport: can, fault: wrong_dlc, dlc: 2.5}",
+     "fault 'wrong_dlc' dlc must be a whole number of bytes in 0..7", 0, "dlc"),
+    ("events:\n  - {at: 1, transport: can, fault: malformed}",
+     "fault 'malformed' is a modbus fault: its target must be 'modbus' (or none), got 'can'",
+     0, "fault"),
+    ("events:\n  - {at: 1, transport: modbus, fault: bus_off}",
+     "fault 'bus_off' is a can fault: its target must be 'can' (or none), got 'modbus'", 0, "fault"),
 ]
 
 
