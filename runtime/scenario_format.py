@@ -91,6 +91,7 @@ SENSOR_FAULTS: dict[str, dict[str, bool]] = {
     "nan": {},
     "no_value": {},
     "transmitter_fail": {"level": False, "ma": False},
+    "current": {"ma": True},
     "clear": {},
 }
 ACTUATOR_FAULTS: dict[str, dict[str, bool]] = {"stuck": {"position": False}, "clear": {}}
@@ -285,6 +286,8 @@ def check_fault(domain: str, kind: str, target: str | None,
             and not (0.0 <= params["ma"] <= NE43_FAIL_LOW or NE43_FAIL_HIGH <= params["ma"] < 30.0):
         raise ValueError(f"fault 'transmitter_fail' ma must be in [0, {NE43_FAIL_LOW}] or "
                          f"[{NE43_FAIL_HIGH}, 30) mA (NE 43 failure signal), got {params['ma']}")
+    if kind == "current" and not 0.0 <= params["ma"] < 30.0:
+        raise ValueError(f"fault 'current' ma must be in [0, 30) mA, got {params['ma']}")
     if kind == "frames_delay" and not params["delay"] > 0:
         raise ValueError(f"fault 'frames_delay' delay must be > 0 s, got {params['delay']}")
     if kind == "wrong_dlc" and "dlc" in params and params["dlc"] not in range(0, 8):

@@ -260,6 +260,8 @@ class PlantDevice:
         if k == "no_value":
             return None
         tx = r.sensor.sensor.transmitter  # type: ignore[union-attr]  (checked when applied)
+        if k == "current":
+            return tx.raw(o.params["ma"])
         return tx.failure_raw(o.params.get("level", "low"), o.params.get("ma"))
 
     def write(self, values: dict[str, float]) -> None:
@@ -379,10 +381,10 @@ class PlantDevice:
         transmitter failure on a sensor without a 4-20 mA transmitter)."""
         if fault.domain == "sensor":
             r = self._row(fault.target)  # type: ignore[arg-type]
-            if fault.kind == "transmitter_fail" and (
+            if fault.kind in ("transmitter_fail", "current") and (
                     r.sensor is None or r.sensor.sensor.transmitter is None):
                 raise ValueError(f"sensor {fault.target!r} has no 4-20 mA transmitter: "
-                                 "transmitter_fail needs one")
+                                 f"{fault.kind} needs one")
         elif fault.domain == "actuator" and fault.target not in self._pos:
             raise ValueError(f"no actuator named {fault.target!r}; actuators: "
                              f"{', '.join(self._pos)}")

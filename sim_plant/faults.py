@@ -23,10 +23,14 @@ kind                   what the device sends                                    
 ``transmitter_fail``   the transmitter's failure current (NE 43): ``level`` ``low``       level, ma
                        (default, ``fail_low_ma`` <= 3.6 mA) or ``high`` (>= 21 mA), or an
                        explicit ``ma`` (<= 3.6 or >= 21.0 mA); needs a 4-20 mA :class:`~sim_plant.sensors.Transmitter`
+``current``            the loop current ``ma`` (mA, [0, 30)) whatever is measured: a     ma
+                       transmitter whose output stage went wrong; between 3.6 and 3.8 mA
+                       or 20.5 and 21 mA it is neither measurement nor failure (NE 43:
+                       OUT_OF_RANGE); needs a 4-20 mA transmitter
 =====================  ================================================================  =========
 
 Shifting faults (bias, drift, spike) add up and combine with an output fault (freeze, nan,
-no_value, transmitter_fail); a new output fault replaces the previous one.
+no_value, transmitter_fail, current); a new output fault replaces the previous one.
 
 Actuator faults (target: an actuator signal name)
 -------------------------------------------------
@@ -66,7 +70,7 @@ from runtime.scenario_format import check_fault
 
 __all__ = ["InjectedFault", "SensorFaults", "make_fault"]
 
-_OUTPUT_KINDS = ("freeze", "nan", "no_value", "transmitter_fail")
+_OUTPUT_KINDS = ("freeze", "nan", "no_value", "transmitter_fail", "current")
 _SHIFT_KINDS = ("bias", "drift", "spike")
 
 

@@ -91,9 +91,24 @@ def test_nan_no_value_and_transmitter_failure_reach_the_runtime_as_bad():
     assert sig.quality is Quality.GOOD and 0.0 < sig.value < 10.0
 
 
-def test_transmitter_fail_needs_a_transmitter():
-    with pytest.raises(ValueError, match="no 4-20 mA transmitter"):
-        _dev().inject(make_fault("sensor", "transmitter_fail", "y"))
+@pytest.mark.parametrize("ma, quality, reason", [
+    (20.8, Quality.OUT_OF_RANGE, Reason.ABOVE_RANGE), (3.7, Quality.OUT_OF_RANGE, Reason.BELOW_RANGE),
+    (21.0, Quality.BAD, Reason.SENSOR_FAILURE), (12.0, Quality.GOOD, Reason.NONE)])
+def test_current_fault_drives_the_loop_current(ma, quality, reason):
+    """A forced loop current: between the NE 43 bands it is OUT_OF_RANGE, not BAD."""
+    dev = _dev(sensor=Sensor(transmitter=TX))
+    drv = SimDriver(dev, [AnalogInput("y", TX.scaling())], [], clock=lambda: dev.clock + 0.1)
+    drv.open()
+    dev.inject(make_fault("sensor", "current", "y", {"ma": ma}))
+    sig = drv.read_inputs()["y"]
+    assert (sig.quality, sig.reason) == (quality, reason)
+    assert dev.read(["y"])["y"] == pytest.approx(TX.raw(ma))
+
+
+@pytest.mark.parametrize("kind, params", [("transmitter_fail", {}), ("current", {"ma": 20.8})])
+def test_transmitter_faults_need_a_transmitter(kind, params):
+    with pytest.raises(ValueError, match=f"no 4-20 mA transmitter: {kind} needs one"):
+        _dev().inject(make_fault("sensor", kind, "y", params))
 
 
 @pytest.mark.parametrize("with_model", [False, True])
