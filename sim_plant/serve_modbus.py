@@ -205,6 +205,7 @@ class ModbusPlantServer:
         else:
             self.device.advance_to(0.0)
         await self._publish()
+        await self._publish_actuators()
         await self.server.serve_forever(background=True)
         self.port = self.server.transport.sockets[0].getsockname()[1]
         if self.plant is None:
@@ -269,6 +270,21 @@ class ModbusPlantServer:
             if name in self._written:
                 out[name] = a.fmt.decode(await self._get(a.device_id, a.address, a.fmt.registers))
         return out
+
+    async def _publish_actuators(self) -> None:
+        """The actuator registers at start: the device's commands (``device.actuator(name)``,
+        raw), so a client reading its outputs back (a warm restart) finds what the device
+        does, not zeros. A device without ``actuator``, or a register that is no actuator of
+        the device (a fallback PLC's heartbeat input), is left at 0."""
+        command = getattr(self.device, "actuator", None)
+        if command is None:
+            return
+        for name, a in self.actuators.items():
+            try:
+                value = float(command(name))
+            except KeyError:
+                continue
+            await self._set(a.device_id, a.address, _encode(a.fmt, value))
 
     async def _publish(self) -> None:
         """Sensors, then the ack (in the last request, merged with contiguous sensors)."""

@@ -45,6 +45,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
               "put a reviewed bump-test proposal (or one loop's fragment) in service online"),
     "sim-plant": ("runtime.cli.sim_plant_cmd",
                   "serve a simulated plant over Modbus TCP and/or CAN (SIL; see docs/sil.md)"),
+    "faults": ("runtime.cli.faults_cmd",
+               "run a fault catalogue in SIL: each fault's handling checked (docs/fault-catalogue.md)"),
     "bench": ("runtime.cli.bench_cmd", "run the benchmarks (figures, never pass/fail)"),
     "bumptest": ("runtime.cli.bumptest",
                  "step test of a loop -> model -> tuning -> config proposal"),

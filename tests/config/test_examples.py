@@ -13,7 +13,7 @@ from runtime.config import load_config
 from tests.config.cli import EXAMPLES, REPO, run_inprocess, smcrt_process
 
 CONFIGS = sorted(p for p in EXAMPLES.glob("*.yaml")
-                 if not p.name.endswith((".scenario.yaml", ".plant.yaml")))
+                 if not p.name.endswith((".scenario.yaml", ".plant.yaml", ".faults.yaml")))
 SCENARIOS = sorted(EXAMPLES.glob("*.scenario.yaml"))
 SPECS = sorted(EXAMPLES.glob("*.plant.yaml"))
 PAPER = [p for p in CONFIGS if p.name.startswith("paper-")]

@@ -17,6 +17,7 @@ import itertools
 import json
 import re
 import threading
+import time
 
 import pytest
 
@@ -89,6 +90,11 @@ def test_can_sil_example_runs_over_the_virtual_bus(tmp_path, capsys):
         wire = sim(capsys, "config/examples/can-sil.yaml", "--duration", "450",
                    "--set", "drivers.can0.interface=virtual",
                    "--set", f"drivers.can0.channel={bus}", "--out", str(tmp_path / "wire.csv"))
+        # the last scan's tick has no read after it to wait for its ack: the node may still
+        # be taking it when the run returns (a loaded machine: 4499 seen once in CI)
+        deadline = time.monotonic() + 10.0
+        while node.plant.advanced < 4500 and time.monotonic() < deadline:
+            time.sleep(0.01)
     finally:
         node.stop()
     assert node.plant.advanced == 4500

@@ -51,7 +51,7 @@ def _sources() -> list[tuple[str, str]]:
     out = []
     for d in SOURCE_DIRS:
         for p in sorted((REPO / "config" / d).glob("*.yaml")):
-            if not p.name.endswith((".scenario.yaml", ".plant.yaml")):
+            if not p.name.endswith((".scenario.yaml", ".plant.yaml", ".faults.yaml")):
                 out.append((d, p.name))
     return out
 

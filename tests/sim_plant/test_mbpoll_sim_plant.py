@@ -108,6 +108,14 @@ def test_mbpoll_reads_the_operating_point(plant):
     assert read(plant, 4, *Y_ABCD) != -7.5
 
 
+def test_mbpoll_reads_the_actuators_where_the_device_is_before_any_write(plant):
+    """A fresh simulator's actuator registers hold the device's commands (u0 = 10 for u), not
+    zeros: a runtime reading its outputs back at a warm start finds what the device does.
+    (Runs before the write test below, which changes them.)"""
+    assert read(plant, 100, *U_CDAB) == 10.0
+    assert read(plant, 104, *Q_ABCD) == 0.0
+
+
 def test_mbpoll_writes_the_actuators_and_the_plant_answers(plant):
     write(plant, 100, "12.5", *U_CDAB)
     write(plant, 102, "2500", "-t", "4")                         # 25 %
