@@ -54,7 +54,11 @@ the interface process and the attackers keep normal scheduling, so what remains 
 effect is what the two processes still share (CPU caches, memory bandwidth, the kernel), not
 the CPU time the scheduler gives to whichever process is runnable.
 
-    python bench/interfaces.py [--phase 5] [--ramp 1] [--priority 60] [--json]
+``--scan-cpus 1`` pins the scan to CPU 1 (``scan.realtime.cpus``); the interface process then
+runs on the other CPUs (docs/operator-interfaces.md), and so do the bench's clients, which
+stand for clients on other machines (their own CPU time is not the plant PC's).
+
+    python bench/interfaces.py [--phase 5] [--ramp 1] [--priority 60] [--scan-cpus 1] [--json]
 """
 
 from __future__ import annotations
@@ -111,9 +115,11 @@ def free_port() -> int:
 
 
 def write_config(d: Path, opcua_port: int, modbus_port: int, loops: int = LOOPS,
-                 priority: int = 0) -> Path:
+                 priority: int = 0, cpus: list[int] | None = None) -> Path:
     """The configuration ``smcrt run`` gets: ``loops`` IM-SMC loops on eq 36 plants;
-    ``priority`` > 0: the scan runs SCHED_FIFO at it (``scan.realtime``, required)."""
+    ``priority`` > 0: the scan runs SCHED_FIFO at it (``scan.realtime``, required); ``cpus``:
+    the scan pinned to them."""
+    rt = ([f"priority: {priority}"] if priority else []) + ([f"cpus: {cpus}"] if cpus else [])
     from runtime.opcua_server import PasswordFile
     PasswordFile.set_entry(d / "users", USER, PASSWORD)           # scrypt, mode 0600
     chans = "".join(f"      - {{plant: eq36, actuator: u{i}, sensor: y{i}}}\n"
@@ -126,7 +132,7 @@ def write_config(d: Path, opcua_port: int, modbus_port: int, loops: int = LOOPS,
         f"initial_sp: {0.01 * i:.2f}}}\n" for i in range(loops))
     text = (f"description: bench/interfaces.py, {loops} loops at {PERIOD * 1e3:g} ms\n"
             f"scan:\n  period: {PERIOD}\n"
-            + (f"  realtime: {{priority: {priority}, required: true}}\n" if priority else "")
+            + (f"  realtime: {{{', '.join(rt)}, required: true}}\n" if rt else "")
             + f"drivers:\n  plant:\n    kind: sim\n    channels:\n{chans}"
             f"    inputs:\n{ins}    outputs:\n{outs}"
             f"loops:\n{lps}"
@@ -168,13 +174,24 @@ class Worker:
     creates ``OUT.ready`` once its work has begun, runs until SIGTERM and then writes its
     result (JSON) to its output file ``OUT``."""
 
+    #: CPUs the clients run on (``--scan-cpus``: the others; ``None``: every CPU)
+    cpus: set[int] | None = None
+
     def __init__(self, role: str, d: Path, n: int, args: list[str], nice: int = 0):
         self.role, self.out = role, d / f"{role}-{n}-{time.monotonic_ns()}.json"
+        cpus = Worker.cpus
+
+        def setup() -> None:
+            if nice:
+                os.nice(nice)
+            if cpus:
+                os.sched_setaffinity(0, cpus)
+
         with open(d / f"{role}-{n}.log", "ab") as log:
             self.proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()),
                                           "--role", role, "--out", str(self.out), *args],
                                          cwd=ROOT, stdin=subprocess.DEVNULL, stderr=log,
-                                         preexec_fn=(lambda: os.nice(nice)) if nice else None)
+                                         preexec_fn=setup if nice or cpus else None)
 
     def wait_ready(self, timeout: float = 120.0) -> bool:
         t_end = time.monotonic() + timeout
@@ -702,7 +719,11 @@ def run(args) -> dict:
         d = Path(tmp)
         (d / "ctl").mkdir(mode=0o700)
         opcua_port, modbus_port = free_port(), free_port()
-        cfg = write_config(d, opcua_port, modbus_port, priority=args.priority)
+        cfg = write_config(d, opcua_port, modbus_port, priority=args.priority,
+                           cpus=args.scan_cpus)
+        if args.scan_cpus:
+            from runtime.interface_process import child_cpus
+            Worker.cpus = child_cpus(args.scan_cpus, range(os.cpu_count() or 1))
         url = f"opc.tcp://127.0.0.1:{opcua_port}/smc-runtime/"
         sock = d / "ctl" / "control.sock"
         log_path = d / "runtime.log"
@@ -776,6 +797,7 @@ def run(args) -> dict:
     return {"benchmark": "interfaces", "machine": facts, "loops": LOOPS,
             "period_ms": PERIOD * 1e3, "phase_seconds": args.phase, "ramp_seconds": args.ramp,
             "scan_priority": args.priority, "attacker_nice": args.attacker_nice,
+            "scan_cpus": args.scan_cpus, "client_cpus": sorted(Worker.cpus or ()),
             "status_cost": cost, "phases": phases,
             "runtime": {"exit_code": proc.returncode,
                         "overrun_log_lines": runtime_log.count("overrun at scan"),
@@ -836,7 +858,9 @@ def _table(res: dict) -> str:
                     for k, v in c["oversleep_of_a_1ms_sleeper_ms"].items()),
         f"{res['loops']} loops at {res['period_ms']:g} ms, {res['phase_seconds']:g} s per phase, "
         + (f"scan SCHED_FIFO {res['scan_priority']}" if res["scan_priority"]
-           else "scan at normal scheduling"),
+           else "scan at normal scheduling")
+        + (f", scan on CPUs {res['scan_cpus']}, interfaces and clients on {res['client_cpus']}"
+           if res.get("scan_cpus") else ""),
         "phase      load  scans overruns wd  lat p50   p99  p99.9    max us  p99/idle  "
         "opcua p99/max ms fail  modbus p99/max ms fail  lockout  cpu % (scan, interfaces)  "
         "steal %",
@@ -876,6 +900,17 @@ def _finite(obj):
     return obj
 
 
+def _cpu_list(text: str) -> list[int]:
+    try:
+        cpus = sorted({int(c) for c in text.split(",") if c.strip()})
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected CPU numbers like 1 or 0,1, got {text!r}")
+    if not cpus or min(cpus) < 0 or not set(cpus) <= os.sched_getaffinity(0):
+        raise argparse.ArgumentTypeError(f"CPUs {text!r} are not all usable here "
+                                         f"({sorted(os.sched_getaffinity(0))})")
+    return cpus
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--phase", type=float, default=5.0, help="seconds per phase (default 5)")
@@ -893,6 +928,9 @@ def main(argv=None) -> int:
                    help="run the attackers at this nice value (default 0: the same as the "
                         "runtime and the well-behaved clients); a diagnostic: on a plant the "
                         "attackers' CPU is on other machines")
+    p.add_argument("--scan-cpus", type=_cpu_list, default=None, metavar="LIST",
+                   help="pin the scan to these CPUs (e.g. 1 or 0,1); the interface process "
+                        "and the clients run on the others")
     p.add_argument("--role", choices=sorted(ROLES), help=argparse.SUPPRESS)
     p.add_argument("--out", help=argparse.SUPPRESS)
     p.add_argument("--url", help=argparse.SUPPRESS)

@@ -3,9 +3,12 @@
 
 The scan process (``smcrt run``) holds an :class:`InterfaceProcess`, one member of its
 :class:`~runtime.interfaces.Interfaces`. Its supervisor thread (created before the real-time
-options, so it and its children keep the normal policy and every CPU) starts::
+options, so it and its children keep the normal policy) starts::
 
-    python -m runtime.interface_process DATA_FD CONTROL_FD
+    python -m runtime.interface_process DATA_FD CONTROL_FD SCAN_CPUS
+
+(``SCAN_CPUS``: the scan's ``scan.realtime.cpus``, comma-separated, empty when not pinned: the
+child runs on the other CPUs, :func:`child_cpus`)
 
 with two inherited ``SOCK_SEQPACKET`` sockets: ``DATA`` is the channel of
 :mod:`runtime.interface_channel` (snapshots and commands, read by the scan thread);
@@ -41,6 +44,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, replace
 
 from runtime.interface_channel import ScanEnd, ScanFacts, ScanLink, channel
@@ -49,7 +53,7 @@ from runtime.interfaces import Interface, InterfaceContext, Interfaces, Interfac
 log = logging.getLogger("runtime.interfaces")
 
 __all__ = ["HEALTHY", "HEARTBEAT_TIMEOUT", "InterfaceProcess", "InterfaceProcessSchema", "Kind",
-           "RESTART_MAX", "RESTART_MIN", "build_served", "main"]
+           "RESTART_MAX", "RESTART_MIN", "build_served", "child_cpus", "main"]
 
 HEARTBEAT_TIMEOUT = 5.0
 """Seconds without a heartbeat after which the child is taken as hung (killed, restarted)."""
@@ -117,11 +121,15 @@ class InterfaceProcess(Interface):
             return None
         return cls(executive, context.served,
                    publish_interval=min(k.section.publish_interval for k in context.served),
-                   heartbeat_timeout=section.heartbeat_timeout, restart_max=section.restart_max)
+                   heartbeat_timeout=section.heartbeat_timeout, restart_max=section.restart_max,
+                   avoid_cpus=context.scan_cpus)
 
     def __init__(self, executive, kinds, *, publish_interval: float = 0.5,
-                 heartbeat_timeout: float = HEARTBEAT_TIMEOUT, restart_max: float = RESTART_MAX):
+                 heartbeat_timeout: float = HEARTBEAT_TIMEOUT, restart_max: float = RESTART_MAX,
+                 avoid_cpus: Iterable[int] | None = None):
         self.executive = executive
+        #: the scan's CPUs (``scan.realtime.cpus``): the child runs on the others, if any
+        self.avoid_cpus = tuple(sorted(set(avoid_cpus))) if avoid_cpus else ()
         self.kinds = tuple(kinds)
         self.publish_interval = float(publish_interval)
         self.heartbeat_timeout = float(heartbeat_timeout)
@@ -210,7 +218,8 @@ class InterfaceProcess(Interface):
         try:
             proc = subprocess.Popen(
                 [sys.executable, "-m", "runtime.interface_process", str(child_data.fileno()),
-                 str(child_ctl.fileno())], stdin=subprocess.PIPE,
+                 str(child_ctl.fileno()), ",".join(map(str, self.avoid_cpus))],
+                stdin=subprocess.PIPE,
                 pass_fds=(child_data.fileno(), child_ctl.fileno()), close_fds=True)
         except OSError as exc:
             for s in (scan_data, child_data, sup_ctl, child_ctl):
@@ -327,14 +336,22 @@ def _exit_text(code: int) -> str:
 
 
 # ------------------------------------------------------------------------------ the child
-def _reset_scheduling() -> None:
-    """Normal policy on every CPU, whatever the scan's real-time options gave the parent."""
+def child_cpus(avoid: Iterable[int], cpus: Iterable[int]) -> set[int]:
+    """The CPUs the interface process runs on: ``cpus`` (the machine's) without the scan's
+    (``avoid``); all of them when the scan has them all (or is not pinned)."""
+    rest = set(cpus) - set(avoid)
+    return rest or set(cpus)
+
+
+def _reset_scheduling(avoid: Iterable[int] = ()) -> None:
+    """Normal policy, on the CPUs the scan is not pinned to (:func:`child_cpus`), whatever
+    the scan's real-time options gave the parent."""
     try:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     except (AttributeError, OSError):
         pass
     try:
-        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+        os.sched_setaffinity(0, child_cpus(avoid, range(os.cpu_count() or 1)))
     except (AttributeError, OSError, ValueError):
         pass
 
@@ -390,7 +407,7 @@ def _reconfigurations(ctl: socket.socket, ifaces: Interfaces) -> None:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     _die_with_parent()
-    _reset_scheduling()
+    _reset_scheduling([int(c) for c in argv[2].split(",") if c] if len(argv) > 2 else ())
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format="interfaces: %(levelname)s %(name)s: %(message)s")
     logging.getLogger("asyncua").setLevel(logging.WARNING)

@@ -128,13 +128,16 @@ class InterfaceContext:
     :class:`~runtime.interface_channel.ScanLink` of a kind that runs in the interface process
     (``None`` for the others); ``served``: the kinds that run in the interface process
     (:class:`runtime.interface_process.Kind`, for the ``interface_process`` kind);
-    ``online``: the runtime's :class:`runtime.online_change.Reloader` (``None``: no reload)."""
+    ``online``: the runtime's :class:`runtime.online_change.Reloader` (``None``: no reload);
+    ``scan_cpus``: the CPUs the scan is pinned to (``scan.realtime.cpus``; ``None``: not
+    pinned), which the interface process keeps off."""
 
     resolve: Callable[[tuple, str], Path]
     socket_path: Path | None = None
     scan: ScanLink | None = None
     served: tuple = ()
     online: object = None
+    scan_cpus: tuple[int, ...] | None = None
 
 
 class Interface:

@@ -461,6 +461,8 @@ def build_interfaces(rt: Runtime, socket_path: str | Path | None = None):
     config, ex = rt.config, rt.executive
     given = interfaces_schema(config)
     socket = Path(socket_path) if socket_path else None
+    rto = config.schema.scan.realtime
+    scan_cpus = tuple(rto.cpus) if rto is not None and rto.cpus else None
     chosen, served = [], []
     for kind in known_kinds():
         try:
@@ -471,7 +473,8 @@ def build_interfaces(rt: Runtime, socket_path: str | Path | None = None):
             log.warning("%s (not configured; skipped)", exc)
             continue
         resolve = _Resolver(config.doc, ("interfaces", kind))
-        ctx = InterfaceContext(resolve=resolve, socket_path=socket, online=rt.online)
+        ctx = InterfaceContext(resolve=resolve, socket_path=socket, online=rt.online,
+                               scan_cpus=scan_cpus)
         section = given[kind] if kind in given else cls.implicit_section(ctx)
         if section is None:
             continue

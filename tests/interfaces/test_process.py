@@ -169,20 +169,29 @@ def _can_use_fifo() -> bool:
 @pytest.mark.skipif(not _can_use_fifo(), reason="needs SCHED_FIFO and two CPUs")
 @pytest.mark.parametrize("runtime_run", [("--set", "scan.realtime.priority=10",
                                           "--set", "scan.realtime.cpus=[0]")], indirect=True)
-def test_the_interface_process_runs_with_normal_scheduling_on_every_cpu(runtime_run):
+def test_the_interface_process_runs_with_normal_scheduling_off_the_scans_cpu(runtime_run):
     """The scan thread runs SCHED_FIFO on CPU 0; the interface process, the first one and one
-    started after the real-time options, runs SCHED_OTHER on every CPU."""
+    started after the real-time options, runs SCHED_OTHER on every other CPU."""
     proc, sock, port, err = runtime_run
-    every = os.sched_getaffinity(0)
+    others = os.sched_getaffinity(0) - {0}
     scan = [int(t.name) for t in Path(f"/proc/{proc.pid}/task").iterdir()
             if os.sched_getscheduler(int(t.name)) == os.SCHED_FIFO]
     assert scan and all(os.sched_getaffinity(t) == {0} for t in scan)
     [child] = _children(proc.pid)
-    assert _sched(child) == (os.SCHED_OTHER, every)
+    assert _sched(child) == (os.SCHED_OTHER, others)
     os.kill(child, signal.SIGKILL)
     [new] = _until(lambda: [c for c in _children(proc.pid) if c != child], 15)
     _until(lambda: _read_sp(port) is not None, 30)
-    assert _sched(new) == (os.SCHED_OTHER, every)
+    assert _sched(new) == (os.SCHED_OTHER, others)
+
+
+def test_the_interface_process_cpus():
+    from runtime.interface_process import child_cpus
+
+    assert child_cpus([1], range(2)) == {0}
+    assert child_cpus([0, 1], range(2)) == {0, 1}        # the scan has them all: share
+    assert child_cpus([], range(4)) == {0, 1, 2, 3}
+    assert child_cpus([5], range(2)) == {0, 1}           # a CPU the machine lacks
 
 
 def test_a_stopped_interface_process_is_killed_and_restarted(runtime_run):
