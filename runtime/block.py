@@ -77,6 +77,7 @@ from collections.abc import Mapping
 
 from drivers.quality import Quality
 from runtime.alarms import SUPPRESS_IN_MANUAL, AlarmSet, AlarmSpec, default_priority
+from runtime.feedforward import FeedforwardConfig, LeadLag
 from runtime.laws import create_law
 from runtime.laws.base import ControlLaw
 from runtime.models import ProcessModel
@@ -183,6 +184,8 @@ class LoopConfig:
             none given).
         pv_range: ``(low, high)`` engineering span of the PV point (its scaling's finite
             ``eu`` range), or ``None`` when the point has none (display only).
+        ff: feedforward from a measured disturbance (:mod:`runtime.feedforward`; ``None``:
+            none); its input's sample is set per scan in :attr:`LoopBlock.ff_sample`.
     """
 
     name: str
@@ -206,6 +209,7 @@ class LoopConfig:
     pv_unit: str = ""
     op_unit: str = ""
     pv_range: tuple[float, float] | None = None
+    ff: FeedforwardConfig | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "bad_pv_action", BadPVAction(self.bad_pv_action))
@@ -283,6 +287,12 @@ class LoopBlock:
         self.fallback: BadPVAction | None = None
         self.tracking: float | None = None    # output tracking (cascade primary), set per scan
         self.track_output: float | None = None  # external tracking (runtime.track), set per scan
+        # feedforward (runtime.feedforward): the disturbance sample, set per scan by the
+        # executive; the term in the output (OP units); whether the filter runs on good input
+        self.ff_sample: tuple[float, Quality] = (math.nan, Quality.BAD)
+        self.ff_term = 0.0
+        self._ff = LeadLag(c.ff, self.period) if c.ff is not None else None
+        self._ff_running = False
         self.watchdog_tripped = False
         self._good_time = 0.0
         # start-up grace left, in executions, while the PV has never been GOOD; 0 once it has
@@ -570,6 +580,10 @@ class LoopBlock:
                           if self.fallback and c.auto_return is not None else
                           ": an operator must return the loop to automatic"))
 
+        # feedforward: its term, computed in every mode (AUTO then starts bumplessly)
+        ff = self._ff
+        term = self._feedforward(ff, now) if ff is not None else 0.0
+
         # output: tracking, manual, fallback or the law; then rate limit and limits
         op_prev = self.op
         limited = False
@@ -592,9 +606,11 @@ class LoopBlock:
         else:
             law = self.law
             if self._needs_init:
-                law.initialize(self.sp, self.pv, op_prev)
+                law.initialize(self.sp, self.pv, op_prev if ff is None else op_prev - term)
                 self._needs_init = False
             u = law.update(self.sp, self.pv)
+            if ff is not None:
+                u += term
             if u - u != 0.0:
                 alarms.set("law_fault", True, now, f"law returned {u!r}: output held")
                 op = op_prev
@@ -616,7 +632,7 @@ class LoopBlock:
                 limited = op != u
         if op - op != 0.0:       # defensive: never a non-finite output
             op = op_prev if op_prev - op_prev == 0.0 else (c.safe_output or 0.0)
-        self.law.track(op)
+        self.law.track(op if ff is None else op - term)   # the law's share of what was applied
         self.op = op
         self.limited = limited
         self.awaiting_pv = (grace and not delayed and mode is not _MANUAL and fallback is None and self.tracking is None
@@ -649,6 +665,28 @@ class LoopBlock:
         alarms.tick(now, self.mode is _MANUAL)
         return op
 
+    def _feedforward(self, ff: LeadLag, now: float) -> float:
+        """This execution's feedforward term: the filter's output for a GOOD finite
+        disturbance sample; the last term while it is not (alarm ``ff_bad``); on the first
+        good sample, and the first after a bad spell, the filter starts at its steady state
+        and the law is re-initialized with the output minus the new term (no bump)."""
+        d, q = self.ff_sample
+        alarms = self.alarms
+        if q is _GOOD and d - d == 0.0:
+            if self._ff_running:
+                self.ff_term = ff.update(d)
+            else:
+                self.ff_term = ff.reset(d)
+                self._ff_running = True
+                self._needs_init = True
+            if "ff_bad" in alarms.active:
+                alarms.set("ff_bad", False, now)
+        elif self._ff_running or ("ff_bad" not in alarms.active and self._grace_left == 0):
+            self._ff_running = False
+            alarms.set("ff_bad", True, now, f"feedforward input {self.config.ff.input} is "  # type: ignore[union-attr]
+                       f"{q.value} (value {d!r}): term held at {self.ff_term:.6g}")
+        return self.ff_term
+
     # -- state for status, trends and retained state ----------------------------------------
     @property
     def fallback_state(self) -> str:
@@ -661,7 +699,15 @@ class LoopBlock:
     def status(self) -> dict:
         """Plain data: the loop's state; ``alarms`` the active alarm names, ``alarm_states``
         every alarm raised since start (name -> active, acknowledged, since (scan s),
-        message of its last activation)."""
+        message of its last activation); ``ff`` (a loop with feedforward only): its input,
+        the term in the output (OP units) and whether the input is good."""
+        st = self._status()
+        if self._ff is not None:
+            st["ff"] = {"input": self.config.ff.input, "term": self.ff_term,  # type: ignore[union-attr]
+                        "good": self._ff_running}
+        return st
+
+    def _status(self) -> dict:
         return {
             "name": self.name, "mode": self.mode.value, "sp": self.sp,
             "sp_target": self.sp_target, "pv": self.pv, "op": self.op,

@@ -373,6 +373,9 @@ class Executive:
                         for b in self.loops}
         self._tracks = [TrackInput(b.block, b.track, b.track_active) for b in self.loops
                         if b.track is not None and b.track_active is not None]
+        # feedforward inputs (runtime.feedforward): (block, disturbance signal)
+        self._ffs = [(b.block, b.block.config.ff.input) for b in self.loops
+                     if b.block.config.ff is not None]
         self.heartbeats = list(heartbeats)
         for hb in self.heartbeats:
             if self._op_driver.get(hb.point) != hb.driver:
@@ -440,7 +443,9 @@ class Executive:
                                  f"task {task.name!r} period {expected} s")
             if b.pv not in inputs:
                 raise ValueError(f"loop {n}: PV signal {b.pv!r} is not an input of any driver")
-            for what, sig in (("track", b.track), ("track_active", b.track_active)):
+            ff = b.block.config.ff
+            for what, sig in (("track", b.track), ("track_active", b.track_active),
+                              ("feedforward input", ff.input if ff is not None else None)):
                 if sig is not None and sig not in inputs:
                     raise ValueError(f"loop {n}: {what} signal {sig!r} is not an input of "
                                      "any driver")
@@ -614,6 +619,9 @@ class Executive:
         image = self.image
         for tr in self._tracks:         # after the cascades: another controller's output wins
             tr.apply(image, t)
+        for block, signal in self._ffs:
+            d = image.get(signal, _MISSING)
+            block.ff_sample = (d.value, d.quality)
         due = {name for name, task in self.tasks.items() if k % task.divisor == task.phase}
         # per-loop CPU time is sampled on one scan in 16 (two clock reads per loop otherwise)
         timed = (k & 15) == 0

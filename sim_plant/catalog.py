@@ -341,19 +341,28 @@ def _loads(spec: Any) -> StepLoads:
 
 
 CHANNEL_KEYS = ("plant", "actuator", "sensor", "u0", "y0", "actuator_model", "sensor_model",
-                "loads")
+                "loads", "load_sensor")
 
 
 def channel(spec: Any) -> Channel:
     """A :class:`Channel` from ``{plant, actuator: <signal name>, sensor: <signal name>, u0,
-    y0, actuator_model: {...}, sensor_model: {...}, loads: [[t, value], ...]}`` (``u0``,
-    ``y0``, loads: EU; ``loads``: load steps at the plant input, summed from their time on)."""
+    y0, actuator_model: {...}, sensor_model: {...}, loads: [[t, value], ...], load_sensor:
+    <signal name>}`` (``u0``, ``y0``, loads: EU; ``loads``: load steps at the plant input,
+    summed from their time on; ``load_sensor``: a signal that measures the load, for a
+    feedforward)."""
     _keys(_mapping(spec, "a channel"), "a channel", CHANNEL_KEYS, ("plant", "actuator", "sensor"))
     for k in ("actuator", "sensor"):
         if not isinstance(spec[k], str) or not spec[k]:
             raise ConfigKeyError((k,), f"must be a signal name (got {_show(spec[k])})")
     if spec["actuator"] == spec["sensor"]:
         raise ConfigKeyError(("sensor",), "sensor and actuator must be different signals")
+    load_sensor = spec.get("load_sensor")
+    if load_sensor is not None:
+        if not isinstance(load_sensor, str) or not load_sensor:
+            raise ConfigKeyError(("load_sensor",), f"must be a signal name (got {_show(load_sensor)})")
+        if load_sensor in (spec["actuator"], spec["sensor"]):
+            raise ConfigKeyError(("load_sensor",), "must differ from the channel's sensor and "
+                                                   "actuator")
     parts: dict[str, Any] = {}
     for key, make in (("plant", plant), ("actuator_model", actuator),
                       ("sensor_model", sensor), ("loads", _loads)):
@@ -364,7 +373,8 @@ def channel(spec: Any) -> Channel:
     u0 = spec.get("u0")
     return Channel(parts["plant"], spec["actuator"], spec["sensor"],
                    None if u0 is None else _num(u0, "u0"), _num(spec.get("y0", 0.0), "y0"),
-                   parts["loads"], actuator=parts["actuator_model"], sensor=parts["sensor_model"])
+                   parts["loads"], actuator=parts["actuator_model"], sensor=parts["sensor_model"],
+                   load_sensor=load_sensor)
 
 
 def _simulate_once(ch: Channel, dt: float) -> None:

@@ -61,6 +61,9 @@ class Channel:
     starts (default its own nominal ``u0``) and ``y0`` an output offset. ``load(t)``: load
     disturbance at the plant input (actuator units) as a function of simulated time (s).
     ``actuator``/``sensor``: optional models of the final element and the measuring chain.
+    ``load_sensor``: a signal that measures the load at the plant input (the scenario's
+    ``load`` level plus ``load(t)``, actuator units, ideal: no lag, no noise), for a
+    feedforward.
     """
 
     plant: Any
@@ -71,6 +74,7 @@ class Channel:
     load: Callable[[float], float] | None = None
     actuator: Actuator | None = None
     sensor: Sensor | None = None
+    load_sensor: str | None = None
 
 
 class StepLoads:
@@ -121,9 +125,10 @@ class PlantDevice:
         self.dt = float(dt)
         self.seed = int(seed)
         self.channels = list(channels)
-        names = [c.y for c in self.channels]
+        names = [c.y for c in self.channels] + [c.load_sensor for c in self.channels
+                                                if c.load_sensor is not None]
         if len(set(names)) != len(names):
-            raise ValueError("sensor signal names must be unique")
+            raise ValueError("sensor signal names (load sensors included) must be unique")
         self._u: dict[str, float] = {}       # last raw command per actuator signal
         self._pos: dict[str, float] = {}     # plant input per actuator signal (EU)
         self._acts: dict[str, ActuatorState] = {}
@@ -163,6 +168,8 @@ class PlantDevice:
             act = self._act_models.get(name)
             self._u[name] = act.scaling.to_raw(p)[0] if act is not None and act.scaling else p
         self._by_y = {r.channel.y: r for r in self._rows}
+        self._by_load = {r.channel.load_sensor: r for r in self._rows
+                         if r.channel.load_sensor is not None}
         self._faults: dict[str, SensorFaults] = {}
         self._transport: list[InjectedFault] = []
         self._stuck: dict[str, float] = {}     # stuck actuators without a model
@@ -220,6 +227,7 @@ class PlantDevice:
         ``"eu"``."""
         out = {n: "raw" if r.sensor is not None and r.sensor.sensor.transmitter is not None else "eu"
                for n, r in self._by_y.items()}
+        out.update(dict.fromkeys(self._by_load, "eu"))
         for n in self._u:
             model = self._act_models.get(n)
             out[n] = "raw" if model is not None and model.scaling is not None else "eu"
@@ -234,7 +242,8 @@ class PlantDevice:
         for n in names:
             r = self._by_y.get(n)
             if r is None:
-                out[n] = None
+                lr = self._by_load.get(n)
+                out[n] = None if lr is None else self._load(lr)
                 continue
             f = faults.get(n)
             if f is None or not f.active:
@@ -311,6 +320,14 @@ class PlantDevice:
         ev = self._events
         while ev and ev[0][0] <= self.steps:
             heapq.heappop(ev)[2]()
+
+    def _load(self, r: _Row) -> float:
+        """The load at the input of ``r``'s plant now (actuator units): the level set by the
+        scenario plus the channel's ``load(t)`` (what the next step applies)."""
+        level = r.level
+        if r.load is not None:
+            level += r.load(self.steps * self.dt)
+        return level
 
     def _row(self, sensor: str) -> _Row:
         r = self._by_y.get(sensor)

@@ -140,6 +140,8 @@ class SimDriver(Driver):
             raise ConfigKeyError(("dt",), f"must divide the scan period {context.scan_period:g} s "
                                           f"(got {device.dt:g} s)")
         sensors = {c.y: i for i, c in enumerate(device.channels)}
+        sensors.update({c.load_sensor: i for i, c in enumerate(device.channels)
+                        if c.load_sensor is not None})
         actuators: dict[str, int] = {}
         for i, c in enumerate(device.channels):
             actuators.setdefault(c.u, i)

@@ -37,6 +37,7 @@ from runtime.block import AlarmLimits, LawSpec, LoopBlock, LoopConfig
 from runtime.clock import Clock, RealTimeClock, VirtualClock
 from runtime.config.loader import ConfigError, Issue
 from runtime.config.validate import Config
+from runtime.feedforward import FeedforwardConfig
 from runtime.heartbeat import heartbeats_from_config
 from runtime.housekeeping import (RetainHook, TrendHook, retained_loops_of, retained_state,
                                   warm_start)
@@ -276,6 +277,8 @@ def _loop_config(spec, drivers: dict[str, Driver]) -> LoopConfig:
                            off_delay=dict(a.off_delay),
                            suppress_in_manual=tuple(a.suppress_in_manual),
                            max_shelve=a.max_shelve),
+        ff=(FeedforwardConfig(s.ff.input, s.ff.gain, s.ff.lead, s.ff.lag, s.ff.dead_time)
+            if s.ff is not None else None),
         **_point_facts(drivers, s.pv, s.op),
     )
 

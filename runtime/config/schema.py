@@ -115,6 +115,17 @@ class TrackSchema(_Model):
     active: Name | None = None
 
 
+class FeedforwardSchema(_Model):
+    """Feedforward from a measured disturbance (:mod:`runtime.feedforward`): ``input`` the
+    disturbance input, ``gain`` OP units per input unit, ``lead``/``lag``/``dead_time`` s."""
+
+    input: Name
+    gain: Num
+    lead: NonNeg = 0.0
+    lag: NonNeg = 0.0
+    dead_time: NonNeg = 0.0
+
+
 class LoopSchema(_Model):
     law: str
     model: ModelSchema
@@ -142,6 +153,7 @@ class LoopSchema(_Model):
     initial_output: Num = 0.0
     alarms: AlarmsSchema = AlarmsSchema()
     track: TrackSchema | None = None
+    ff: FeedforwardSchema | None = None
 
 
 # ------------------------------------------------------------------- retain and trend

@@ -655,6 +655,14 @@ class _Validator:
                 if s.track.active is not None:
                     ok &= self.signal(p + ("track", "active"), s.track.active, inputs,
                                       outputs, want="input")
+            if s.ff is not None:
+                if drivers is not None:
+                    ok &= self.signal(p + ("ff", "input"), s.ff.input, inputs, outputs,
+                                      want="input")
+                if s.ff.lead > 0 and s.ff.lag == 0:
+                    self.err(p + ("ff", "lead"), "a lead needs a lag > 0 (a pure lead is not "
+                                                 "realisable)")
+                    ok = False
             if s.initial_mode == "cascade" and s.sp_source is None:
                 self.err(p + ("initial_mode",), "cascade needs sp_source (an input or "
                                                 "loop:NAME)")

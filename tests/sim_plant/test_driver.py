@@ -80,3 +80,33 @@ def test_a_refusal_is_a_config_key_error_relative_to_the_section():
                                              "actuator": "u", "sensor": "y"}]},
                               name="p", clock=lambda: 0.0, context=DriverContext(0.1))
     assert exc.value.path == ("channels", 0, "plant", "tau")
+
+
+def test_a_load_sensor_reads_the_load_at_the_plant_input():
+    """A channel's ``load_sensor`` is a sensor of the sim driver: it reads the channel's load
+    steps plus the scenario's load level (actuator units), what the plant gets."""
+    from sim_plant import catalog
+
+    dev = catalog.device({"dt": 0.1, "channels": [
+        {"plant": {"name": "foptd", "gain": 2.0, "tau": 1.0}, "actuator": "u", "sensor": "y",
+         "loads": [[1.0, 3.0]], "load_sensor": "d"}]})
+    dev.advance_to(0.0)
+    assert dev.read(["d"]) == {"d": 0.0} and dev.units()["d"] == "eu"
+    dev.advance_to(1.5)
+    assert dev.read(["d"])["d"] == 3.0
+    dev.set_load("y", 1.5)
+    assert dev.read(["d"])["d"] == 4.5
+    dev.advance_to(30.0)
+    assert dev.read(["y"])["y"] == pytest.approx(2.0 * 4.5, abs=1e-6)   # gain 2 on the load
+
+
+@pytest.mark.parametrize("value, message", [
+    ("y", "load_sensor: must differ from the channel's sensor and actuator"),
+    (3, "load_sensor: must be a signal name")])
+def test_a_bad_load_sensor_is_refused(value, message):
+    from drivers.base import ConfigKeyError
+    from sim_plant import catalog
+
+    with pytest.raises(ConfigKeyError) as exc:
+        catalog.channel({"plant": "eq36", "actuator": "u", "sensor": "y", "load_sensor": value})
+    assert f"{exc.value.path[0]}: {exc.value.message}".startswith(message)
