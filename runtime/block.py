@@ -186,6 +186,9 @@ class LoopConfig:
             ``eu`` range), or ``None`` when the point has none (display only).
         ff: feedforward from a measured disturbance (:mod:`runtime.feedforward`; ``None``:
             none); its input's sample is set per scan in :attr:`LoopBlock.ff_sample`.
+        gap: control gap (PV units, 0: none): in AUTO/CASCADE, while ``|SP - PV| <= gap`` the
+            law's share of the output is held (the law is told the held output, so nothing
+            integrates inside the gap); a feedforward term still acts.
     """
 
     name: str
@@ -210,6 +213,7 @@ class LoopConfig:
     op_unit: str = ""
     pv_range: tuple[float, float] | None = None
     ff: FeedforwardConfig | None = None
+    gap: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "bad_pv_action", BadPVAction(self.bad_pv_action))
@@ -224,6 +228,8 @@ class LoopConfig:
             v = getattr(self, key)
             if v is not None and not (v > 0 and math.isfinite(v)):
                 raise ValueError(f"loop {self.name}: {key} must be > 0, got {v!r}")
+        if not (self.gap >= 0 and math.isfinite(self.gap)):
+            raise ValueError(f"loop {self.name}: gap must be >= 0, got {self.gap!r}")
         if not (self.pv_filter >= 0 and math.isfinite(self.pv_filter)):
             raise ValueError(f"loop {self.name}: pv_filter must be >= 0, got {self.pv_filter!r}")
         if self.auto_return is not None and not self.auto_return >= 0:
@@ -293,6 +299,8 @@ class LoopBlock:
         self.ff_term = 0.0
         self._ff = LeadLag(c.ff, self.period) if c.ff is not None else None
         self._ff_running = False
+        self._term_prev = 0.0         # the feedforward term of the last execution
+        self.in_gap = False           # the last execution held the law's share (control gap)
         self.watchdog_tripped = False
         self._good_time = 0.0
         # start-up grace left, in executions, while the PV has never been GOOD; 0 once it has
@@ -586,6 +594,7 @@ class LoopBlock:
 
         # output: tracking, manual, fallback or the law; then rate limit and limits
         op_prev = self.op
+        in_gap = False
         limited = False
         fallback = self.fallback
         if self.track_output is not None and not self.watchdog_tripped:
@@ -603,6 +612,12 @@ class LoopBlock:
             op = op_prev
         elif fallback is BadPVAction.SAFE:
             op = c.safe_output
+        elif c.gap > 0 and abs(self.sp - self.pv) <= c.gap:
+            # control gap: the law's share held (its sample closed by track below), the
+            # feedforward's change still applied; the law resumes from here bumplessly
+            op = self._clamp_op(op_prev + (term - self._term_prev)) if ff is not None else op_prev
+            self._needs_init = True
+            in_gap = True
         else:
             law = self.law
             if self._needs_init:
@@ -633,6 +648,8 @@ class LoopBlock:
         if op - op != 0.0:       # defensive: never a non-finite output
             op = op_prev if op_prev - op_prev == 0.0 else (c.safe_output or 0.0)
         self.law.track(op if ff is None else op - term)   # the law's share of what was applied
+        self._term_prev = term
+        self.in_gap = in_gap
         self.op = op
         self.limited = limited
         self.awaiting_pv = (grace and not delayed and mode is not _MANUAL and fallback is None and self.tracking is None
@@ -715,7 +732,7 @@ class LoopBlock:
             "fallback": self.fallback.value if self.fallback else None,
             "tracking": self.tracking is not None, "watchdog_tripped": self.watchdog_tripped,
             "track_active": self.track_output is not None,
-            "awaiting_pv": self.awaiting_pv,
+            "awaiting_pv": self.awaiting_pv, "in_gap": self.in_gap,
             "alarms": self.alarms.active_names(),
             "alarm_states": self.alarms.to_dict(),
             "law": self.law_spec.kind, "tuning": dict(self.law_spec.tuning),

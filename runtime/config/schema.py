@@ -154,6 +154,7 @@ class LoopSchema(_Model):
     alarms: AlarmsSchema = AlarmsSchema()
     track: TrackSchema | None = None
     ff: FeedforwardSchema | None = None
+    gap: NonNeg = 0.0
 
 
 # ------------------------------------------------------------------- retain and trend
