@@ -40,7 +40,7 @@ from runtime.scan import Command, Executive
 log = logging.getLogger("runtime.interfaces")
 
 __all__ = ["COMMANDS_PER_SCAN", "COMPLETION_GRACE", "Completion", "ScanEnd", "ScanFacts",
-           "ScanLink", "channel"]
+           "ScanLink", "channel", "trend_row"]
 
 MAX_MESSAGE = 1 << 20
 """Largest snapshot read (bytes); one of 16 loops is about 4 kB."""
@@ -66,17 +66,20 @@ def channel() -> tuple[socket.socket, socket.socket]:
 class ScanFacts:
     """What the interfaces know of the scan that never changes while it runs: ``configs``
     (loop -> :class:`~runtime.block.LoopConfig`), ``tuning`` (loop -> its law's tuning at
-    start, for the parameter names), ``period`` (s)."""
+    start, for the parameter names), ``period`` (s), ``cascade``: the loops that have a
+    cascade set-point source (CASCADE applies to them only)."""
 
     configs: dict
     tuning: dict
     period: float
+    cascade: frozenset = frozenset()
 
     @classmethod
     def of(cls, executive: Executive) -> ScanFacts:
         return cls({n: b.config for n, b in executive.blocks.items()},
                    {n: dict(b.law_spec.tuning) for n, b in executive.blocks.items()},
-                   executive.period)
+                   executive.period,
+                   frozenset(b.block.name for b in executive.loops if b.sp_source))
 
 
 @dataclass(frozen=True)
@@ -102,15 +105,21 @@ class ScanEnd:
     ``interface_process`` with it at the next scan, ``None`` clears it.
 
     Counters: ``drops`` (snapshots not sent: socket full), ``bad`` (messages refused).
+
+    ``history``: how many snapshots' trend rows :attr:`rows` keeps (0: none), for the trend
+    of a (re)started interface process (:func:`trend_row`: wall clock, SP, PV, OP of every
+    loop; one small tuple per publish, never per scan).
     """
 
     ALARM = "interface_process"
 
-    def __init__(self, executive: Executive, interval: float = 0.5):
+    def __init__(self, executive: Executive, interval: float = 0.5, history: int = 0):
         if not interval > 0:
             raise ValueError(f"interval must be > 0 s, got {interval!r}")
         self.executive = executive
         self.interval = float(interval)
+        self.rows: deque = deque(maxlen=max(0, int(history)))
+        self._cursors: dict = {}                # ring -> samples count already sent
         self.latest: dict | None = None
         self.fault: str | None = None
         self.drops = 0
@@ -153,9 +162,22 @@ class ScanEnd:
         if completed or self._next_t is None or t + 1e-9 >= self._next_t:
             self._next_t = t + self.interval
             snap = light_status(ex, t)
+            snap["samples"] = self._samples(ex)
             self.latest = snap
+            if self.rows.maxlen:
+                self.rows.append(trend_row(snap))
             if sock is not None and not self._send(sock, marshal.dumps(("snap", snap))):
                 self.drops += 1
+
+    def _samples(self, ex: Executive) -> dict:
+        """The statistics samples pushed since the previous snapshot (native int64 ns,
+        bounded by :meth:`runtime.scan.Ring.since`): ``latency`` of the base scan, ``tasks``
+        (name -> execution times), for histograms in the interface process (no sort here)."""
+        def new(ring):
+            data, self._cursors[id(ring)] = ring.since(self._cursors.get(id(ring), 0))
+            return data
+        return {"latency": new(ex.scan_stats.latency_ns),
+                "tasks": {n: new(st.exec_ns) for n, st in ex.stats.items()}}
 
     def _receive(self, sock: socket.socket, ex: Executive) -> None:
         for _ in range(COMMANDS_PER_SCAN):
@@ -208,18 +230,29 @@ class ScanEnd:
         return True
 
 
+def trend_row(snap: dict) -> tuple:
+    """``(wall_time, ((sp, pv, op), ...))`` of a snapshot, loops in its order (s since the
+    epoch; SP the target, PV units; OP, OP units)."""
+    return (snap["wall_time"],
+            tuple((st["sp_target"], st["pv"], st["op"]) for st in snap["loops"].values()))
+
+
 class ScanLink:
     """The interfaces' side of the channel: the scan as an interface process sees it.
 
-    ``facts``: :class:`ScanFacts`; ``snapshot``: the newest one known at start. A reader
+    ``facts``: :class:`ScanFacts`; ``snapshot``: the newest one known at start; ``history``:
+    the :func:`trend_row` rows the scan's end kept before (oldest first). A reader
     thread takes snapshots (:attr:`latest`, then every subscriber, called in that thread:
     they must not block) and outcomes; :attr:`closed` is set when the scan's end is gone.
     """
 
-    def __init__(self, sock: socket.socket, facts: ScanFacts, snapshot: dict | None = None):
+    def __init__(self, sock: socket.socket, facts: ScanFacts, snapshot: dict | None = None,
+                 history=()):
         self.configs = dict(facts.configs)
         self.tuning = {n: dict(t) for n, t in facts.tuning.items()}
         self.period = facts.period
+        self.cascade = frozenset(getattr(facts, "cascade", ()))
+        self.history = list(history)
         self.latest = snapshot
         self.closed = threading.Event()
         self._sock = sock

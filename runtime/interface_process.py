@@ -58,6 +58,8 @@ RESTART_MIN = 1.0
 RESTART_MAX = 30.0
 HEALTHY = 60.0
 """Seconds of running after which a failure restarts after :data:`RESTART_MIN` again."""
+MAX_HISTORY = 100_000
+"""Trend rows (one per snapshot) the scan's end keeps at most for a restarted child."""
 START_TIMEOUT = 60.0
 """Seconds the child has to serve (import, bind, load certificates) before it is a failure."""
 
@@ -86,6 +88,7 @@ class _Facts:
     scan: ScanFacts
     snapshot: dict | None
     heartbeat: float
+    history: tuple = ()
 
 
 class InterfaceProcess(Interface):
@@ -127,6 +130,10 @@ class InterfaceProcess(Interface):
         self.heartbeat_timeout = float(heartbeat_timeout)
         self.restart_max = float(restart_max)
         self.facts = ScanFacts.of(executive)
+        # trend rows kept for a restarted child: the longest trend a kind shows
+        self.history = min(MAX_HISTORY, max(
+            [int(getattr(k.section, "trend_minutes", 0) * 60 / self.publish_interval) + 1
+             for k in self.kinds if getattr(k.section, "trend_minutes", 0)] or [0]))
         self.end: ScanEnd | None = None
         self.descriptions: list[str] = []
         self.pid: int | None = None
@@ -142,7 +149,7 @@ class InterfaceProcess(Interface):
 
     # -- life cycle (main thread) ----------------------------------------------------------
     def start(self) -> None:
-        self.end = ScanEnd(self.executive, self.publish_interval)
+        self.end = ScanEnd(self.executive, self.publish_interval, self.history)
         self._thread = threading.Thread(target=self._supervise, name="interface-supervisor",
                                         daemon=True)
         self._thread.start()
@@ -206,7 +213,8 @@ class InterfaceProcess(Interface):
             self._retired = None
         scan_data, child_data = channel()
         sup_ctl, child_ctl = channel()
-        facts = _Facts(self.kinds, self.facts, self.end.latest, self.heartbeat_timeout / 5)
+        facts = _Facts(self.kinds, self.facts, self.end.latest, self.heartbeat_timeout / 5,
+                       tuple(self.end.rows.copy()))   # copy(): one C call, atomic
         try:
             proc = subprocess.Popen(
                 [sys.executable, "-m", "runtime.interface_process", str(child_data.fileno()),
@@ -401,7 +409,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    link = ScanLink(data, facts.scan, facts.snapshot)
+    link = ScanLink(data, facts.scan, facts.snapshot, facts.history)
     ifaces = build_served(facts.kinds, link)
     try:
         ifaces.start()

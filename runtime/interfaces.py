@@ -61,6 +61,7 @@ INTERFACES: dict[str, str] = {
     "interface_process": "runtime.interface_process:InterfaceProcess",
     "opcua": "runtime.opcua_server:OpcUaServer",
     "modbus_view": "runtime.modbus_view:ModbusView",
+    "web": "runtime.web.app:WebFaceplate",
 }
 """Interface kinds: the key under ``interfaces:`` -> ``"module:Class"`` (an entry point's
 form). The order is the order of start (stop is the reverse) and of the READY status text;

@@ -88,6 +88,9 @@ ONLINE: dict[str, str] = {
     "interfaces.modbus_view.idle_timeout": "interface",
     "interfaces.modbus_view.max_connections": "interface",
     "interfaces.opcua.write_timeout": "interface",
+    "interfaces.web.write_timeout": "interface",
+    "interfaces.web.update_interval": "interface",
+    "interfaces.web.allow_anonymous": "interface",
 }
 """What may change online: a path pattern -> how :meth:`Plan.apply` applies it."""
 

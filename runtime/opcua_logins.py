@@ -2,8 +2,10 @@
 backoff after failed logins.
 
 * :func:`hash_password` / :func:`verify_password`: salted scrypt or PBKDF2 entries.
-* :class:`PasswordFile`: ``name:entry`` lines; an unknown user is checked against a dummy
-  entry of the file's own parameters, so it costs what a known user costs (one hash).
+* :class:`PasswordFile`: ``name:entry`` or ``name:entry:role`` lines (:data:`ROLES`; without a
+  role a user is an ``operator``, as every user of a file of the first format may write); an
+  unknown user is checked against a dummy entry of the file's own parameters, so it costs what
+  a known user costs (one hash).
 * :class:`LoginBackoff` (``interfaces.opcua.login_backoff``, :class:`LoginBackoffSchema`):
   after ``failures`` failed logins from one address within ``window`` s, that address's logins
   are refused without a check for ``initial`` s, and every further failure before it is
@@ -40,8 +42,14 @@ from runtime.interfaces import InterfaceSchema, Seconds
 
 log = logging.getLogger("runtime.opcua")
 
-__all__ = ["LoginBackoff", "LoginBackoffSchema", "Logins", "PasswordFile", "hash_password",
-           "verify_password"]
+__all__ = ["DEFAULT_ROLE", "LoginBackoff", "LoginBackoffSchema", "Logins", "PasswordFile", "ROLES",
+           "hash_password", "verify_password"]
+
+ROLES = ("viewer", "operator", "engineer")
+"""A user's role, least to most: ``viewer`` reads; ``operator`` also writes SP, mode, manual
+output and acknowledges or shelves alarms; ``engineer`` also changes model and tuning."""
+DEFAULT_ROLE = "operator"
+"""The role of a ``name:entry`` line (no role written)."""
 
 # ------------------------------------------------------------------------- hashes
 _SCRYPT = dict(n=2 ** 14, r=8, p=1)
@@ -110,7 +118,8 @@ def _dummy_entry(entries) -> str:
 
 
 class PasswordFile:
-    """Users and password hashes, one ``name:entry`` per line (``#`` comments).
+    """Users and password hashes, one ``name:entry`` or ``name:entry:role`` per line (``#``
+    comments; role one of :data:`ROLES`, :data:`DEFAULT_ROLE` when absent).
 
     The file should be readable by the runtime's user only (``0600`` or ``0640`` with the
     runtime's group); a world-readable file is refused. Reloaded when its mtime changes.
@@ -120,6 +129,7 @@ class PasswordFile:
         self.path = Path(path)
         self._mtime = None
         self._users: dict[str, str] = {}
+        self._roles: dict[str, str] = {}
         self._dummy = _dummy_entry(())
         self._load()
 
@@ -127,16 +137,21 @@ class PasswordFile:
         st = self.path.stat()
         if st.st_mode & 0o004:
             raise PermissionError(f"{self.path} is world-readable; chmod o-r it")
-        users = {}
+        users, roles = {}, {}
         for n, line in enumerate(self.path.read_text().splitlines(), 1):
             line = line.strip()
             if not line or line.startswith("#"):
                 continue
             name, sep, entry = line.partition(":")
+            entry, _, role = entry.partition(":")
             if not sep or not name or not entry:
-                raise ValueError(f"{self.path}:{n}: expected 'user:hash'")
-            users[name] = entry
-        self._users = users
+                raise ValueError(f"{self.path}:{n}: expected 'user:hash' or 'user:hash:role'")
+            role = role.strip() or DEFAULT_ROLE
+            if role not in ROLES:
+                raise ValueError(f"{self.path}:{n}: role {role!r} of {name!r} is not one of "
+                                 f"{', '.join(ROLES)}")
+            users[name], roles[name] = entry, role
+        self._users, self._roles = users, roles
         self._dummy = _dummy_entry(users.values())
         self._mtime = st.st_mtime_ns
 
@@ -153,21 +168,29 @@ class PasswordFile:
             return False
         return verify_password(password, entry)
 
+    def role(self, user: str) -> str | None:
+        """``user``'s role (:data:`ROLES`) as the file last read says; ``None``: no such user."""
+        return self._roles.get(user)
+
     @staticmethod
     def set_entry(path: str | os.PathLike, user: str, password: str,
-                  scheme: str = "scrypt", group: str | None = None) -> None:
-        """Add or replace ``user`` in the file at ``path``, atomically.
+                  scheme: str = "scrypt", group: str | None = None,
+                  role: str | None = None) -> None:
+        """Add or replace ``user`` in the file at ``path``, atomically; ``role`` (one of
+        :data:`ROLES`) is written after the hash, none means :data:`DEFAULT_ROLE`.
 
         An existing file keeps its owner, group and mode (never readable by others); a new
         one is created with mode 0600. ``group``: the file's group becomes that one, with
         mode 0640 (for a service that reads the file as a member of the group)."""
         if not user or ":" in user or any(c.isspace() for c in user):
             raise ValueError(f"user name must be non-empty without ':' or spaces, got {user!r}")
+        if role is not None and role not in ROLES:
+            raise ValueError(f"role must be one of {', '.join(ROLES)}, got {role!r}")
         p = Path(path)
         st = p.stat() if p.exists() else None
         lines = p.read_text().splitlines() if st is not None else []
         lines = [ln for ln in lines if ln.partition(":")[0].strip() != user]
-        lines.append(f"{user}:{hash_password(password, scheme)}")
+        lines.append(f"{user}:{hash_password(password, scheme)}" + (f":{role}" if role else ""))
         mode = 0o600 if st is None else st.st_mode & 0o770
         uid, gid = (-1, -1) if st is None else (st.st_uid, st.st_gid)
         if group is not None:
@@ -276,16 +299,24 @@ class Logins:
         passwords: the :class:`PasswordFile` (``None``: no password user exists; a login is
             still hashed against a dummy entry).
         backoff: the :class:`LoginBackoff` of failed logins.
+        server: the server's name in the log lines (``"OPC UA"``, ``"web"``).
 
     ``checks``: how many passwords were hashed (the refusals of the backoff hash nothing).
     """
 
-    def __init__(self, passwords: PasswordFile | None, backoff: LoginBackoff):
+    def __init__(self, passwords: PasswordFile | None, backoff: LoginBackoff,
+                 server: str = "OPC UA"):
         self.passwords = passwords
         self.backoff = backoff
+        self.server = server
         self.checks = 0
         self._dummy = _dummy_entry(())
-        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="opcua-login")
+        self._executor = ThreadPoolExecutor(
+            max_workers=1, thread_name_prefix=server.lower().replace(" ", "") + "-login")
+
+    def role(self, user: str) -> str | None:
+        """The role of ``user`` in the password file (:data:`ROLES`), ``None`` without one."""
+        return None if self.passwords is None else self.passwords.role(user)
 
     def _check(self, user: str, password: str) -> bool:
         if self.passwords is None:
@@ -298,21 +329,21 @@ class Logins:
         worker thread."""
         left = self.backoff.blocked(address)
         if left > 0:
-            log.debug("OPC UA: login of user %s from %s refused unchecked (backoff, %.1f s "
-                      "left)", _shown(user), address, left)
+            log.debug("%s: login of user %s from %s refused unchecked (backoff, %.1f s "
+                      "left)", self.server, _shown(user), address, left)
             return False
         self.checks += 1
         ok = await asyncio.get_running_loop().run_in_executor(
             self._executor, self._check, user, password)
         if ok:
             self.backoff.succeeded(address)
-            log.info("OPC UA: user %s authenticated from %s", _shown(user), address)
+            log.info("%s: user %s authenticated from %s", self.server, _shown(user), address)
             return True
-        log.warning("OPC UA: refused login of user %s from %s", _shown(user), address)
+        log.warning("%s: refused login of user %s from %s", self.server, _shown(user), address)
         duration = self.backoff.failed(address)
         if duration:
-            log.warning("OPC UA: failed logins from %s (last as user %s): its logins are "
-                        "refused unchecked for %g s", address, _shown(user), duration)
+            log.warning("%s: failed logins from %s (last as user %s): its logins are "
+                        "refused unchecked for %g s", self.server, address, _shown(user), duration)
         return False
 
     def close(self) -> None:

@@ -686,6 +686,9 @@ def _main(argv=None) -> int:
     pw.add_argument("--scheme", choices=["scrypt", "pbkdf2_sha256"], default="scrypt")
     pw.add_argument("--password-stdin", action="store_true",
                     help="read the password from the first line of stdin")
+    pw.add_argument("--role", choices=["viewer", "operator", "engineer"],
+                    help="the user's role (web faceplate; OPC UA: a viewer reads only); "
+                         "without it: operator")
     pw.add_argument("--group", help="make the file readable by this group (mode 0640), for "
                                     "a service running as a member of it; without it an "
                                     "existing file keeps its owner, group and mode")
@@ -698,7 +701,8 @@ def _main(argv=None) -> int:
             print("passwords differ", file=sys.stderr)
             return 1
     try:
-        PasswordFile.set_entry(args.file, args.user, password, args.scheme, args.group)
+        PasswordFile.set_entry(args.file, args.user, password, args.scheme, args.group,
+                               role=args.role)
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

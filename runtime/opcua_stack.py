@@ -368,7 +368,10 @@ class _Session(InternalSession):
             if isinstance(password, bytes):
                 password = password.decode("utf-8", "replace")
             ok = await guard.logins.check(address, username or "", password or "")
-            user = User(role=UserRole.User, name=username) if ok else None
+            # a viewer (runtime.opcua_logins.ROLES) reads only: the anonymous rights, named
+            role = (UserRole.Anonymous if guard.logins.role(username or "") == "viewer"
+                    else UserRole.User)
+            user = User(role=role, name=username) if ok else None
         elif isinstance(token, ua.X509IdentityToken):
             try:
                 certificate = self.iserver.verify_x509_token(self, token, params.UserTokenSignature)

@@ -103,13 +103,14 @@ class Ring:
     """Bounded ring of int64 samples (no allocation per push); percentiles from a
     :meth:`snapshot`."""
 
-    __slots__ = ("_a", "_n", "_i", "max")
+    __slots__ = ("_a", "_n", "_i", "max", "pushed")
 
     def __init__(self, size: int = 65536):
         self._a = array("q", bytes(8 * size))
         self._n = 0
         self._i = 0
         self.max = 0
+        self.pushed = 0
 
     def push(self, v: int) -> None:
         a = self._a
@@ -119,6 +120,19 @@ class Ring:
             self._n += 1
         if v > self.max:
             self.max = v
+        self.pushed += 1
+
+    def since(self, pushed: int, limit: int = 4096) -> tuple[bytes, int]:
+        """The samples pushed after the count ``pushed`` that the ring still holds (the
+        newest ``limit`` of them at most), as native int64 bytes, and the count now: the
+        increments a publisher sends (one copy of at most ``limit`` samples, no sort)."""
+        new = min(self.pushed - pushed, self._n, limit)
+        if new <= 0:
+            return b"", self.pushed
+        a, i = self._a, self._i
+        start = (i - new) % len(a)
+        chunk = a[start:i] if start < i else a[start:] + a[:i]
+        return chunk.tobytes(), self.pushed
 
     def snapshot(self) -> RingSnapshot:
         """The samples held now (a copy: one memcpy, about 30 us for 65536 samples) and the
@@ -130,7 +144,7 @@ class Ring:
         return self.snapshot().percentiles(qs)
 
     def clear(self) -> None:
-        """Forget every sample and the maximum (O(1))."""
+        """Forget every sample and the maximum (O(1)); :attr:`pushed` counts on."""
         self._n = self._i = 0
         self.max = 0
 
