@@ -258,10 +258,10 @@ function drawTrend() {
   }
   for (let i = 0; i <= 4; i++) {
     const tt = t0 + (t1 - t0) * i / 4;
-    g.fillText(clock(tt), x(tt) - 24, H - 10);
+    g.fillText(clock(tt), x(tt) - 24 * i / 2, H - 10);
   }
-  g.fillText(unit(state.loop, "pv_unit"), 2, H - 10);
-  g.fillText(unit(state.loop, "op_unit"), W - R + 4, H - 10);
+  g.fillText(unit(state.loop, "pv_unit"), 2, T + 14 + (H - T - B) / 8);
+  g.fillText(unit(state.loop, "op_unit"), W - R + 4, T + 14 + (H - T - B) / 8);
   const line = (vals, y, color) => {
     g.strokeStyle = color; g.lineWidth = 1.5; g.beginPath();
     let pen = false;

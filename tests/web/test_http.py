@@ -1,0 +1,179 @@
+"""The web faceplate with plain HTTP clients (no browser): the CSRF check, roles, login,
+cookies, the command path's answers, ``/metrics`` parsed by prometheus_client, ``/healthz``,
+the users file's roles and the configuration's errors with their positions."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import pytest
+from prometheus_client.parser import text_string_to_metric_families
+
+from runtime.opcua_logins import PasswordFile
+from tests.web.conftest import SP_LIMITS, USERS, Client, until
+
+
+@pytest.fixture
+def alice(web_runtime):
+    c = Client(web_runtime.url)
+    assert c.login("alice", USERS["alice"][0]) == 200
+    return c
+
+
+def _sp(rt) -> float:
+    return rt.status()["loops"]["tic1"]["sp_target"]
+
+
+def test_a_post_without_the_csrf_token_is_refused_and_nothing_is_queued(web_runtime, alice):
+    before = _sp(web_runtime)
+    target = 1.5 if before != 1.5 else 1.25
+    for token in (None, "forged-" + alice.csrf[:8]):
+        status, _, body = alice.post_json("/api/loops/tic1/sp", {"value": target}, csrf=token)
+        assert status == 403
+        assert json.loads(body)["message"] == "CSRF token missing or wrong"
+    time.sleep(0.5)                       # several scans: nothing arrives late either
+    assert _sp(web_runtime) == before
+    assert not [ln for ln in web_runtime.command_lines("web:alice") if f"sp={target}" in ln]
+    # logout needs it as well: without it the session stays
+    status, _, _ = alice.request("POST", "/logout", b"", {})
+    assert status == 403
+    assert alice.get("/api/session")[0] == 200
+
+
+def test_a_write_is_answered_after_the_scan_that_applied_it(web_runtime, alice):
+    status, _, body = alice.post_json("/api/loops/tic1/sp", {"value": 0.75})
+    out = json.loads(body)
+    assert status == 200 and out["ok"], out
+    assert _sp(web_runtime) == 0.75              # applied when answered
+    doc = json.loads(alice.get("/api/status")[2])
+    assert doc["scan"]["scans"] >= out["scans"] and doc["loops"]["tic1"]["sp_target"] == 0.75
+    line = until(lambda: [ln for ln in web_runtime.command_lines("web:alice")
+                          if "tic1 sp=0.75: applied" in ln], 10)
+    assert line
+
+
+def test_a_refusal_carries_the_blocks_words(web_runtime, alice):
+    status, _, body = alice.post_json("/api/loops/tic1/sp", {"value": 300})
+    assert status == 409
+    assert json.loads(body)["message"] == f"set point 300 outside [{SP_LIMITS[0]}, {SP_LIMITS[1]}]"
+    status, _, body = alice.post_json("/api/loops/tic1/nonsense", {"value": 1})
+    assert status == 404 and "unknown action" in json.loads(body)["message"]
+    status, _, body = alice.request("POST", "/api/loops/tic1/sp", b"{not json",
+                                    {"X-CSRF-Token": alice.csrf})
+    assert status == 400
+
+
+def test_a_viewer_reads_but_may_not_write(web_runtime):
+    v = Client(web_runtime.url)
+    assert v.login("victor", USERS["victor"][0]) == 200
+    info = json.loads(v.get("/api/session")[2])
+    assert info["role"] == "viewer" and info["may"] == []
+    assert json.loads(v.get("/api/status")[2])["loops"]["tic1"]["mode"] in ("auto", "manual")
+    before = _sp(web_runtime)
+    status, _, body = v.post_json("/api/loops/tic1/sp", {"value": 0.1})
+    assert status == 403 and json.loads(body)["message"] == "victor (viewer) may not sp"
+    assert _sp(web_runtime) == before
+    assert not web_runtime.command_lines("web:victor")
+
+
+def test_engineer_only_changes_tuning(web_runtime, alice):
+    status, _, body = alice.post_json("/api/loops/tic1/tuning", {"value": {"lam": 0.2}})
+    assert status == 403 and "may not tuning" in json.loads(body)["message"]
+    e = Client(web_runtime.url)
+    assert e.login("erin", USERS["erin"][0]) == 200
+    assert "tuning" in json.loads(e.get("/api/session")[2])["may"]
+
+
+def test_login_cookies_logout_and_anonymous_refused(web_runtime):
+    c = Client(web_runtime.url)
+    assert c.get("/api/session")[0] == 401              # anonymous_access is off
+    status, headers, _ = c.request("GET", "/")
+    assert status == 200 and "/login" in c.opener.open(web_runtime.url + "/").url
+    assert c.login("alice", "wrong") == 401
+    assert c.cookie("smcrt_session") is None
+    assert c.login("nobody", "x") == 401
+    assert c.login("alice", USERS["alice"][0]) == 200
+    ck = c.cookie("smcrt_session")
+    assert ck is not None and ck.has_nonstandard_attr("HttpOnly")
+    assert ck.get_nonstandard_attr("SameSite") == "Strict" and not ck.secure
+    status, _, _ = c.request("POST", "/logout", f"csrf={c.csrf}".encode(),
+                             {"Content-Type": "application/x-www-form-urlencoded"})
+    assert status == 200                               # redirected to the login page
+    assert c.get("/api/session")[0] == 401
+    # a login form without its double-submit token is refused
+    c2 = Client(web_runtime.url)
+    status, _, _ = c2.request("POST", "/login", b"user=alice&password=x&csrf=abc",
+                              {"Content-Type": "application/x-www-form-urlencoded"})
+    assert status == 403
+
+
+def test_metrics_parse_with_the_expected_names(web_runtime):
+    c = Client(web_runtime.url)
+    status, headers, body = c.get("/metrics")
+    assert status == 200 and headers["Content-Type"].startswith("text/plain")
+    families = {f.name: f for f in text_string_to_metric_families(body.decode())}
+    expected = {"smcrt_scan_latency_seconds", "smcrt_task_execution_seconds", "smcrt_scans",
+                "smcrt_scan_overruns", "smcrt_watchdog_trips", "smcrt_commands",
+                "smcrt_web_commands", "smcrt_loop_pv", "smcrt_loop_sp", "smcrt_loop_op",
+                "smcrt_loop_mode", "smcrt_loop_quality", "smcrt_loop_alarms_active",
+                "smcrt_scan_period_seconds"}
+    assert expected <= set(families), expected - set(families)
+    assert all(name.startswith("smcrt_") for name in families)
+    st = web_runtime.status()
+    scans = next(s.value for s in families["smcrt_scans"].samples if s.name == "smcrt_scans_total")
+    assert 0 < scans <= st["scans"]
+    hist = {s.labels.get("le"): s.value for s in families["smcrt_scan_latency_seconds"].samples
+            if s.name.endswith("_bucket")}
+    assert hist["+Inf"] > 0 and list(hist.values()) == sorted(hist.values())
+    modes = {s.labels["mode"]: s.value for s in families["smcrt_loop_mode"].samples}
+    assert sum(modes.values()) == 1.0
+    assert families["smcrt_scan_period_seconds"].samples[0].value == st["period"]
+
+
+def test_healthz(web_runtime):
+    status, _, body = Client(web_runtime.url).get("/healthz")
+    out = json.loads(body)
+    assert status == 200 and out["status"] == "ok" and out["scans"] > 0
+    assert out["snapshot_age_s"] < 5
+
+
+def test_roles_in_the_users_file(tmp_path):
+    p = tmp_path / "users"
+    PasswordFile.set_entry(p, "old", "pw")
+    PasswordFile.set_entry(p, "v", "pw", role="viewer")
+    PasswordFile.set_entry(p, "e", "pw", role="engineer")
+    f = PasswordFile(p)
+    assert (f.role("old"), f.role("v"), f.role("e"), f.role("nobody")) == (
+        "operator", "viewer", "engineer", None)
+    assert f.check("v", "pw") and not f.check("v", "wrong")
+    assert p.read_text().splitlines()[0].count(":") == 1     # the first format stays
+    with pytest.raises(ValueError, match="role must be one of"):
+        PasswordFile.set_entry(p, "x", "pw", role="admin")
+    p.write_text(p.read_text() + "bad:scrypt$1$2$3$4$5:root\n")
+    with pytest.raises(ValueError, match=r"users:4: role 'root' of 'bad' is not one of"):
+        PasswordFile(p)
+    out = subprocess.run([sys.executable, "-m", "runtime.opcua_server", "passwd", str(tmp_path / "u2"),
+                          "ann", "--password-stdin", "--role", "viewer"], input="pw\n",
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert PasswordFile(tmp_path / "u2").role("ann") == "viewer"
+
+
+@pytest.mark.parametrize("web, where", [
+    ("{port: 8080, colour: red}", "colour"),
+    ("{port: 8080, update_interval: 0}", "update_interval"),
+    ("{port: 8080, certificate: server.pem}", "private_key"),
+])
+def test_the_section_is_checked_with_positions(tmp_path, web, where):
+    from tests.web.conftest import PAPER
+    p = tmp_path / "cfg.yaml"
+    p.write_text(PAPER.read_text().split("\nsim:")[0] + f"\ninterfaces:\n  web: {web}\n")
+    line = len(p.read_text().splitlines())
+    out = subprocess.run([sys.executable, "-m", "runtime.cli.main", "validate", str(p)],
+                         capture_output=True, text=True)
+    assert out.returncode == 2, out.stdout + out.stderr
+    text = out.stdout + out.stderr
+    assert f"cfg.yaml:{line}:" in text and where in text, text
