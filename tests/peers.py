@@ -16,29 +16,33 @@ from pathlib import Path
 
 import pytest
 
-__all__ = ["build_with_libmodbus", "peer_program"]
+__all__ = ["build_with_libmodbus", "missing", "peer_program", "policy"]
 
 
-def _policy() -> str:
-    policy = os.environ.get("SMCRT_PEERS", "auto")
-    if policy not in ("auto", "require", "off"):
-        raise pytest.UsageError(f"SMCRT_PEERS={policy!r}: expected auto, require or off")
-    return policy
+def policy(variable: str = "SMCRT_PEERS") -> str:
+    """The policy in the environment ``variable``: ``auto``, ``require`` or ``off``."""
+    value = os.environ.get(variable, "auto")
+    if value not in ("auto", "require", "off"):
+        raise pytest.UsageError(f"{variable}={value!r}: expected auto, require or off")
+    return value
 
 
-def _missing(what: str) -> None:
-    if _policy() == "require":
-        pytest.fail(f"SMCRT_PEERS=require: {what}", pytrace=False)
+def missing(what: str, variable: str = "SMCRT_PEERS") -> None:
+    """Skip the test for ``what`` is missing, or fail it under ``variable=require``."""
+    if policy(variable) == "require":
+        pytest.fail(f"{variable}=require: {what}", pytrace=False)
     pytest.skip(what)
+
+
 
 
 def peer_program(name: str, package: str) -> str:
     """The path of program ``name`` (from Debian package ``package``)."""
-    if _policy() == "off":
+    if policy() == "off":
         pytest.skip("SMCRT_PEERS=off")
     path = shutil.which(name)
     if path is None:
-        _missing(f"{name} not found (Debian package {package}, .ci/peer-packages.sh)")
+        missing(f"{name} not found (Debian package {package}, .ci/peer-packages.sh)")
     return path
 
 
@@ -49,8 +53,8 @@ def build_with_libmodbus(source: Path, out: Path) -> Path:
     flags = subprocess.run([pkg, "--cflags", "--libs", "libmodbus"], capture_output=True,
                            text=True)
     if flags.returncode != 0:
-        _missing("libmodbus not found by pkg-config (Debian package libmodbus-dev, "
-                 ".ci/peer-packages.sh)")
+        missing("libmodbus not found by pkg-config (Debian package libmodbus-dev, "
+                ".ci/peer-packages.sh)")
     built = subprocess.run([cc, "-Wall", "-Werror", "-o", str(out), str(source),
                             *flags.stdout.split()], capture_output=True, text=True)
     assert built.returncode == 0, built.stderr            # our source: never a skip

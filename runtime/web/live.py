@@ -47,11 +47,15 @@ class Trends:
     def __init__(self, names, size: int, history=()):
         self.names = list(names)
         self.rings = {n: deque(maxlen=max(1, int(size))) for n in self.names}
+        self.last: float | None = None          # wall clock of the newest row
         for row in history:
             self._add(row)
 
     def _add(self, row) -> None:
         wall, values = row
+        if self.last is not None and wall <= self.last:
+            return                      # the start's snapshot is the history's last row
+        self.last = wall
         for name, (sp, pv, op) in zip(self.names, values):
             self.rings[name].append((wall, sp, pv, op))
 

@@ -169,7 +169,7 @@ def test_socket_option_and_notify_socket_rules(tmp_path, monkeypatch):
 def test_kinds_declare_where_they_belong():
     where = {k: interface_class(k).process for k in INTERFACES}
     assert where == {"systemd": "scan", "control_socket": "scan", "interface_process": "scan",
-                     "opcua": "interface", "modbus_view": "interface"}
+                     "opcua": "interface", "modbus_view": "interface", "web": "interface"}
 
 
 def test_registry_errors(tmp_path, monkeypatch, caplog):

@@ -12,7 +12,6 @@ import http.cookiejar
 import json
 import os
 import re
-import shutil
 import subprocess
 import sys
 import threading
@@ -26,7 +25,9 @@ from pathlib import Path
 import pytest
 
 from runtime.opcua_logins import PasswordFile
+from runtime.web.browser import chromium, find_chromium
 from tests.interfaces.helpers import free_port
+from tests.peers import missing, policy
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "config" / "examples" / "paper-4.1-imsmc.yaml"
@@ -180,24 +181,14 @@ class Client:
 
 
 # ------------------------------------------------------------------ the browser
-def _browser_policy() -> str:
-    policy = os.environ.get("SMCRT_BROWSER", "auto")
-    if policy not in ("auto", "require", "off"):
-        raise pytest.UsageError(f"SMCRT_BROWSER={policy!r}: expected auto, require or off")
-    return policy
-
-
 def _missing(what: str) -> None:
-    if _browser_policy() == "require":
-        pytest.fail(f"SMCRT_BROWSER=require: {what}", pytrace=False)
-    pytest.skip(what)
+    missing(what, "SMCRT_BROWSER")
 
 
 def chromium_paths() -> tuple[str, str]:
-    if _browser_policy() == "off":
+    if policy("SMCRT_BROWSER") == "off":
         pytest.skip("SMCRT_BROWSER=off")
-    browser = shutil.which("chromium") or shutil.which("chromium-browser")
-    driver = shutil.which("chromedriver")
+    browser, driver = find_chromium()
     if browser is None:
         _missing("chromium not found (Debian package chromium, .ci/browser-packages.sh)")
     if driver is None:
@@ -212,17 +203,7 @@ def chromium_paths() -> tuple[str, str]:
 
 def new_browser(width: int = 1280, height: int = 900):
     """A headless chromium (the Debian one, through its chromedriver; nothing downloaded)."""
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-    browser, driver = chromium_paths()
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = browser
-    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-              "--no-first-run", "--disable-background-networking", "--disable-extensions",
-              "--disable-component-update", "--disable-sync", "--metrics-recording-only",
-              f"--window-size={width},{height}"):
-        opts.add_argument(a)
-    return webdriver.Chrome(service=Service(driver), options=opts)
+    return chromium(*chromium_paths(), width, height)
 
 
 @pytest.fixture

@@ -8,9 +8,11 @@ step and acknowledged, a viewer without write controls, live updates; the screen
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 
 import pytest
+from selenium.common.exceptions import StaleElementReferenceException
 from selenium.webdriver.common.by import By
 from selenium.webdriver.support.ui import WebDriverWait
 
@@ -36,7 +38,21 @@ def _wait(b, what, timeout: float = 30):
 
 
 def _text(b, css: str) -> str:
-    return b.find_element(By.CSS_SELECTOR, css).text
+    return _retry(lambda: b.find_element(By.CSS_SELECTOR, css).text)
+
+
+def _retry(fn, tries: int = 20):
+    """``fn()``, again when the live update replaced the element meanwhile."""
+    for _ in range(tries - 1):
+        try:
+            return fn()
+        except StaleElementReferenceException:
+            time.sleep(0.05)
+    return fn()
+
+
+def click(b, css: str) -> None:
+    _retry(lambda: b.find_element(By.CSS_SELECTOR, css).click())
 
 
 def login(b, rt, user: str) -> None:
@@ -183,7 +199,7 @@ def test_an_alarm_raised_by_a_set_point_step_is_acknowledged(web_runtime, browse
     assert PV_HIGH < web_runtime.status()["loops"]["tic1"]["pv"]
     _wait(b, lambda: b.execute_script("return state.trend && state.trend.t.length > 20"))
     screenshot(b, tmp_path, "web-faceplate.png")
-    b.find_element(By.CSS_SELECTOR, row + " button.ack").click()
+    click(b, row + " button.ack")
     assert message(b).startswith("ack applied")
     _wait(b, lambda: "unacknowledged" not in _text(b, row + " td.state")
           and "acknowledged" in _text(b, row + " td.state"))
@@ -191,10 +207,10 @@ def test_an_alarm_raised_by_a_set_point_step_is_acknowledged(web_runtime, browse
     assert a["acknowledged"] and a["active"]
     assert any("tic1 ack='pv_high': applied" in ln for ln in web_runtime.command_lines("web:alice"))
     # shelve and unshelve it
-    b.find_element(By.CSS_SELECTOR, row + " button.shelve").click()
+    click(b, row + " button.shelve")
     assert message(b).startswith("shelve applied")
     _wait(b, lambda: "shelved by web:alice" in _text(b, row + " td.state"))
-    b.find_element(By.CSS_SELECTOR, row + " button.unshelve").click()
+    click(b, row + " button.unshelve")
     assert message(b).startswith("unshelve applied")
     _wait(b, lambda: "shelved" not in _text(b, row + " td.state"))
     b.get(web_runtime.url + "/")

@@ -3,7 +3,7 @@
 // POST /api/loops/NAME/ACTION with the session's CSRF token, answered after the scan.
 "use strict";
 
-const state = { session: null, doc: null, loop: null, trend: null, pendingOp: null };
+const state = { session: null, doc: null, loop: null, trend: null, pendingOp: null, updates: 0 };
 
 function $(sel) { return document.querySelector(sel); }
 function el(tag, attrs, text) {
@@ -42,7 +42,7 @@ async function start() {
 function connect() {
   const es = new EventSource("/events");
   es.onopen = () => { $("#link-state").textContent = ""; };
-  es.onmessage = (ev) => show(JSON.parse(ev.data));
+  es.onmessage = (ev) => { state.updates += 1; show(JSON.parse(ev.data)); };
   es.onerror = () => { $("#link-state").textContent = "reconnecting..."; };
 }
 
@@ -164,6 +164,9 @@ function showFaceplate() {
 
 function showAlarms(name, st) {
   const body = $("#fp-alarms tbody");
+  const key = name + JSON.stringify(st.alarm_states || {});
+  if (body.dataset.key === key) return;     // unchanged: keep the rows (and their buttons)
+  body.dataset.key = key;
   body.textContent = "";
   for (const [an, a] of Object.entries(st.alarm_states || {})) {
     const tr = el("tr", { "data-alarm": an });
