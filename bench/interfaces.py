@@ -147,6 +147,17 @@ def control(sock: Path, op: str, timeout: float = 30.0) -> dict:
     return reply["status"]
 
 
+def stop_runtime(proc: subprocess.Popen, timeout: float = 60.0) -> None:
+    """SIGINT (a clean stop of ``smcrt run``), SIGKILL after ``timeout`` s."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
 def wait_until(what: str, fn, timeout: float, proc: subprocess.Popen, log_path: Path):
     t_end = time.monotonic() + timeout
     err = None
@@ -760,13 +771,7 @@ def run(args) -> dict:
             for w in workers:                  # a phase that failed half-way
                 w.stop()
             reader_results = [w.stop() for w in readers]
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(60)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+            stop_runtime(proc)
         runtime_log = log_path.read_text(errors="replace")
     errors = [ln[:300] for ln in runtime_log.splitlines() if " ERROR " in ln]
     for name, ph in phases.items():

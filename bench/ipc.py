@@ -10,6 +10,8 @@ baseline, taking that snapshot (the cost the scan pays anyway):
   an ``AF_UNIX`` ``SOCK_SEQPACKET`` socket pair (``send``), a pipe (``os.write``), shared
   memory with a sequence lock (``multiprocessing.shared_memory``: sequence odd, length and
   bytes copied, sequence even);
+* what the scan's end adds per publish for the web faceplate (``trend_row`` and the
+  statistics samples since the previous publish, ``ScanEnd._samples``);
 * latency from the send to the reader's receipt (``time.monotonic_ns`` in both processes:
   CLOCK_MONOTONIC is system-wide): the socket and the pipe wake a blocked reader; shared
   memory has no wake-up, its reader polls (here every 1 ms), so its latency is the poll.
@@ -17,7 +19,7 @@ baseline, taking that snapshot (the cost the scan pays anyway):
 Best of ``--rounds`` rounds per figure (noise only adds time); latency as median and p99 of
 ``--messages`` sends 2 ms apart.
 
-    python bench/ipc.py [--rounds 5] [--messages 500] [--json]
+    python bench/ipc.py [--rounds 5] [--messages 500] [--extras-only] [--json]
 """
 
 from __future__ import annotations
@@ -43,17 +45,60 @@ from bench._common import loadavg1, machine_facts, percentile  # noqa: E402
 LOOPS = 16
 SHM_SIZE = 1 << 20
 POLL_S = 0.001
+SAMPLES_PER_PUBLISH = 50
 
 
-def _snapshot_source():
+def _executive():
     from bench.scan import build
     from runtime.clock import VirtualClock
-    from runtime.interfaces import light_status
 
     ex, _timed, _drv = build(LOOPS, 0.01, VirtualClock())
     for _ in range(20):
         ex.scan_once()
+    return ex
+
+
+def _snapshot_source():
+    from runtime.interfaces import light_status
+
+    ex = _executive()
     return lambda: light_status(ex, 0.2)
+
+
+def _publish_extras(rounds: int, n: int = 2000) -> dict:
+    """What the scan's end adds to each publish for the web faceplate: the trend row
+    (``trend_row``) and the statistics samples since the previous publish
+    (``ScanEnd._samples``), with ``SAMPLES_PER_PUBLISH`` new samples in each ring (a 10 ms scan
+    publishing every 0.5 s). Median and p99 of ``n`` timed calls, best of ``rounds``."""
+    from runtime.interface_channel import ScanEnd, trend_row
+    from runtime.interfaces import light_status
+
+    ex = _executive()
+    end = ScanEnd(ex, 0.5, samples=True)
+    snap = light_status(ex, 0.2)
+    rings = [ex.scan_stats.latency_ns] + [st.exec_ns for st in ex.stats.values()]
+    end._samples(ex)
+    best = {"trend_row": [], "samples": []}
+    for _ in range(rounds):
+        rows, samples = [], []
+        for _ in range(n):
+            for r in rings:
+                for v in range(SAMPLES_PER_PUBLISH):
+                    r.push(v)
+            t = time.perf_counter_ns()
+            trend_row(snap)
+            t1 = time.perf_counter_ns()
+            end._samples(ex)
+            t2 = time.perf_counter_ns()
+            rows.append(t1 - t)
+            samples.append(t2 - t1)
+        for k, v in (("trend_row", rows), ("samples", samples)):
+            v.sort()
+            med = (percentile(v, 50) / 1e3, percentile(v, 99) / 1e3)
+            if not best[k] or med[0] < best[k][0]:
+                best[k] = med
+    ex.remove_housekeeping(end)
+    return {k: {"us_median": m, "us_p99": p} for k, (m, p) in best.items()}
 
 
 def _best_ns(fn, n: int, rounds: int) -> float:
@@ -215,7 +260,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--messages", type=int, default=500)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--extras-only", action="store_true",
+                    help="only the snapshot and the web faceplate's publish extras")
     args = ap.parse_args(argv)
+    if args.extras_only:
+        take = _snapshot_source()
+        base = _best_ns(take, 500, args.rounds)
+        load0 = loadavg1()
+        extras = _publish_extras(args.rounds)
+        doc = {"machine": machine_facts(), "loops": LOOPS, "snapshot_us": base / 1e3,
+               "publish_extras": {k: {**e, "ratio_to_snapshot": e["us_median"] * 1e3 / base}
+                                  for k, e in extras.items()},
+               "loadavg1": [load0, loadavg1()]}
+        print(json.dumps(doc, indent=2))
+        return 0
 
     take = _snapshot_source()
     snap = take()
@@ -234,8 +292,12 @@ def main(argv: list[str] | None = None) -> int:
             for k in MECHANISMS}
     for h in hand.values():
         h["send_ratio_to_snapshot"] = h["send_us_median"] * 1e3 / base
+    extras = _publish_extras(args.rounds)
+    for e in extras.values():
+        e["ratio_to_snapshot"] = e["us_median"] * 1e3 / base
     doc = {"machine": machine_facts(), "loops": LOOPS, "snapshot_us": base / 1e3,
-           "encode": enc, "handover": hand, "loadavg1": [load0, loadavg1()]}
+           "encode": enc, "handover": hand, "publish_extras": extras,
+           "loadavg1": [load0, loadavg1()]}
     if args.json:
         print(json.dumps(doc, indent=2))
         return 0
@@ -249,6 +311,9 @@ def main(argv: list[str] | None = None) -> int:
               f"({h['send_ratio_to_snapshot']:.2f}x) p99 {h['send_us_p99']:6.1f} us; "
               f"latency median {h['latency_us_median']:7.1f} us p99 "
               f"{h['latency_us_p99']:7.1f} us; received {h['received']}/{h['sent']}")
+    for k, e in extras.items():
+        print(f"  publish extra {k:9s} median {e['us_median']:6.1f} us "
+              f"({e['ratio_to_snapshot']:.2f}x) p99 {e['us_p99']:6.1f} us")
     return 0
 
 

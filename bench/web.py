@@ -7,7 +7,8 @@ Phases (each ``--phase`` seconds): ``idle`` (no browser), ``browsers`` (the page
 receiving its server-sent events, ``update_interval`` 1 s). Per phase, from the runtime's
 control socket (``stats_reset`` at the start and at the end of the window): overruns,
 skipped periods, watchdog trips, start-latency percentiles; the CPU share of the runtime's
-two processes; the machine's steal time and load average; per page, the live updates
+two processes; the machine's busy share (all processes: the browsers run on the same
+cores), steal time and load average; per page, the live updates
 received in the window (a page that keeps updating gets about one a second). Pages are opened
 ``--per-browser`` to a Chromium (default 5: a browser keeps at most 6 connections to one
 host, and each page holds one for its events).
@@ -15,7 +16,7 @@ host, and each page holds one for its events).
 Goals (reported, never asserted): overruns 0 in the browsers phase as in the idle one; every
 page at least ``0.8 x phase`` updates.
 
-    python bench/web.py [--clients 20] [--per-browser 5] [--phase 30] [--json]
+    python bench/web.py [--clients 20] [--per-browser 5] [--phase 30] [--priority 0] [--json]
 """
 
 from __future__ import annotations
@@ -23,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -36,11 +36,17 @@ sys.path.insert(0, str(ROOT))
 from bench._common import loadavg1, machine_facts  # noqa: E402
 from bench.interfaces import (LOOPS, PASSWORD, PERIOD, USER, _cpu_seconds,  # noqa: E402
                               _cpu_ticks, _processes, _scan_figures, control, free_port,
-                              wait_until, write_config)
+                              stop_runtime, wait_until, write_config)
 
 
-def _web_config(d: Path, port: int) -> Path:
-    cfg = write_config(d, free_port(), free_port())
+def _busy() -> tuple[int, int]:
+    """(all, busy) CPU ticks of the machine since boot (/proc/stat: all but idle and iowait)."""
+    f = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    return sum(f[:8]), sum(f[:8]) - f[3] - f[4]
+
+
+def _web_config(d: Path, port: int, priority: int) -> Path:
+    cfg = write_config(d, free_port(), free_port(), priority=priority)
     cfg.write_text(cfg.read_text() + f"  web: {{port: {port}, users_file: users}}\n")
     return cfg
 
@@ -75,7 +81,9 @@ def _updates(pages) -> list[int]:
     out = []
     for b, handle in pages:
         b.switch_to.window(handle)
-        out.append(int(b.execute_script("return (window.state && state.updates) || 0")))
+        # -1: the page has no state (not the faceplate: the login failed)
+        out.append(int(b.execute_script(
+            "return typeof state === 'undefined' ? -1 : state.updates")))
     return out
 
 
@@ -85,7 +93,7 @@ def run(args) -> dict:
         d = Path(tmp)
         (d / "ctl").mkdir(mode=0o700)
         port = free_port()
-        cfg = _web_config(d, port)
+        cfg = _web_config(d, port, args.priority)
         url = f"http://127.0.0.1:{port}/"
         sock = d / "ctl" / "control.sock"
         log_path = d / "runtime.log"
@@ -108,7 +116,7 @@ def run(args) -> dict:
                 load0 = loadavg1()
                 procs = _processes(proc.pid)
                 cpu0 = {k: _cpu_seconds(pid) for k, pid in procs.items()}
-                ticks0 = _cpu_ticks()
+                ticks0, busy0 = _cpu_ticks(), _busy()
                 before = _updates(pages)
                 trips = control(sock, "stats_reset")["watchdog_trips"]
                 t0 = time.monotonic()
@@ -116,7 +124,7 @@ def run(args) -> dict:
                 status = control(sock, "stats_reset")
                 t1 = time.monotonic()
                 after = _updates(pages)
-                ticks1 = _cpu_ticks()
+                ticks1, busy1 = _cpu_ticks(), _busy()
                 phases[name] = {
                     "seconds": t1 - t0, "pages": len(pages),
                     "updates_per_page": [a - b for a, b in zip(after, before)],
@@ -125,6 +133,8 @@ def run(args) -> dict:
                                     for k, pid in procs.items()},
                     "steal_percent": 100.0 * (ticks1[1] - ticks0[1])
                     / max(1, ticks1[0] - ticks0[0]),
+                    "machine_busy_percent": 100.0 * (busy1[1] - busy0[1])
+                    / max(1, busy1[0] - busy0[0]),
                     "loadavg1_start": load0, "loadavg1_end": loadavg1()}
                 print(f"phase {name}: done", file=sys.stderr)
         finally:
@@ -133,19 +143,14 @@ def run(args) -> dict:
                     b.quit()
                 except Exception:
                     pass
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(60)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+            stop_runtime(proc)
     ph = phases.get("browsers", {})
     goals = {"overruns_0": all(p["scan"]["overruns"] == 0 for p in phases.values()),
              "pages_keep_updating": bool(ph) and min(ph["updates_per_page"] or [0])
              >= 0.8 * args.phase}
     return {"benchmark": "web", "machine": facts, "loops": LOOPS, "period_ms": PERIOD * 1e3,
-            "clients": args.clients, "phase_seconds": args.phase, "phases": phases,
+            "clients": args.clients, "phase_seconds": args.phase,
+            "scan_priority": args.priority, "phases": phases,
             "goals": goals}
 
 
@@ -154,6 +159,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--clients", type=int, default=20)
     ap.add_argument("--per-browser", type=int, default=5)
     ap.add_argument("--phase", type=float, default=30.0)
+    ap.add_argument("--priority", type=int, default=0,
+                    help="run the scan SCHED_FIFO at this priority (scan.realtime; root)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     doc = run(args)
@@ -165,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
         ups = p["updates_per_page"]
         print(f"{name:9s} {p['seconds']:.0f} s, {p['pages']} page(s): {s}; cpu % "
               f"{ {k: round(v, 1) for k, v in p['cpu_percent'].items()} }; steal "
-              f"{p['steal_percent']:.1f} %; load {p['loadavg1_start']} -> {p['loadavg1_end']}"
+              f"{p['steal_percent']:.1f} %; machine busy {p['machine_busy_percent']:.0f} %; load {p['loadavg1_start']} -> {p['loadavg1_end']}"
               + (f"; updates per page min {min(ups)} max {max(ups)}" if ups else ""))
     print("goals:", doc["goals"])
     return 0

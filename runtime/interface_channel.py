@@ -108,17 +108,20 @@ class ScanEnd:
 
     ``history``: how many snapshots' trend rows :attr:`rows` keeps (0: none), for the trend
     of a (re)started interface process (:func:`trend_row`: wall clock, SP, PV, OP of every
-    loop; one small tuple per publish, never per scan).
+    loop; one small tuple per publish, never per scan). ``samples``: each snapshot carries
+    the statistics samples since the previous one (:meth:`_samples`, for histograms).
     """
 
     ALARM = "interface_process"
 
-    def __init__(self, executive: Executive, interval: float = 0.5, history: int = 0):
+    def __init__(self, executive: Executive, interval: float = 0.5, history: int = 0,
+                 samples: bool = False):
         if not interval > 0:
             raise ValueError(f"interval must be > 0 s, got {interval!r}")
         self.executive = executive
         self.interval = float(interval)
         self.rows: deque = deque(maxlen=max(0, int(history)))
+        self.samples = bool(samples)
         self._cursors: dict = {}                # ring -> samples count already sent
         self.latest: dict | None = None
         self.fault: str | None = None
@@ -162,7 +165,8 @@ class ScanEnd:
         if completed or self._next_t is None or t + 1e-9 >= self._next_t:
             self._next_t = t + self.interval
             snap = light_status(ex, t)
-            snap["samples"] = self._samples(ex)
+            if self.samples:
+                snap["samples"] = self._samples(ex)
             self.latest = snap
             if self.rows.maxlen:
                 self.rows.append(trend_row(snap))

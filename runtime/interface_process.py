@@ -149,7 +149,9 @@ class InterfaceProcess(Interface):
 
     # -- life cycle (main thread) ----------------------------------------------------------
     def start(self) -> None:
-        self.end = ScanEnd(self.executive, self.publish_interval, self.history)
+        # a kind that shows trends (the web faceplate) also gets the statistics samples
+        self.end = ScanEnd(self.executive, self.publish_interval, self.history,
+                           samples=self.history > 0)
         self._thread = threading.Thread(target=self._supervise, name="interface-supervisor",
                                         daemon=True)
         self._thread.start()

@@ -26,7 +26,8 @@ Routes (``docs/operator-interfaces.md``, "Web faceplate"):
 Security: a session cookie (``smcrt_session``, HttpOnly, SameSite=Strict, Secure over HTTPS),
 a CSRF token on every POST (:mod:`runtime.web.auth`), the password check of the OPC UA server
 (:class:`runtime.opcua_logins.Logins`: worker thread, constant cost, per-address backoff),
-``Content-Security-Policy: default-src 'self'``, requests bodies of 64 KiB at most.
+``Content-Security-Policy: default-src 'self'``, requests bodies of 64 KiB at most; HTTPS
+with ``certificate`` and ``private_key`` (PEM or DER).
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ import json
 import logging
 import os
 import ssl
+import tempfile
 import time
 from importlib.resources import files
 from typing import Annotated
@@ -98,7 +100,8 @@ class WebFaceplate(InterfaceThread):
         trend_minutes: length of the faceplate's trend.
         publish_interval: s between snapshots (for the trend's length in rows).
         max_streams: live-update streams served at once (503 beyond).
-        certificate, private_key: PEM files: serve HTTPS (the OPC UA server's may be used).
+        certificate, private_key: PEM or DER files: serve HTTPS (the OPC UA server's may be
+            used).
         login_backoff: the :class:`~runtime.opcua_logins.LoginBackoff` of failed logins.
     """
 
@@ -192,14 +195,19 @@ class WebFaceplate(InterfaceThread):
 
     # -- life cycle ----------------------------------------------------------------------------
     def _ssl_context(self) -> ssl.SSLContext | None:
+        """The server's TLS context from ``certificate`` and ``private_key``, PEM or DER (the
+        OPC UA server's certificate is often DER): DER is converted to PEM in a private
+        temporary folder, removed once loaded."""
         if not self.certificate:
             return None
         ctx = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
         try:
-            ctx.load_cert_chain(self.certificate, self.private_key)
-        except (OSError, ssl.SSLError) as exc:
+            with tempfile.TemporaryDirectory(prefix="smcrt-web-") as tmp:
+                ctx.load_cert_chain(_pem(self.certificate, "cert", tmp),
+                                    _pem(self.private_key, "key", tmp))
+        except (OSError, ssl.SSLError, ValueError) as exc:
             raise ValueError(f"web: cannot load certificate {self.certificate} and key "
-                             f"{self.private_key} (PEM files): {exc}") from None
+                             f"{self.private_key}: {exc}") from None
         return ctx
 
     async def _setup(self) -> None:
@@ -288,6 +296,25 @@ class WebFaceplate(InterfaceThread):
             return _static(name), CONTENT_TYPES[ext]
         except (FileNotFoundError, IsADirectoryError):
             return None
+
+
+def _pem(path: str, what: str, tmp: str) -> str:
+    """``path`` if it holds PEM, else a PEM copy of its DER ``cert`` or ``key`` in ``tmp``."""
+    data = open(path, "rb").read()
+    if b"-----BEGIN" in data:
+        return path
+    if what == "cert":
+        text = ssl.DER_cert_to_PEM_cert(data).encode()
+    else:
+        from cryptography.hazmat.primitives import serialization
+        key = serialization.load_der_private_key(data, password=None)
+        text = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                                 serialization.NoEncryption())
+    out = os.path.join(tmp, what + ".pem")
+    fd = os.open(out, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "wb") as f:
+        f.write(text)
+    return out
 
 
 def dumps(body) -> str:

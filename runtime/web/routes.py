@@ -168,7 +168,7 @@ def build_app(face) -> web.Application:
                 seen, event = await face.broadcast.after(seen)
                 await resp.write(event)
                 await asyncio.sleep(face.update_interval)
-        except (ConnectionResetError, asyncio.CancelledError):
+        except ConnectionResetError:            # the browser went away
             pass
         finally:
             face.streams.discard(task)

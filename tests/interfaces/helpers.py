@@ -21,6 +21,17 @@ def loop_config(name: str = "tic1", **kw) -> LoopConfig:
                                "alarms": AlarmLimits(pv_high=4.5), **kw})
 
 
+def children(pid: int) -> list[int]:
+    """The child processes of ``pid`` (of every thread: the supervisor thread forks)."""
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            out += [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return out
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -134,6 +134,26 @@ def test_anonymous_writes_are_refused(server):
     assert len(r.executive.command_log) == before       # nothing reached the loop
 
 
+def test_a_viewer_reads_and_may_not_write(server):
+    """A user of the role ``viewer`` (``name:hash:viewer``, the web faceplate's roles) gets
+    the anonymous rights: reads, no Write and no Call."""
+    r, srv = server
+    PasswordFile.set_entry(srv.users.path, "victor", "viewer pw", role="viewer")
+    before = len(r.executive.command_log)
+
+    async def go():
+        c, ns = await _session(srv, "victor", "viewer pw")
+        async with c:
+            sp = await node(c, ns, "tic1.SP").read_value()
+            with pytest.raises(ua.UaStatusCodeError) as exc:
+                await _write(c, ns, "tic1.SP", 2.0, ua.VariantType.Double)
+            return sp, exc.value
+    sp, err = run(go())
+    assert isinstance(sp, float)
+    assert err.code == ua.StatusCodes.BadUserAccessDenied
+    assert len(r.executive.command_log) == before
+
+
 def test_out_of_range_and_state_refusals(server):
     r, srv = server
 

@@ -21,6 +21,7 @@ from pymodbus.client import ModbusTcpClient
 from runtime.cli.control_cmds import _print_status
 from runtime.interface_channel import ScanEnd, channel
 from runtime.modbus_view import loop_base
+from tests.interfaces.helpers import children as _children
 from tests.interfaces.helpers import free_port, loop_config
 from tests.sil import rig
 
@@ -28,16 +29,6 @@ ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "config" / "examples" / "paper-4.1-imsmc.yaml"
 F32 = ModbusTcpClient.DATATYPE.FLOAT32
 HEARTBEAT_TIMEOUT = 3.0
-
-
-def _children(pid: int) -> list[int]:
-    out = []
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        try:
-            out += [int(c) for c in (task / "children").read_text().split()]
-        except OSError:
-            pass
-    return out
 
 
 def _status(sock: Path) -> dict:

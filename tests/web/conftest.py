@@ -91,9 +91,10 @@ def _config(tmp: Path, port: int, sock: Path, **web) -> Path:
     return p
 
 
-def start_runtime(tmp: Path, **web) -> WebRuntime:
+def start_runtime(tmp: Path, scheme: str = "http", **web) -> WebRuntime:
     """``smcrt run`` of the paper's loop (50 ms scan; SP limits [-1, 2], pv_high 0.5) with
-    the control socket and the web faceplate; returns once the faceplate answers."""
+    the control socket and the web faceplate (``web``: more keys of its section); returns
+    once the faceplate answers."""
     sock = tmp / "control.sock"
     port = free_port()
     cfg = _config(tmp, port, sock, **web)
@@ -102,19 +103,29 @@ def start_runtime(tmp: Path, **web) -> WebRuntime:
                              "--duration", "600", "--status-every", "0", "--cold-start"],
                             env=env, cwd=tmp, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             text=True)
-    rt = WebRuntime(proc, f"http://127.0.0.1:{port}", sock, cfg)
+    rt = WebRuntime(proc, f"{scheme}://127.0.0.1:{port}", sock, cfg)
     threading.Thread(target=lambda: rt.err.extend(proc.stderr), daemon=True).start()
 
     def healthy():
         if proc.poll() is not None:
             raise AssertionError(f"smcrt run exited {proc.returncode}: {''.join(rt.err)}")
         try:
-            with urllib.request.urlopen(rt.url + "/healthz", timeout=2) as r:
+            with urllib.request.urlopen(rt.url + "/healthz", timeout=2,
+                                        context=_unverified()) as r:
                 return r.status == 200
         except (OSError, urllib.error.URLError):
             return False
     until(healthy, 90)
     return rt
+
+
+def _unverified():
+    """A TLS context that does not check the server (the start-up probe only)."""
+    import ssl
+    ctx = ssl.create_default_context()
+    ctx.check_hostname = False
+    ctx.verify_mode = ssl.CERT_NONE
+    return ctx
 
 
 def stop_runtime(rt: WebRuntime) -> None:

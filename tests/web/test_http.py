@@ -177,3 +177,31 @@ def test_the_section_is_checked_with_positions(tmp_path, web, where):
     assert out.returncode == 2, out.stdout + out.stderr
     text = out.stdout + out.stderr
     assert f"cfg.yaml:{line}:" in text and where in text, text
+
+
+def test_https_with_the_opcua_servers_der_certificate(tmp_path):
+    """The OPC UA server's certificate (DER, as ``tests/interfaces/test_opcua_certs.py``
+    makes it) and key serve HTTPS; the session cookie is then Secure."""
+    import ssl
+    import urllib.request
+
+    from cryptography.x509.oid import ExtendedKeyUsageOID
+
+    from tests.interfaces.test_opcua_certs import _self_signed
+    from tests.web.conftest import start_runtime, stop_runtime
+    cert, key = _self_signed(tmp_path, "server", "urn:smc-runtime:server",
+                             ExtendedKeyUsageOID.SERVER_AUTH)
+    rt = start_runtime(tmp_path, certificate=str(cert), private_key=str(key), scheme="https")
+    try:
+        ctx = ssl.create_default_context(cadata=ssl.DER_cert_to_PEM_cert(cert.read_bytes()))
+        c = Client(rt.url)
+        c.opener = urllib.request.build_opener(urllib.request.HTTPSHandler(context=ctx),
+                                               urllib.request.HTTPCookieProcessor(c.jar))
+        assert rt.url.startswith("https://")
+        assert json.loads(c.get("/healthz")[2])["status"] == "ok"
+        assert c.login("alice", USERS["alice"][0]) == 200
+        assert c.cookie("smcrt_session").secure
+        with pytest.raises(OSError):                # not served in clear text
+            urllib.request.urlopen(rt.url.replace("https", "http") + "/healthz", timeout=5)
+    finally:
+        stop_runtime(rt)

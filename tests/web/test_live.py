@@ -17,6 +17,7 @@ from runtime.interface_channel import ScanEnd, trend_row
 from runtime.scan import Ring
 from runtime.web.live import Trends, overview, plain
 from runtime.web.metrics import BUCKETS, Histogram
+from tests.interfaces.helpers import children as _children
 from tests.interfaces.helpers import running_rig
 from tests.web.conftest import Client, USERS, start_runtime, stop_runtime, until
 
@@ -49,7 +50,7 @@ def test_ring_since_gives_each_sample_once_across_the_wrap():
 
 def test_the_scan_end_adds_new_samples_and_keeps_trend_rows():
     with running_rig(period=0.01) as rig:
-        end = ScanEnd(rig.executive, 0.05, history=5)
+        end = ScanEnd(rig.executive, 0.05, history=5, samples=True)
         time.sleep(1.0)
         rig.executive.stop()
     ex = rig.executive
@@ -88,17 +89,6 @@ def test_trends_histograms_and_plain_json():
     assert buckets[repr(BUCKETS[0])] == 2            # 5 us and exactly 10 us: le 1e-05
     assert buckets["2.5e-05"] == 3 and buckets["1.0"] == 3 and buckets["+Inf"] == 4
     assert h.sum == pytest.approx(2.000025001)
-
-
-def _children(pid: int) -> list[int]:
-    from pathlib import Path
-    out = []
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        try:
-            out += [int(c) for c in (task / "children").read_text().split()]
-        except OSError:
-            pass
-    return out
 
 
 def test_a_restarted_interface_process_shows_the_trend_from_before(tmp_path):
