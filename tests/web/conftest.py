@@ -74,27 +74,43 @@ class WebRuntime:
         return [ln for ln in list(self.err) if f"command from {source}:" in ln]
 
 
+LOOPS = {  # name: (PV unit, OP unit, initial mode); all at rest (SP 0, OP 0) until moved
+    "tic1": ("PV", "OP", "auto"), "tic2": ("degC", "%", "manual"),
+    "fic3": ("m3/h", "%", "auto")}
+
+
 def _config(tmp: Path, port: int, sock: Path, **web) -> Path:
+    """Three IM-SMC loops on the paper's eq 36 plants (50 ms scan; :data:`LOOPS`); ``tic1``
+    with SP limits :data:`SP_LIMITS` and ``pv_high`` :data:`PV_HIGH`."""
     users = tmp / "users"
     for name, (pw, role) in USERS.items():
         PasswordFile.set_entry(users, name, pw, role=role)
-    text = PAPER.read_text().split("\nsim:")[0]
-    text = text.replace("    bad_pv_action: hold\n",
-                        f"    bad_pv_action: hold\n    sp_low: {SP_LIMITS[0]}\n"
-                        f"    sp_high: {SP_LIMITS[1]}\n    alarms: {{pv_high: {PV_HIGH}}}\n")
+    chans = ins = outs = lps = ""
+    for i, (name, (pu, ou, mode)) in enumerate(LOOPS.items()):
+        chans += f"      - {{plant: eq36, actuator: u{i}, sensor: y{i}}}\n"
+        ins += f"      - {{name: y{i}, unit: {json.dumps(pu)}}}\n"
+        outs += f"      - {{name: u{i}, unit: {json.dumps(ou)}, safe_value: 0.0}}\n"
+        extra = (f", sp_low: {SP_LIMITS[0]}, sp_high: {SP_LIMITS[1]}, "
+                 f"alarms: {{pv_high: {PV_HIGH}}}" if name == "tic1" else "")
+        lps += (f"  {name}: {{law: imsmc, model: {{kind: foptd, gain: 1.0, tau: 1.3, "
+                f"dead_time: 5.68}}, tuning: auto, pv: y{i}, op: u{i}, op_low: -2.0, "
+                f"op_high: 3.0, initial_mode: {mode}, initial_sp: 0.0, "
+                f"bad_pv_action: hold{extra}}}\n")
     section = {"port": port, "users_file": "users", "publish_interval": 0.1,
                "update_interval": 0.2, "write_timeout": 5.0, "trend_minutes": 2.0, **web}
     p = tmp / "cfg.yaml"
-    p.write_text(text + "\ninterfaces:\n"
+    p.write_text("description: tests/web\nscan:\n  period: 0.05\n"
+                 f"drivers:\n  plant:\n    kind: sim\n    channels:\n{chans}"
+                 f"    inputs:\n{ins}    outputs:\n{outs}loops:\n{lps}"
+                 "interfaces:\n"
                  f"  control_socket: {{path: {sock}}}\n"
                  f"  web: {json.dumps(section)}\n")
     return p
 
 
 def start_runtime(tmp: Path, scheme: str = "http", **web) -> WebRuntime:
-    """``smcrt run`` of the paper's loop (50 ms scan; SP limits [-1, 2], pv_high 0.5) with
-    the control socket and the web faceplate (``web``: more keys of its section); returns
-    once the faceplate answers."""
+    """``smcrt run`` of :func:`_config`'s loops with the control socket and the web faceplate
+    (``web``: more keys of its section); returns once the faceplate answers."""
     sock = tmp / "control.sock"
     port = free_port()
     cfg = _config(tmp, port, sock, **web)

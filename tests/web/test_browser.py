@@ -16,7 +16,7 @@ from selenium.common.exceptions import StaleElementReferenceException
 from selenium.webdriver.common.by import By
 from selenium.webdriver.support.ui import WebDriverWait
 
-from tests.web.conftest import PV_HIGH, SP_LIMITS, USERS, until
+from tests.web.conftest import LOOPS, PV_HIGH, SP_LIMITS, USERS, until
 
 pytestmark = pytest.mark.browser
 
@@ -113,31 +113,37 @@ def test_login_and_logout(web_runtime, browser):
 def test_the_overview_equals_smcrt_status(web_runtime, browser):
     b = browser
     login(b, web_runtime, "victor")
-    # a loop at rest shows values that do not move: the page and smcrt status must agree
+    # loops at rest show values that do not move: the page and smcrt status must agree
     def agree():
-        st = web_runtime.status()["loops"]["tic1"]
-        row = b.find_element(By.CSS_SELECTOR, '#overview tr[data-loop="tic1"]')
-        cell = {c: row.find_element(By.CSS_SELECTOR, "td." + c) for c in
-                ("pv", "sp", "op", "mode", "quality", "alarms", "fallback", "awaiting", "law")}
-        got = {"pv": float(cell["pv"].get_attribute("data-value")),
-               "sp": float(cell["sp"].get_attribute("data-value")),
-               "op": float(cell["op"].get_attribute("data-value")),
-               "mode": cell["mode"].get_attribute("data-value"),
-               "quality": cell["quality"].get_attribute("data-value"),
-               "alarms": cell["alarms"].get_attribute("data-value"),
-               "fallback": cell["fallback"].get_attribute("data-value"),
-               "awaiting": cell["awaiting"].get_attribute("data-value"),
-               "law": cell["law"].text}
-        want = {"pv": st["pv"], "sp": st["sp_target"], "op": st["op"], "mode": st["mode"],
-                "quality": st["quality"], "alarms": ",".join(st["alarms"]),
-                "fallback": st["fallback"] or "", "awaiting": str(st["awaiting_pv"]).lower(),
-                "law": st["law"]}
+        status = web_runtime.status()["loops"]
+        got, want = {}, {}
+        for name, st in status.items():
+            row = b.find_element(By.CSS_SELECTOR, f'#overview tr[data-loop="{name}"]')
+            cell = {c: row.find_element(By.CSS_SELECTOR, "td." + c) for c in
+                    ("pv", "sp", "op", "mode", "quality", "alarms", "fallback", "awaiting",
+                     "law")}
+            got[name] = {"pv": float(cell["pv"].get_attribute("data-value")),
+                         "sp": float(cell["sp"].get_attribute("data-value")),
+                         "op": float(cell["op"].get_attribute("data-value")),
+                         "mode": cell["mode"].get_attribute("data-value"),
+                         "quality": cell["quality"].get_attribute("data-value"),
+                         "alarms": cell["alarms"].get_attribute("data-value"),
+                         "fallback": cell["fallback"].get_attribute("data-value"),
+                         "awaiting": cell["awaiting"].get_attribute("data-value"),
+                         "law": cell["law"].text}
+            want[name] = {"pv": st["pv"], "sp": st["sp_target"], "op": st["op"],
+                          "mode": st["mode"], "quality": st["quality"],
+                          "alarms": ",".join(st["alarms"]), "fallback": st["fallback"] or "",
+                          "awaiting": str(st["awaiting_pv"]).lower(), "law": st["law"]}
         return got if got == want else None
     # the first values right away, or after the next updates (a step response still moving)
-    got = until(agree, 60, every=0.5)
-    assert got["law"] == "imsmc" and got["quality"] == "good"
-    row = _text(b, '#overview tr[data-loop="tic1"]')
-    assert "PV" in row and "OP" in row                  # the units of the points
+    got = _retry(lambda: until(agree, 60, every=0.5))
+    assert set(got) == set(LOOPS)
+    assert {g["mode"] for g in got.values()} == {"auto", "manual"}
+    assert all(g["law"] == "imsmc" and g["quality"] == "good" for g in got.values())
+    for name, (pu, ou, _mode) in LOOPS.items():       # the units of the points
+        row = _text(b, f'#overview tr[data-loop="{name}"]')
+        assert f" {pu}" in row and f" {ou}" in row
     scans0 = int(_text(b, "#scan-info").split()[1].rstrip(","))
     _wait(b, lambda: int(_text(b, "#scan-info").split()[1].rstrip(",")) > scans0 + 5)
 
@@ -198,6 +204,7 @@ def test_an_alarm_raised_by_a_set_point_step_is_acknowledged(web_runtime, browse
           and _text(b, row + " td.state").startswith("ACTIVE, unacknowledged"), 90)
     assert PV_HIGH < web_runtime.status()["loops"]["tic1"]["pv"]
     _wait(b, lambda: b.execute_script("return state.trend && state.trend.t.length > 20"))
+    b.set_window_size(1280, 1000)
     screenshot(b, tmp_path, "web-faceplate.png")
     click(b, row + " button.ack")
     assert message(b).startswith("ack applied")
