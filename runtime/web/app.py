@@ -121,9 +121,15 @@ class WebFaceplate(InterfaceThread):
         if not update_interval > 0:
             raise ValueError(f"update_interval must be > 0 s, got {update_interval!r}")
         super().__init__(scan, write_timeout)
+        try:
+            import aiohttp  # noqa: F401
+
+            from runtime.web.metrics import Metrics
+        except ImportError as exc:
+            raise ImportError(f"the web faceplate needs the 'web' extra (pip install "
+                              f"'smc-runtime[web]'): {exc}") from None
         from runtime.web.auth import Sessions
         from runtime.web.live import Broadcast, Trends
-        from runtime.web.metrics import Metrics
         self.host, self.port = host, int(port)
         self.users = PasswordFile(users) if isinstance(users, (str, os.PathLike)) else users
         self.allow_anonymous = bool(allow_anonymous)

@@ -205,3 +205,75 @@ def test_https_with_the_opcua_servers_der_certificate(tmp_path):
             urllib.request.urlopen(rt.url.replace("https", "http") + "/healthz", timeout=5)
     finally:
         stop_runtime(rt)
+
+
+def _events(url: str, seconds: float) -> tuple[int, list[dict]]:
+    """Read ``GET /events`` for ``seconds`` s: (HTTP status, the documents received)."""
+    import socket
+    import urllib.request
+    docs = []
+    try:
+        r = urllib.request.urlopen(url + "/events", timeout=seconds)
+    except urllib.error.HTTPError as e:
+        return e.code, []
+    end = time.monotonic() + seconds
+    try:
+        while time.monotonic() < end:
+            line = r.readline()
+            if line.startswith(b"data: "):
+                docs.append(json.loads(line[6:]))
+    except (TimeoutError, socket.timeout):
+        pass
+    finally:
+        r.close()
+    return r.status, docs
+
+
+def test_anonymous_reading_stream_limit_and_a_stale_scan(tmp_path):
+    """``allow_anonymous``: a visitor reads (overview, events) and may not write; the live
+    stream sends at most one document per ``update_interval``; ``max_streams`` refuses the
+    next with 503; ``/healthz`` turns 503 when the scan stops publishing (its process
+    SIGSTOPped) and 200 again when it goes on."""
+    import os
+    import signal
+    import threading
+    import urllib.error
+
+    from tests.web.conftest import start_runtime, stop_runtime
+    rt = start_runtime(tmp_path, allow_anonymous=True, max_streams=2, update_interval=0.5)
+    try:
+        c = Client(rt.url)
+        info = json.loads(c.get("/api/session")[2])
+        assert (info["user"], info["role"], info["may"]) == ("anonymous", "viewer", [])
+        assert c.get("/")[0] == 200
+        status, _, body = c.post_json("/api/loops/tic1/sp", {"value": 0.5}, csrf=None)
+        assert status == 403 and "anonymous visitors read only" in json.loads(body)["message"]
+        # two streams held open while a third is asked for
+        held = []
+        threads = [threading.Thread(target=lambda: held.append(_events(rt.url, 4.0)))
+                   for _ in range(2)]
+        for t in threads:
+            t.start()
+        time.sleep(1.5)
+        assert _events(rt.url, 2.0)[0] == 503
+        for t in threads:
+            t.join()
+        for status, docs in held:
+            assert status == 200 and docs and set(docs[0]["loops"]) >= {"tic1"}
+            assert len(docs) <= 4.0 / 0.5 + 1                   # at most one per 0.5 s
+            scans = [d["scan"]["scans"] for d in docs]
+            assert scans == sorted(scans) and scans[-1] > scans[0]
+        # a closed stream frees its slot at its next update (within update_interval)
+        until(lambda: _events(rt.url, 1.0)[0] == 200, 10)
+        os.kill(rt.proc.pid, signal.SIGSTOP)                    # the scan's process
+        try:
+            def stale():
+                code, _, body = Client(rt.url).get("/healthz")
+                return (code, json.loads(body)) if code == 503 else None
+            code, body = until(stale, 30)
+            assert body["status"] == "stale" and "no snapshot for" in body["reason"]
+        finally:
+            os.kill(rt.proc.pid, signal.SIGCONT)
+        until(lambda: Client(rt.url).get("/healthz")[0] == 200, 30)
+    finally:
+        stop_runtime(rt)
