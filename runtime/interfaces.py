@@ -244,7 +244,9 @@ def light_status(ex: Executive, t: float) -> dict:
     in lockstep too (the real time at which the virtual scan ran), for the interfaces' source
     timestamps. ``loops``: :meth:`LoopBlock.status` of each loop plus its ``manual_op``;
     ``scan``: counters of the base scan and of every task (executions, overruns, skipped
-    periods, maximum start latency and execution time in microseconds); ``alarms``: the
+    periods, maximum start latency and execution time in microseconds; ``commands``: the
+    entries of the bounded command log, ``command_counts``: commands since start by verdict,
+    applied, refused, withdrawn); ``alarms``: the
     runtime-level alarms (:attr:`Executive.alarms`, e.g. ``interface_process``) as
     ``Alarm.to_dict``.
     """
@@ -260,7 +262,8 @@ def light_status(ex: Executive, t: float) -> dict:
         "scan": {"period": ex.period, "scans": ex.scans, "overruns": ss.overruns,
                  "skipped_periods": ss.skipped, "max_latency_us": ss.latency_ns.max / 1e3,
                  "watchdog_trips": ex.watchdog.trips if ex.watchdog else 0,
-                 "commands": len(ex.command_log), "tasks": tasks},
+                 "commands": len(ex.command_log),
+                 "command_counts": dict(ex.command_counts), "tasks": tasks},
         "loops": {n: {**b.status(), "manual_op": b.manual_op} for n, b in ex.blocks.items()},
         "alarms": ex.alarms.to_dict(),
     }

@@ -412,6 +412,8 @@ class Executive:
         #: every alarm event of the blocks and the runtime (bounded; a journal may follow it)
         self.events: deque = events if events is not None else deque(maxlen=1000)
         self.command_log: deque = deque(maxlen=1000)
+        #: commands taken since start by verdict (the log above keeps only the newest)
+        self.command_counts = {"applied": 0, "refused": 0, "withdrawn": 0}
         for b in self.loops:
             b.block.alarms.events = self.events
         #: runtime-level alarms (not a loop's: ``interface_process``), set by the scan thread
@@ -501,6 +503,7 @@ class Executive:
                 verdict = "applied" if ok else "refused"
             else:                   # withdrawn by its requester before this scan: never applied
                 ok, msg, verdict = False, cmd.message, "withdrawn"
+            self.command_counts[verdict] += 1
             self.command_log.append({"t": t, "source": cmd.source, "loop": cmd.loop,
                                      "action": cmd.action, "value": cmd.value, "ok": ok,
                                      "message": msg})

@@ -146,7 +146,7 @@ class WebFaceplate(InterfaceThread):
         self.metrics = Metrics()
         self.streams: set[asyncio.Task] = set()
         self._runner = None
-        self._logins: Logins | None = None
+        self.logins: Logins | None = None
 
     # -- configuration -------------------------------------------------------------------------
     @classmethod
@@ -220,7 +220,7 @@ class WebFaceplate(InterfaceThread):
         from aiohttp import web
 
         from runtime.web.routes import build_app
-        self._logins = Logins(self.users, self.login_backoff, server="web")
+        self.logins = Logins(self.users, self.login_backoff, server="web")
         app = build_app(self)
         runner = web.AppRunner(app, access_log=None, handle_signals=False)
         await runner.setup()
@@ -243,8 +243,8 @@ class WebFaceplate(InterfaceThread):
         if self._runner is not None:
             await self._runner.cleanup()
             self._runner = None
-        if self._logins is not None:
-            self._logins.close()
+        if self.logins is not None:
+            self.logins.close()
 
     async def _apply(self, snap: dict) -> None:
         from runtime.web.live import overview

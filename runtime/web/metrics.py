@@ -6,7 +6,8 @@ deadline) and ``smcrt_task_execution_seconds{task}`` (each task's execution), ac
 here from the samples each snapshot carries (:meth:`runtime.interface_channel.ScanEnd._samples`:
 the scan only copies the new samples, it never sorts). Counters: ``smcrt_scans_total``,
 ``smcrt_scan_overruns_total``, ``smcrt_scan_skipped_periods_total``,
-``smcrt_watchdog_trips_total``, ``smcrt_commands_total`` (every command the executive logged),
+``smcrt_watchdog_trips_total``, ``smcrt_commands_total{verdict}`` (every interface's commands
+the scan took since start: applied, refused, withdrawn),
 ``smcrt_web_commands_total{outcome}`` (this faceplate's: applied, refused, timeout). Gauges:
 ``smcrt_scan_period_seconds``, ``smcrt_scan_max_latency_seconds``,
 ``smcrt_snapshot_age_seconds``, per loop ``smcrt_loop_pv``/``_sp``/``_working_sp``/``_op``
@@ -111,9 +112,13 @@ class Metrics:
                                 ("smcrt_scan_overruns", "overruns", "Scans that overran"),
                                 ("smcrt_scan_skipped_periods", "skipped_periods",
                                  "Periods skipped after overruns"),
-                                ("smcrt_watchdog_trips", "watchdog_trips", "Watchdog trips"),
-                                ("smcrt_commands", "commands", "Commands logged by the scan")):
+                                ("smcrt_watchdog_trips", "watchdog_trips", "Watchdog trips")):
             yield CounterMetricFamily(name, text, value=sc[key])
+        c = CounterMetricFamily("smcrt_commands", "Commands of every interface taken by the "
+                                "scan, by verdict", labels=["verdict"])
+        for verdict, n in sorted((sc.get("command_counts") or {}).items()):
+            c.add_metric([verdict], n)
+        yield c
         yield GaugeMetricFamily("smcrt_scan_period_seconds", "Scan period (s)",
                                 value=sc["period"])
         yield GaugeMetricFamily("smcrt_scan_max_latency_seconds", "Largest start latency (s)",

@@ -85,11 +85,11 @@ def build_app(face) -> web.Application:
             return await login_form(request, "The login form expired: try again.", 403)
         user, password = str(form.get("user", "")), str(form.get("password", ""))
         address = request.remote or "?"
-        ok = await face._logins.check(address, user, password)
+        ok = await face.logins.check(address, user, password)
         if not ok:
             return await login_form(request, "Login refused: wrong user name or password "
                                     "(or too many failed logins: wait).", 401)
-        s = face.sessions.new(user, face._logins.role(user) or "viewer")
+        s = face.sessions.new(user, face.logins.role(user) or "viewer")
         resp = web.HTTPSeeOther("/")
         cookie(resp, SESSION_COOKIE, s.id)
         resp.del_cookie(LOGIN_COOKIE, path="/")

@@ -110,7 +110,9 @@ def test_login_cookies_logout_and_anonymous_refused(web_runtime):
     assert status == 403
 
 
-def test_metrics_parse_with_the_expected_names(web_runtime):
+def test_metrics_parse_with_the_expected_names(web_runtime, alice):
+    assert alice.post_json("/api/loops/tic1/sp", {"value": 0.5})[0] == 200
+    assert alice.post_json("/api/loops/tic1/sp", {"value": 300})[0] == 409
     c = Client(web_runtime.url)
     status, headers, body = c.get("/metrics")
     assert status == 200 and headers["Content-Type"].startswith("text/plain")
@@ -128,6 +130,13 @@ def test_metrics_parse_with_the_expected_names(web_runtime):
     hist = {s.labels.get("le"): s.value for s in families["smcrt_scan_latency_seconds"].samples
             if s.name.endswith("_bucket")}
     assert hist["+Inf"] > 0 and list(hist.values()) == sorted(hist.values())
+    verdicts = {s.labels["verdict"]: s.value for s in families["smcrt_commands"].samples
+                if s.name == "smcrt_commands_total"}
+    assert set(verdicts) == {"applied", "refused", "withdrawn"}
+    assert verdicts["applied"] >= 1 and verdicts["refused"] >= 1     # answered: counted
+    web = {s.labels["outcome"]: s.value for s in families["smcrt_web_commands"].samples
+           if s.name == "smcrt_web_commands_total"}
+    assert web["applied"] >= 1 and web["refused"] >= 1
     modes = {s.labels["mode"]: s.value for s in families["smcrt_loop_mode"].samples}
     assert sum(modes.values()) == 1.0
     assert families["smcrt_scan_period_seconds"].samples[0].value == st["period"]
