@@ -7,6 +7,7 @@ step and acknowledged, a viewer without write controls, live updates; the screen
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from pathlib import Path
@@ -247,3 +248,27 @@ def test_a_viewer_gets_no_write_controls(web_runtime, browser):
           .then(r => r.json().then(j => done([r.status, j.message])));""")
     assert out == [403, "victor (viewer) may not sp"]
     assert not web_runtime.command_lines("web:victor")
+
+
+def test_an_engineer_changes_the_tuning_an_operator_only_sees_it(web_runtime, browser):
+    b = browser
+    login(b, web_runtime, "erin")
+    open_faceplate(b, "fic3")
+    assert b.find_element(By.ID, "tuning-form").is_displayed()
+    tuning = web_runtime.status()["loops"]["fic3"]["tuning"]
+    box = b.find_element(By.ID, "tuning-input")
+    box.clear()
+    box.send_keys(json.dumps({**tuning, "lam": 0.2}))
+    b.find_element(By.ID, "tuning-set").click()
+    assert message(b).startswith("tuning applied")
+    assert web_runtime.status()["loops"]["fic3"]["tuning"]["lam"] == 0.2
+    _wait(b, lambda: '"lam":0.2' in _text(b, "#fp-tuning"))
+    box.clear()
+    box.send_keys("{not json")
+    b.find_element(By.ID, "tuning-set").click()
+    assert message(b).startswith("tuning: not JSON")
+    b.find_element(By.ID, "logout-button").click()
+    login(b, web_runtime, "alice")
+    open_faceplate(b, "fic3")
+    assert not b.find_element(By.ID, "tuning-form").is_displayed()
+    assert '"lam":0.2' in _text(b, "#fp-tuning")

@@ -152,6 +152,12 @@ function showFaceplate() {
   $("#fp-law").textContent = st.law;
   $("#fp-model").textContent = JSON.stringify(st.model);
   $("#fp-tuning").textContent = JSON.stringify(st.tuning);
+  const tf = $("#tuning-form");
+  tf.hidden = !may("tuning");
+  if (may("tuning") && document.activeElement !== $("#tuning-input") && tf.dataset.loop !== name) {
+    $("#tuning-input").value = JSON.stringify(st.tuning);
+    tf.dataset.loop = name;
+  }
   showAlarms(name, st);
   if (state.trend && state.trend.t.length && state.doc.wall_time > state.trend.t[state.trend.t.length - 1]) {
     const tr = state.trend;
@@ -232,6 +238,12 @@ function wireFaceplate() {
     state.pendingOp = v;
     $("#op-confirm-text").textContent = `Set the output of ${state.loop} to ${v} ${unit(state.loop, "op_unit")}?`;
     $("#op-confirm").hidden = false;
+  });
+  $("#tuning-form").addEventListener("submit", (e) => {
+    e.preventDefault();
+    let v;
+    try { v = JSON.parse($("#tuning-input").value); } catch (err) { setMessage("tuning: not JSON: " + err.message, "refused"); return; }
+    send("tuning", v);
   });
   $("#op-confirm-yes").addEventListener("click", () => { $("#op-confirm").hidden = true; send("output", state.pendingOp); });
   $("#op-confirm-no").addEventListener("click", () => { $("#op-confirm").hidden = true; setMessage("output not changed", ""); });
