@@ -183,9 +183,9 @@ class WebFaceplate(InterfaceThread):
         return f"web {self.url}"
 
     def reconfigure(self, section: WebSchema) -> list[str]:
-        """Online: ``write_timeout``, ``update_interval``, ``allow_anonymous``; a new host,
-        port or stream limit is refused (restart); the other keys take effect at the next
-        start of the interface process."""
+        """Online: ``write_timeout``, ``update_interval``, ``allow_anonymous``
+        (:data:`runtime.online_change.ONLINE`); a new host, port or stream limit is refused
+        (restart)."""
         fixed = {"host": self.host, "port": self.port, "max_streams": self.max_streams}
         moved = [k for k, v in fixed.items() if getattr(section, k) != v and
                  not (k == "port" and section.port == 0)]
