@@ -116,3 +116,21 @@ def test_a_restarted_interface_process_shows_the_trend_from_before(tmp_path):
         assert before["t"][0] in after["t"] and after["t"][-1] > before["t"][-1]
     finally:
         stop_runtime(rt)
+
+
+def test_online_settings_are_taken_in_place_others_refused():
+    from runtime.web.app import WebFaceplate, WebSchema
+    from tests.interfaces.helpers import scan_link
+    with running_rig() as rig:
+        link = scan_link(rig.executive, 0.05)
+        face = WebFaceplate(link, port=0)
+        notes = face.reconfigure(WebSchema(port=0, update_interval=0.5, allow_anonymous=True,
+                                           write_timeout=3.0))
+        assert (face.update_interval, face.allow_anonymous, face.write_timeout) == (
+            0.5, True, 3.0)
+        assert any(n.startswith("write_timeout 2 -> 3") for n in notes) and len(notes) == 3
+        with pytest.raises(ValueError, match="max_streams change"):
+            face.reconfigure(WebSchema(port=0, max_streams=5))
+        assert face.reconfigure(WebSchema(port=0, update_interval=0.5, allow_anonymous=True,
+                                          write_timeout=3.0)) == []
+        link.close()
