@@ -13,11 +13,18 @@ import time
 from pathlib import Path
 
 import pytest
-from selenium.common.exceptions import StaleElementReferenceException
-from selenium.webdriver.common.by import By
-from selenium.webdriver.support.ui import WebDriverWait
 
+from tests.peers import policy
 from tests.web.conftest import LOOPS, PV_HIGH, SP_LIMITS, USERS, until
+
+try:
+    from selenium.common.exceptions import StaleElementReferenceException
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+except ImportError:                         # the test extra has it
+    if policy("SMCRT_BROWSER") == "require":
+        raise
+    pytest.skip("selenium not installed (the test extra)", allow_module_level=True)
 
 pytestmark = pytest.mark.browser
 
