@@ -279,3 +279,24 @@ def test_an_engineer_changes_the_tuning_an_operator_only_sees_it(web_runtime, br
     open_faceplate(b, "fic3")
     assert not b.find_element(By.ID, "tuning-form").is_displayed()
     assert '"lam":0.2' in _text(b, "#fp-tuning")
+
+
+def test_a_page_whose_session_ended_goes_to_the_login(tmp_path, browser):
+    """The interface process is SIGKILLed and restarted (its sessions go with it): the open
+    page notices on its event stream and shows the login form again."""
+    import signal
+
+    from tests.interfaces.helpers import children
+    from tests.web.conftest import start_runtime, stop_runtime
+    rt = start_runtime(tmp_path)
+    try:
+        b = browser
+        login(b, rt, "alice")
+        [child] = children(rt.proc.pid)
+        os.kill(child, signal.SIGKILL)
+        _wait(b, lambda: b.current_url.endswith("/login")
+              and b.find_elements(By.ID, "password"), 60)
+        login(b, rt, "alice")                   # the new interface process serves
+        assert children(rt.proc.pid) != [child]
+    finally:
+        stop_runtime(rt)

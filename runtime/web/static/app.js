@@ -43,7 +43,13 @@ function connect() {
   const es = new EventSource("/events");
   es.onopen = () => { $("#link-state").textContent = ""; };
   es.onmessage = (ev) => { state.updates += 1; show(JSON.parse(ev.data)); };
-  es.onerror = () => { $("#link-state").textContent = "reconnecting..."; };
+  es.onerror = async () => {
+    $("#link-state").textContent = "reconnecting...";
+    try {   // a session that ended (timeout, logout elsewhere, a restarted interface process)
+      const r = await fetch("/api/session", { credentials: "same-origin" });
+      if (r.status === 401) { es.close(); location.href = "/login"; }
+    } catch (e) { /* the server is away: EventSource retries */ }
+  };
 }
 
 // ---------------------------------------------------------------- overview
