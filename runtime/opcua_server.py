@@ -25,7 +25,9 @@ AlarmConditionType events on the loop object and the Server object.
 Security model: anonymous sessions may read, browse and subscribe, never write (the service is
 refused with BadUserAccessDenied). Authenticated users (username/password checked against a
 file of scrypt or PBKDF2 hashes, see :func:`hash_password`; or a trusted client certificate
-mapped to a user name) may write SP, Mode and OP (and call the loop methods), nothing else
+mapped to a user name) may write SP, Mode and OP (and call the loop methods), nothing else; a
+user of the role ``viewer`` (``name:hash:viewer``, :data:`runtime.opcua_logins.ROLES`) gets the
+anonymous rights
 (BadNotWritable; BadNodeIdUnknown for no such node). Every write or call becomes a
 :class:`~runtime.scan.Command` with source ``opcua:<user>``, applied at the start of the next
 scan; the write is answered after that scan: Good when applied, BadOutOfRange for a value
