@@ -52,6 +52,10 @@ COMMANDS_PER_SCAN = 16
 """Commands the scan thread reads from the channel per scan at most (the socket's buffer is
 the bounded queue behind them)."""
 
+SAMPLES_PER_SNAPSHOT = 1024
+"""Statistics samples per ring a snapshot carries at most (8 bytes each: a snapshot stays far
+below the socket's buffer; 0.5 s of a 1 ms scan fits)."""
+
 COMPLETION_GRACE = 1.0
 """Seconds a requester waits beyond a command's deadline for its outcome: a scan that took it
 just before the deadline finishes and sends it."""
@@ -175,10 +179,11 @@ class ScanEnd:
 
     def _samples(self, ex: Executive) -> dict:
         """The statistics samples pushed since the previous snapshot (native int64 ns,
-        bounded by :meth:`runtime.scan.Ring.since`): ``latency`` of the base scan, ``tasks``
+        at most :data:`SAMPLES_PER_SNAPSHOT` per ring): ``latency`` of the base scan, ``tasks``
         (name -> execution times), for histograms in the interface process (no sort here)."""
         def new(ring):
-            data, self._cursors[id(ring)] = ring.since(self._cursors.get(id(ring), 0))
+            data, self._cursors[id(ring)] = ring.since(self._cursors.get(id(ring), 0),
+                                                       SAMPLES_PER_SNAPSHOT)
             return data
         return {"latency": new(ex.scan_stats.latency_ns),
                 "tasks": {n: new(st.exec_ns) for n, st in ex.stats.items()}}

@@ -4,7 +4,7 @@
 Histograms (seconds): ``smcrt_scan_latency_seconds`` (the base scan's start after its
 deadline) and ``smcrt_task_execution_seconds{task}`` (each task's execution), accumulated
 here from the samples each snapshot carries (:meth:`runtime.interface_channel.ScanEnd._samples`:
-the scan only copies the new samples, it never sorts). Counters: ``smcrt_scans_total``,
+the scan only copies the new samples, at most 1024 per ring and snapshot, it never sorts). Counters: ``smcrt_scans_total``,
 ``smcrt_scan_overruns_total``, ``smcrt_scan_skipped_periods_total``,
 ``smcrt_watchdog_trips_total``, ``smcrt_commands_total{verdict}`` (every interface's commands
 the scan took since start: applied, refused, withdrawn),
