@@ -142,6 +142,28 @@ def test_metrics_parse_with_the_expected_names(web_runtime, alice):
     assert families["smcrt_scan_period_seconds"].samples[0].value == st["period"]
 
 
+def test_every_asset_comes_from_the_package(web_runtime, alice):
+    """No CDN: the pages name only their own /static/ files, served from the package, and
+    the policy forbids anything else."""
+    import re
+    from importlib.resources import files
+    status, headers, page = alice.get("/")
+    assert status == 200
+    assert headers["Content-Security-Policy"].startswith("default-src 'self'")
+    _, _, login = Client(web_runtime.url).get("/login")
+    refs = set(re.findall(rb'(?:src|href)="([^"#]*)"', page + login))
+    assert {b"/static/app.js", b"/static/style.css"} <= refs
+    assert refs <= {b"/static/app.js", b"/static/style.css", b"/logout", b"/login", b""}
+    for name, ctype in (("app.js", "text/javascript"), ("style.css", "text/css")):
+        status, headers, body = alice.get(f"/static/{name}")
+        assert status == 200 and headers["Content-Type"].startswith(ctype)
+        assert body == files("runtime.web").joinpath("static", name).read_bytes()
+    assert not re.search(rb"https?://", alice.get("/static/app.js")[2])
+    assert not re.search(rb"url\(|@import|https?://", alice.get("/static/style.css")[2])
+    assert alice.get("/static/../app.py")[0] == 404
+    assert alice.get("/static/app.py")[0] == 404
+
+
 def test_healthz(web_runtime):
     status, _, body = Client(web_runtime.url).get("/healthz")
     out = json.loads(body)

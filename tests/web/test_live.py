@@ -65,6 +65,12 @@ def test_the_scan_end_adds_new_samples_and_keeps_trend_rows():
     n = len(_ints(snap["samples"]["latency"]))
     assert 0 < n <= ex.scan_stats.latency_ns.pushed
     assert set(snap["samples"]["tasks"]) == set(ex.stats)
+    # OPC UA and the Modbus view alone (no kind with a trend): snapshots as before
+    with running_rig(period=0.01) as rig2:
+        plain_end = ScanEnd(rig2.executive, 0.05)
+        time.sleep(0.3)
+        rig2.executive.stop()
+    assert "samples" not in plain_end.latest and not plain_end.rows
 
 
 def test_trends_histograms_and_plain_json():
