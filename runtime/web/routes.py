@@ -111,7 +111,8 @@ def build_app(face) -> web.Application:
         raise resp
 
     async def static(request: web.Request):
-        found = face.static(request.match_info["name"])
+        name = request.match_info["name"]
+        found = None if name.endswith(".html") else face.static(name)   # pages: / and /login
         if found is None:
             raise web.HTTPNotFound()
         body, ctype = found

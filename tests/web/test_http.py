@@ -162,6 +162,7 @@ def test_every_asset_comes_from_the_package(web_runtime, alice):
     assert not re.search(rb"url\(|@import|https?://", alice.get("/static/style.css")[2])
     assert alice.get("/static/../app.py")[0] == 404
     assert alice.get("/static/app.py")[0] == 404
+    assert alice.get("/static/login.html")[0] == 404           # pages only at / and /login
 
 
 def test_healthz(web_runtime):
