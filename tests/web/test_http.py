@@ -309,3 +309,23 @@ def test_anonymous_reading_stream_limit_and_a_stale_scan(tmp_path):
         until(lambda: Client(rt.url).get("/healthz")[0] == 200, 30)
     finally:
         stop_runtime(rt)
+
+
+def test_a_port_in_use_stops_smcrt_run_with_the_reason(tmp_path):
+    import os
+    import socket
+
+    from tests.interfaces.helpers import free_port
+    from tests.web.conftest import _config
+    port = free_port()
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", port))
+        taken.listen()
+        cfg = _config(tmp_path, port, tmp_path / "control.sock")
+        env = {k: v for k, v in os.environ.items() if k != "NOTIFY_SOCKET"}
+        out = subprocess.run([sys.executable, "-m", "runtime.cli.main", "run", str(cfg),
+                              "--duration", "30", "--status-every", "0", "--cold-start"],
+                             cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1, out.stderr[-2000:]
+    assert (f"cannot start the operator interfaces: web: cannot listen on 127.0.0.1:{port}"
+            in out.stderr), out.stderr[-2000:]
