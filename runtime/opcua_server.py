@@ -25,7 +25,9 @@ AlarmConditionType events on the loop object and the Server object.
 Security model: anonymous sessions may read, browse and subscribe, never write (the service is
 refused with BadUserAccessDenied). Authenticated users (username/password checked against a
 file of scrypt or PBKDF2 hashes, see :func:`hash_password`; or a trusted client certificate
-mapped to a user name) may write SP, Mode and OP (and call the loop methods), nothing else
+mapped to a user name) may write SP, Mode and OP (and call the loop methods), nothing else; a
+user of the role ``viewer`` (``name:hash:viewer``, :data:`runtime.opcua_logins.ROLES`) gets the
+anonymous rights
 (BadNotWritable; BadNodeIdUnknown for no such node). Every write or call becomes a
 :class:`~runtime.scan.Command` with source ``opcua:<user>``, applied at the start of the next
 scan; the write is answered after that scan: Good when applied, BadOutOfRange for a value
@@ -686,6 +688,9 @@ def _main(argv=None) -> int:
     pw.add_argument("--scheme", choices=["scrypt", "pbkdf2_sha256"], default="scrypt")
     pw.add_argument("--password-stdin", action="store_true",
                     help="read the password from the first line of stdin")
+    pw.add_argument("--role", choices=["viewer", "operator", "engineer"],
+                    help="the user's role (web faceplate; OPC UA: a viewer reads only); "
+                         "without it: operator")
     pw.add_argument("--group", help="make the file readable by this group (mode 0640), for "
                                     "a service running as a member of it; without it an "
                                     "existing file keeps its owner, group and mode")
@@ -698,7 +703,8 @@ def _main(argv=None) -> int:
             print("passwords differ", file=sys.stderr)
             return 1
     try:
-        PasswordFile.set_entry(args.file, args.user, password, args.scheme, args.group)
+        PasswordFile.set_entry(args.file, args.user, password, args.scheme, args.group,
+                               role=args.role)
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
