@@ -129,11 +129,30 @@ def test_modbus_reads_its_outputs_back_in_engineering_units(modbus):
     assert {s.quality for s in back.values()} == {Quality.GOOD}
 
 
+def _until_refused(port: int, timeout: float = 10.0) -> None:
+    """Wait until nothing listens on ``port`` (a loaded machine closes the stopped server's
+    socket late: a read once answered GOOD in the full suite)."""
+    import socket
+    import time
+
+    end = time.monotonic() + timeout
+    while True:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+        except ConnectionRefusedError:
+            return
+        except OSError:
+            pass
+        assert time.monotonic() < end, f"port {port} still accepts connections"
+        time.sleep(0.05)
+
+
 def test_read_back_of_a_lost_link_is_bad(modbus):
     server, drv = modbus
     drv.close()
     assert {s.reason for s in drv.read_outputs().values()} == {Reason.NOT_OPEN}
     server.stop_thread()
+    _until_refused(server.port)
     drv.open()          # nothing listens any more
     back = drv.read_outputs(budget=0.5)
     assert {s.quality for s in back.values()} == {Quality.BAD}
