@@ -186,6 +186,7 @@ class LoopConfig:
             ``eu`` range), or ``None`` when the point has none (display only).
         ff: feedforward from a measured disturbance (:mod:`runtime.feedforward`; ``None``:
             none); its input's sample is set per scan in :attr:`LoopBlock.ff_sample`.
+        description: what the loop does, for operators (display only).
         gap: control gap (PV units, 0: none): in AUTO/CASCADE, while ``|SP - PV| <= gap`` the
             law's share of the output is held (the law is told the held output, so nothing
             integrates inside the gap); a feedforward term still acts.
@@ -214,6 +215,7 @@ class LoopConfig:
     pv_range: tuple[float, float] | None = None
     ff: FeedforwardConfig | None = None
     gap: float = 0.0
+    description: str = ""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "bad_pv_action", BadPVAction(self.bad_pv_action))
@@ -726,7 +728,8 @@ class LoopBlock:
 
     def _status(self) -> dict:
         return {
-            "name": self.name, "mode": self.mode.value, "sp": self.sp,
+            "name": self.name, "description": self.config.description,
+            "mode": self.mode.value, "sp": self.sp,
             "sp_target": self.sp_target, "pv": self.pv, "op": self.op,
             "quality": self.pv_quality.value, "pv_time": self.pv_time, "limited": self.limited,
             "fallback": self.fallback.value if self.fallback else None,

@@ -251,7 +251,9 @@ def light_status(ex: Executive, t: float) -> dict:
     entries of the bounded command log, ``command_counts``: commands since start by verdict,
     applied, refused, withdrawn); ``alarms``: the
     runtime-level alarms (:attr:`Executive.alarms`, e.g. ``interface_process``) as
-    ``Alarm.to_dict``.
+    ``Alarm.to_dict``; ``bumptest``: the live bump test's progress
+    (:meth:`runtime.commission.bumptest.BumpTest.progress`, the last one's once it is done;
+    ``None`` before any).
     """
     tasks = {}
     for name, st in ex.stats.items():
@@ -269,6 +271,7 @@ def light_status(ex: Executive, t: float) -> dict:
                  "command_counts": dict(ex.command_counts), "tasks": tasks},
         "loops": {n: {**b.status(), "manual_op": b.manual_op} for n, b in ex.blocks.items()},
         "alarms": ex.alarms.to_dict(),
+        "bumptest": ex.bumptest.progress() if ex.bumptest is not None else None,
     }
 
 

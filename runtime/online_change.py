@@ -65,7 +65,7 @@ ONLINE: dict[str, str] = {
     "loops.*.tuner_options": "none",                # feeds `tuning: auto`: its result is diffed
     "loops.*.op_low": "loop", "loops.*.op_high": "loop", "loops.*.op_rate": "loop",
     "loops.*.sp_low": "loop", "loops.*.sp_high": "loop", "loops.*.sp_ramp": "loop",
-    "loops.*.pv_filter": "loop", "loops.*.gap": "loop",
+    "loops.*.pv_filter": "loop", "loops.*.gap": "loop", "loops.*.description": "loop",
     "loops.*.bad_pv_action": "loop", "loops.*.safe_output": "loop",
     "loops.*.auto_return": "loop", "loops.*.bad_pv_delay": "loop",
     "loops.*.alarms": "loop",

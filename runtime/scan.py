@@ -391,6 +391,8 @@ class Executive:
         self._ffs = [(b.block, b.block.config.ff.input) for b in self.loops
                      if b.block.config.ff is not None]
         self.heartbeats = list(heartbeats)
+        #: the live bump test (runtime.commission.live), for the interfaces' snapshot
+        self.bumptest = None
         for hb in self.heartbeats:
             if self._op_driver.get(hb.point) != hb.driver:
                 raise ValueError(f"heartbeat {hb.point!r} is not an output of driver "

@@ -372,6 +372,16 @@ class BumpTest:
         """The test has ended (restored, aborted or left to another party)."""
         return self.phase == "done"
 
+    def progress(self) -> dict:
+        """Plain data for an operator display (cheap: the scan thread's snapshot takes it):
+        loop, phase, done, the record's status and reason (why it ended early), samples
+        recorded, and the last event's message (``""`` before one)."""
+        events = self.rec.events
+        return {"loop": self.opt.loop, "phase": self.phase, "done": self.done,
+                "status": self.rec.status, "reason": self.rec.reason,
+                "samples": len(self.rec.t),
+                "last_event": events[-1]["message"] if events else ""}
+
     def run(self) -> BumpTestRecord:
         """Run the executive (drivers open) until the test is done, then stop it. For a
         runtime that is already running, add :meth:`hook` with

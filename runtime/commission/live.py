@@ -86,6 +86,7 @@ class LiveBumpTests:
                 self.ex.remove_housekeeping(running.hook)
             self._id += 1
             self._test = test
+            self.ex.bumptest = test         # its progress goes into the interfaces' snapshot
             self.ex.add_housekeeping(test.hook)
             return {"ok": True, "id": self._id}
 

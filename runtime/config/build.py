@@ -278,6 +278,7 @@ def _loop_config(spec, drivers: dict[str, Driver]) -> LoopConfig:
                            suppress_in_manual=tuple(a.suppress_in_manual),
                            max_shelve=a.max_shelve),
         gap=s.gap,
+        description=s.description,
         ff=(FeedforwardConfig(s.ff.input, s.ff.gain, s.ff.lead, s.ff.lag, s.ff.dead_time)
             if s.ff is not None else None),
         **_point_facts(drivers, s.pv, s.op),

@@ -127,6 +127,7 @@ class FeedforwardSchema(_Model):
 
 
 class LoopSchema(_Model):
+    description: str = ""
     law: str
     model: ModelSchema
     tuning: Any = "auto"

@@ -36,9 +36,11 @@ def plain(x):
 
 def overview(snap: dict) -> dict:
     """The page's document of one snapshot: ``wall_time`` (s since the epoch), ``scan`` (its
-    counters), ``loops`` (each loop's status) and ``alarms`` (the runtime's)."""
+    counters), ``loops`` (each loop's status), ``alarms`` (the runtime's) and ``bumptest``
+    (the live bump test's progress, ``None`` without one)."""
     return plain({"wall_time": snap["wall_time"], "t": snap["t"], "scan": snap["scan"],
-                  "loops": snap["loops"], "alarms": snap.get("alarms", {})})
+                  "loops": snap["loops"], "alarms": snap.get("alarms", {}),
+                  "bumptest": snap.get("bumptest")})
 
 
 class Trends:

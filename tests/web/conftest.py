@@ -35,6 +35,7 @@ USERS = {"alice": ("operator pw", "operator"), "victor": ("viewer pw", "viewer")
          "erin": ("engineer pw", "engineer")}
 SP_LIMITS = (-1.0, 2.0)
 PV_HIGH = 0.5
+DESCRIPTION = "reactor jacket temperature"   # tic1's
 
 
 def until(what, timeout: float, every: float = 0.2):
@@ -91,7 +92,8 @@ def _config(tmp: Path, port: int, sock: Path, **web) -> Path:
         ins += f"      - {{name: y{i}, unit: {json.dumps(pu)}}}\n"
         outs += f"      - {{name: u{i}, unit: {json.dumps(ou)}, safe_value: 0.0}}\n"
         extra = (f", sp_low: {SP_LIMITS[0]}, sp_high: {SP_LIMITS[1]}, "
-                 f"alarms: {{pv_high: {PV_HIGH}}}" if name == "tic1" else "")
+                 f"alarms: {{pv_high: {PV_HIGH}}}, description: {json.dumps(DESCRIPTION)}"
+                 if name == "tic1" else "")
         lps += (f"  {name}: {{law: imsmc, model: {{kind: foptd, gain: 1.0, tau: 1.3, "
                 f"dead_time: 5.68}}, tuning: auto, pv: y{i}, op: u{i}, op_low: -2.0, "
                 f"op_high: 3.0, initial_mode: {mode}, initial_sp: 0.0, "

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from tests.peers import policy
-from tests.web.conftest import LOOPS, PV_HIGH, SP_LIMITS, USERS, until
+from tests.web.conftest import DESCRIPTION, LOOPS, PV_HIGH, SP_LIMITS, USERS, until
 
 try:
     from selenium.common.exceptions import StaleElementReferenceException
@@ -298,5 +298,42 @@ def test_a_page_whose_session_ended_goes_to_the_login(tmp_path, browser):
               and b.find_elements(By.ID, "password"), 60)
         login(b, rt, "alice")                   # the new interface process serves
         assert children(rt.proc.pid) != [child]
+    finally:
+        stop_runtime(rt)
+
+
+def test_descriptions_and_a_live_bump_tests_progress(browser, tmp_path):
+    """The overview and the faceplate show a loop's description; a bump test started on the
+    running runtime (``smcrt bumptest --live``'s request on the control socket) shows its
+    phase and samples on the loop's faceplate while it runs, and how it ended."""
+    from runtime.commission.bumptest import BumpTestOptions
+    from runtime.control_client import request
+    from tests.web.conftest import start_runtime, stop_runtime
+
+    rt = start_runtime(tmp_path)
+    try:
+        b = browser
+        login(b, rt, "alice")
+        assert _text(b, '#overview tr[data-loop="tic1"] td.description') == DESCRIPTION
+        assert _text(b, '#overview tr[data-loop="fic3"] td.description') == ""
+        open_faceplate(b, "tic1")
+        assert _text(b, "#fp-description") == DESCRIPTION
+        assert not b.find_element(By.ID, "fp-bumptest").is_displayed()
+        opts = BumpTestOptions(loop="tic1", step=0.5, window=1.0, settle_timeout=5.0,
+                               record_timeout=20.0, expected_gain=1.0).to_dict()
+        r = request(rt.sock, {"op": "bumptest", "action": "start", "options": opts})
+        assert r["ok"], r
+        _wait(b, lambda: _text(b, "#fp-bumptest").startswith("Bump test running: "))
+        text = _text(b, "#fp-bumptest")
+        assert " samples" in text
+        request(rt.sock, {"op": "bumptest", "action": "abort", "id": r["id"],
+                          "reason": "enough for the test"})
+        _wait(b, lambda: _text(b, "#fp-bumptest").startswith("Bump test done ("), 60)
+        assert "enough for the test" in _text(b, "#fp-bumptest")
+        open_faceplate_of = b.find_element(By.ID, "home")
+        open_faceplate_of.click()
+        _wait(b, lambda: b.find_element(By.ID, "overview-section").is_displayed())
+        open_faceplate(b, "tic2")                 # another loop's faceplate: no bump test line
+        assert not b.find_element(By.ID, "fp-bumptest").is_displayed()
     finally:
         stop_runtime(rt)

@@ -53,7 +53,7 @@ function connect() {
 }
 
 // ---------------------------------------------------------------- overview
-const COLUMNS = ["tag", "law", "pv", "quality", "sp", "op", "mode", "alarms", "fallback", "awaiting"];
+const COLUMNS = ["tag", "description", "law", "pv", "quality", "sp", "op", "mode", "alarms", "fallback", "awaiting"];
 
 function buildOverview() {
   const body = $("#overview tbody");
@@ -83,6 +83,7 @@ function show(doc) {
     const tr = document.querySelector(`#overview tr[data-loop="${CSS.escape(name)}"]`);
     if (!tr) continue;
     const pu = unit(name, "pv_unit"), ou = unit(name, "op_unit");
+    setCell(tr.querySelector(".description"), st.description || "");
     setCell(tr.querySelector(".law"), st.law);
     setCell(tr.querySelector(".pv"), fmt(st.pv) + (pu ? " " + pu : ""), st.pv);
     const q = tr.querySelector(".quality");
@@ -147,6 +148,13 @@ function showFaceplate() {
   if (st.tracking) notes.push("tracking");
   if (st.watchdog_tripped) notes.push("watchdog tripped");
   $("#fp-state").textContent = notes.join(", ");
+  $("#fp-description").textContent = st.description || "";
+  const bt = state.doc.bumptest, btp = $("#fp-bumptest");
+  btp.hidden = !(bt && bt.loop === name);
+  if (bt && bt.loop === name)
+    btp.textContent = bt.done
+      ? `Bump test done (${bt.status})${bt.reason ? ": " + bt.reason : ""}; ${bt.last_event}`
+      : `Bump test running: ${bt.phase}, ${bt.samples} samples${bt.last_event ? "; " + bt.last_event : ""}`;
   document.querySelectorAll("button.mode").forEach(b => {
     b.classList.toggle("active", b.dataset.mode === st.mode);
     b.disabled = !may("mode");
