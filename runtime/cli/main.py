@@ -50,6 +50,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("runtime.cli.bench_cmd", "run the benchmarks (figures, never pass/fail)"),
     "bumptest": ("runtime.cli.bumptest",
                  "step test of a loop -> model -> tuning -> config proposal"),
+    "robustness": ("runtime.cli.robustness",
+                   "which law for a loop: each law over a grid of model mismatch"),
 }
 
 SIGPIPE_EXIT = 141
