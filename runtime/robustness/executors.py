@@ -86,7 +86,7 @@ def run_dask(specs: Sequence[CellSpec], address: str, progress: Progress | None 
         raise ExecutorError("--dask needs the optional extra 'dask' (the distributed "
                             "package): pip install 'smc-runtime[dask]'") from None
     try:
-        client = Client(address, timeout=timeout, set_as_default=False)
+        client = Client(address, timeout=timeout)
     except (OSError, TimeoutError) as exc:
         raise ExecutorError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
     try:

@@ -142,8 +142,7 @@ def heat_maps(study, cells: list[dict], out: str | Path, dpi: int = 90) -> list[
                 vmin, vmax = -0.5, len(names) - 0.5
             else:
                 vals = [c[metric] for c in mine.values() if c[metric] is not None]
-                cmap = plt.get_cmap("viridis").copy()
-                cmap.set_bad("lightgrey")
+                cmap = plt.get_cmap("viridis").with_extremes(bad="lightgrey")
                 vmin, vmax = (min(vals), max(vals)) if vals else (0.0, 1.0)
                 if vmin == vmax:
                     vmax = vmin + 1.0
