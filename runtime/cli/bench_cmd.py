@@ -18,6 +18,7 @@ BENCHES = {
     "sil": "lockstep SIL speed in-process, over virtual CAN, over Modbus TCP",
     "startup": "start-up of smcrt --help, status --help, validate --help vs python -c pass",
     "interfaces": "the scan under hostile OPC UA / Modbus clients vs idle (smcrt run)",
+    "sweep": "robustness cell vs a hand-written loop per step, cells/s local and on Dask",
 }
 
 

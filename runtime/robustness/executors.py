@@ -7,8 +7,9 @@ from ``(seed, index)``, not from a worker's state).
 
 * ``workers=1``: in this process, no pool;
 * ``workers=N`` (default: every CPU this process may use): a
-  :class:`concurrent.futures.ProcessPoolExecutor` started with ``forkserver`` (the project's
-  modules preloaded once), shut down before returning;
+  :class:`concurrent.futures.ProcessPoolExecutor` of forked processes (they start with the
+  modules this process has imported; nothing of ``__main__`` is run again), shut down before
+  returning;
 * ``dask="HOST:PORT"``: an existing ``distributed`` scheduler (optional extra ``dask``); the
   workers must have this project installed. Only a client is opened, and closed on return.
 
@@ -66,8 +67,7 @@ def run_local(specs: Sequence[CellSpec], workers: int | None = None,
             if progress:
                 progress(len(results), n)
         return _ordered(results, n)
-    ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(["runtime.robustness.cell", "scipy.signal", "scipy.linalg"])
+    ctx = multiprocessing.get_context("fork")
     with ProcessPoolExecutor(max_workers=min(workers, n), mp_context=ctx) as pool:
         futures = [pool.submit(run_chunk, part) for part in chunks(specs, workers)]
         for f in as_completed(futures):
