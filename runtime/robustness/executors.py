@@ -7,9 +7,10 @@ from ``(seed, index)``, not from a worker's state).
 
 * ``workers=1``: in this process, no pool;
 * ``workers=N`` (default: every CPU this process may use): a
-  :class:`concurrent.futures.ProcessPoolExecutor` of forked processes (they start with the
-  modules this process has imported; nothing of ``__main__`` is run again), shut down before
-  returning;
+  :class:`concurrent.futures.ProcessPoolExecutor` of fresh (``spawn``) processes with one
+  BLAS/OpenMP thread each (:data:`WORKER_ENV`), shut down before returning. As with any
+  ``spawn`` pool, a script calling this guards its top level with
+  ``if __name__ == "__main__":``;
 * ``dask="HOST:PORT"``: an existing ``distributed`` scheduler (optional extra ``dask``); the
   workers must have this project installed. Only a client is opened, and closed on return.
 
@@ -26,6 +27,11 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from runtime.robustness.cell import CellSpec, run_chunk
 
 Progress = Callable[[int, int], None]
+
+WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+"""The environment of a local worker (what a Dask nanny sets too): a cell's only BLAS call,
+the plant's matrix exponential, is tiny, and waking a sleeping BLAS thread pool for it cost
+about 4 ms per cell on this 2-core machine under load (the cell itself: about 8 ms)."""
 
 
 class ExecutorError(RuntimeError):
@@ -67,9 +73,19 @@ def run_local(specs: Sequence[CellSpec], workers: int | None = None,
             if progress:
                 progress(len(results), n)
         return _ordered(results, n)
-    ctx = multiprocessing.get_context("fork")
-    with ProcessPoolExecutor(max_workers=min(workers, n), mp_context=ctx) as pool:
+    ctx = multiprocessing.get_context("spawn")
+    saved = {k: os.environ.get(k) for k in WORKER_ENV}
+    os.environ.update(WORKER_ENV)       # inherited by the workers spawned now
+    try:
+        pool = ProcessPoolExecutor(max_workers=min(workers, n), mp_context=ctx)
         futures = [pool.submit(run_chunk, part) for part in chunks(specs, workers)]
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    with pool:
         for f in as_completed(futures):
             results += f.result()
             if progress:
