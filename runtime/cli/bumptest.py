@@ -5,7 +5,7 @@
                    [--step-back] [--band LO:HI] [--kind fopdt|ifopdt] [--refine]
                    [--method M] [--out PROPOSAL.yaml] [--write] [--record FILE.csv]
                    [--trend TREND.csv] [--lockstep [--scenario FILE]] [--json]
-                   [--live [--socket PATH]]
+                   [--live [--socket PATH]] [--no-ranking]
 
 Runs CONFIG with its drivers (real time; ``--lockstep`` on the virtual clock when every
 driver is ``sim``), puts the loop in MANUAL, waits for PV to settle, steps the output, records
@@ -14,7 +14,10 @@ identifies an FOPTD or IFOPTD model (:mod:`runtime.identify`), computes the tuni
 loop's law and of the other laws for that model, and writes a proposal: the config with the
 new model and tuning of that loop (default ``CONFIG_STEM.LOOP.proposal.yaml`` beside the
 config), validated, with its unified diff against the config on stdout. The config itself is
-replaced only with ``--write``, after a backup (``CONFIG.bak``, ``.bak.1``, ...).
+replaced only with ``--write``, after a backup (``CONFIG.bak``, ``.bak.1``, ...). The proposal
+(its comments) and ``--json`` (``ranking``) carry the robustness ranking of every law that
+applies, tuned on the identified model, over a small grid of gain and dead-time errors
+(:mod:`runtime.commission.law_ranking`; ``--no-ranking`` skips it).
 
 ``--live``: the runtime already runs CONFIG (``smcrt run``, with its control socket): the test
 runs *inside* it (:mod:`runtime.commission.live`), on that loop only, while the other loops
@@ -525,6 +528,19 @@ def _analyse(args, cfg, spec, rec, kind, clock_name, doc, law_class) -> int:
                     "(!include, sim.scenario, retain/trend paths) resolve elsewhere")
         print(f"smcrt bumptest: {msg}", file=sys.stderr)
         return _finish(args, doc, EXIT_FAILED, "\n".join(lines + [msg]))
+    if not args.no_ranking:
+        from runtime.commission.law_ranking import rank_loop
+        from runtime.robustness.study import StudyError
+        try:
+            ranking, rank_c = rank_loop(prop.config, args.loop)
+        except StudyError as exc:
+            doc["ranking"] = None
+            lines.append(f"no robustness ranking: {exc}")
+        else:
+            doc["ranking"] = ranking
+            lines += rank_c
+            prop = make_proposal(cfg, args.loop, model, tunings[law].params, dest=dest,
+                                 model_comments=model_c, tuning_comments=tun_c + rank_c)
     diff = prop.diff(str(dest))
     doc["proposal"] = {"path": str(dest), "valid": True, "pinned": prop.pinned, "diff": diff}
     lines.append(f"proposal written to {dest} (validates)"
@@ -651,6 +667,9 @@ def register(sub) -> None:
     p.add_argument("--scenario", metavar="FILE",
                    help="with --lockstep: loads and sensor faults to apply during the test")
     p.add_argument("--json", action="store_true", help="results as JSON on stdout")
+    p.add_argument("--no-ranking", action="store_true",
+                   help="skip the robustness ranking of the laws on the identified model "
+                        "(runtime.commission.law_ranking; default: in the proposal and JSON)")
     p.add_argument("--live", action="store_true",
                    help="run the test inside the runtime that runs CONFIG (smcrt run), through "
                         "its control socket; the other loops go on")

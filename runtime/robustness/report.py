@@ -133,8 +133,13 @@ def heat_maps(study, cells: list[dict], out: str | Path, dpi: int = 90) -> list[
             return mine[(key["gain"], key["tau"], key["dead_time"])]
 
         for metric in MAP_METRICS:
-            fig, axs = plt.subplots(1, len(panels), figsize=(3.2 * len(panels) + 1.2, 3.0),
-                                    squeeze=False)
+            cols = min(4, len(panels))
+            nrows = -(-len(panels) // cols)
+            fig, grid_axs = plt.subplots(nrows, cols, figsize=(3.0 * cols + 1.4, 2.8 * nrows + 0.4),
+                                         squeeze=False, constrained_layout=True)
+            flat = [a for row in grid_axs for a in row]
+            for a in flat[len(panels):]:
+                a.set_visible(False)
             verdicts = metric == "verdict"
             if verdicts:
                 names = list(vd.VERDICTS)
@@ -148,7 +153,7 @@ def heat_maps(study, cells: list[dict], out: str | Path, dpi: int = 90) -> list[
                     vmax = vmin + 1.0
             im = None
             for j, p in enumerate(panels):
-                ax = axs[0][j]
+                ax = flat[j]
                 z = np.full((len(ys), len(xs)), np.nan)
                 bad = []
                 for iy, y in enumerate(ys):
@@ -174,7 +179,7 @@ def heat_maps(study, cells: list[dict], out: str | Path, dpi: int = 90) -> list[
                     ax.set_yticks([])
                 if pa:
                     ax.set_title(f"{pa} x{p:g}", fontsize=8)
-            bar = fig.colorbar(im, ax=axs[0].tolist())
+            bar = fig.colorbar(im, ax=flat[:len(panels)])
             if verdicts:
                 bar.set_ticks(range(len(names)), labels=names)
             else:

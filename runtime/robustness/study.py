@@ -265,8 +265,9 @@ def build_study(config, loop: str, *, laws: list[str] | None = None,
                 gain: tuple[float, ...] = (1.0,), tau: tuple[float, ...] = (1.0,),
                 dead_time: tuple[float, ...] = (1.0,), scenario: str | None = None,
                 duration: float | None = None, noise_sd: float = 0.0, seed: int = 0,
-                plant: str = "auto") -> Study:
-    """The sweep of ``loop`` of the validated ``config`` (module docstring)."""
+                plant: str = "auto", config_scenario: bool = True) -> Study:
+    """The sweep of ``loop`` of the validated ``config`` (module docstring);
+    ``config_scenario=False``: the generated scenario even when the configuration has one."""
     from runtime.config.build import _loop_config
 
     if loop not in config.loops:
@@ -284,7 +285,8 @@ def build_study(config, loop: str, *, laws: list[str] | None = None,
     if len(set(labels)) != len(labels):
         dup = next(x for x in labels if labels.count(x) > 1)
         raise StudyError(f"--laws: {dup} is given twice")
-    if scenario is None and config.schema.sim is not None and config.schema.sim.scenario:
+    if scenario is None and config_scenario and config.schema.sim is not None \
+            and config.schema.sim.scenario:
         scenario = str(config.resolve(("sim", "scenario"), config.schema.sim.scenario))
         if duration is None and config.schema.sim.duration is not None:
             duration = config.schema.sim.duration

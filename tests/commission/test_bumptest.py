@@ -66,6 +66,13 @@ def test_foptd_plant_recovered_within_5_percent_and_proposal_validates_and_runs(
     assert "# a first guess" not in text                 # the old value's comment went
     assert "eq 17" in text and "eq 19" in text and "NRMSE" in text
     assert "tdsmc:" in text and "smith_pid:" in text     # alternatives for an FOPTD model
+    # the robustness ranking of the laws on the identified model, in the JSON and the file
+    ranking = doc["ranking"]
+    assert ranking["nominal"][:1] and set(ranking["nominal"]) == set(ranking["robust"])
+    assert {"imsmc", "imc", "pid"} <= set(ranking["nominal"])
+    assert all(r["cells"] == 12 for r in ranking["laws"])
+    assert "# robustness of the laws on this model" in text
+    assert "#   robust:  " + ranking["robust"][0] in text
     assert doc["proposal"]["diff"].startswith(f"--- {cfg}")
     rc = smcrt_main(["validate", str(prop)])
     assert rc == 0
