@@ -32,7 +32,7 @@ _VERDICT_COLOURS = {"converged": "#1a9850", "decaying": "#a6d96a", "limit_cycle"
 def criterion() -> dict:
     """The verdict's criterion and constants, as the JSON documents them."""
     return {"text": " ".join(vd.__doc__.split()), "envelope_tolerance": vd.ENVELOPE_TOLERANCE,
-            "band_fraction": vd.BAND_FRACTION, "noise_bands": vd.NOISE_BANDS}
+            "band_fraction": vd.BAND_FRACTION, "drift_swing": vd.DRIFT_SWING, "noise_bands": vd.NOISE_BANDS}
 
 
 def document(study, cells: list[dict], ranking: dict) -> dict:

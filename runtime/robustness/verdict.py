@@ -10,8 +10,10 @@ run: the load window when there is a load step, else the set-point window):
    stopped moving, at the set point);
 3. ``growing``: ``B``'s swing exceeds the band and ``A``'s by more than
    :data:`ENVELOPE_TOLERANCE` (a growing oscillation), or the level runs away from the set
-   point (``|level_B| > |level_A| + band``: a drift such as an integrating plant the output
-   limits cannot hold), or the run diverged (stopped, see :mod:`.cell`);
+   point (``|level_B| > |level_A| + band + 0.5 swing_B``: a drift, such as an integrating
+   plant the output limits cannot hold; a ramp moves its level by its whole swing, while an
+   oscillation's segment mean wanders by a fraction of its swing), or the run diverged
+   (stopped, see :mod:`.cell`);
 4. ``limit_cycle``: ``B``'s swing exceeds the band and is within
    :data:`ENVELOPE_TOLERANCE` of ``A``'s (a sustained oscillation, e.g. against an output
    limit or a dead band);
@@ -35,6 +37,9 @@ import numpy as np
 ENVELOPE_TOLERANCE = 0.05
 """Relative change of the swing from segment A to B below which an oscillation is called
 sustained (a limit cycle) rather than growing or decaying."""
+
+DRIFT_SWING = 0.5
+"""A level change counts as a drift only beyond this fraction of the last segment's swing."""
 
 BAND_FRACTION = 0.02
 """The band, as a fraction of the set-point step (the settling band of :mod:`runtime.metrics`)."""
@@ -87,7 +92,7 @@ def verdict(e, band: float) -> Verdict:
     ratio = None if swing_a == 0.0 else swing_b / swing_a
     if swing_b <= band and abs(level_b) <= band:
         v = "converged"
-    elif abs(level_b) > abs(level_a) + band:
+    elif abs(level_b) > abs(level_a) + band + DRIFT_SWING * swing_b:
         v = "growing"
     elif swing_b > band and (ratio is None or ratio > 1.0 + ENVELOPE_TOLERANCE):
         v = "growing"
@@ -103,5 +108,5 @@ def diverged(band: float) -> Verdict:
     return Verdict("growing", None, math.inf, None, band)
 
 
-__all__ = ["BAND_FRACTION", "ENVELOPE_TOLERANCE", "NOISE_BANDS", "STABLE", "VERDICTS", "Verdict",
+__all__ = ["BAND_FRACTION", "DRIFT_SWING", "ENVELOPE_TOLERANCE", "NOISE_BANDS", "STABLE", "VERDICTS", "Verdict",
            "band_for", "diverged", "verdict"]

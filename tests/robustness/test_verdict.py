@@ -37,6 +37,13 @@ def test_slowly_decaying_oscillation_is_decaying_not_converged():
     assert v.swing > BAND and v.swing_ratio < 1.0 - ENVELOPE_TOLERANCE
 
 
+def test_large_oscillation_whose_segment_means_differ_is_not_a_drift():
+    # 2.6 periods per segment: the segment means differ by a fraction of the swing
+    e = 2.0 * np.sin(2 * np.pi * T / 38.5) + 0.05
+    v = verdict(e, BAND)
+    assert v.verdict == "limit_cycle"
+
+
 def test_error_drifting_away_is_growing():
     e = 0.01 * T           # an integrating plant the output cannot hold
     assert verdict(e, BAND).verdict == "growing"
