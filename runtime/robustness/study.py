@@ -8,9 +8,9 @@
   simulated in the sweep (said in :attr:`Study.notes`).
 * **Laws.** ``kind`` or ``kind:key=value[:key=value...]`` (a tuning key overridden). A law of
   the loop's own kind without overrides keeps the configured tuning; any other is tuned on the
-  configured model by its tuning rule (:func:`runtime.tuning.tune`; the loop's
-  ``tuner_options`` when it is the loop's kind), then overridden. Default: the loop's law, then
-  every law with a tuning rule that takes the model's kind.
+  configured model by its tuning rule (:func:`runtime.tuning.tune`), then overridden.
+  Default: the loop's law, then every law with a tuning rule that takes the model's kind (a
+  rule that refuses the model leaves its law out, with a note).
 * **Scenario.** A file's (or the configuration's ``sim.scenario``) one set-point event for
   the loop and at most one ``load`` event on its PV's channel; events for other loops and
   channels are ignored, any other event of this loop is refused. Without one: a set-point step
@@ -280,7 +280,15 @@ def build_study(config, loop: str, *, laws: list[str] | None = None,
     model = ls.model
     ts = ls.period
     tf, source, u0, y0, notes = true_plant(config, ls, model, plant)
-    variants = [build_law(lab, model, ts, ls) for lab in (laws or default_laws(model, ls.schema.law))]
+    if laws:
+        variants = [build_law(lab, model, ts, ls) for lab in laws]
+    else:
+        variants = []
+        for lab in default_laws(model, ls.schema.law):
+            try:
+                variants.append(build_law(lab, model, ts, ls))
+            except StudyError as exc:       # a rule that refuses this model: said, not hidden
+                notes.append(f"law {lab} left out: {str(exc).removeprefix('--laws: ')}")
     labels = [v.label for v in variants]
     if len(set(labels)) != len(labels):
         dup = next(x for x in labels if labels.count(x) > 1)

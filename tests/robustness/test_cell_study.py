@@ -53,14 +53,17 @@ def test_mismatched_cell_runs_the_scaled_plant():
 
 def test_case43_dead_time_error_mm99_unstable_spsmc_stable():
     """The paper's Fig. 11 claim on the example's loop (output limits +-1 as configured):
-    +20 % dead time makes MM99's oscillation grow; SPSMC's (eq 33 delta) decays."""
+    +20 % dead time makes MM99 unstable (its oscillation grows until the +-1 output limits
+    hold it in a limit cycle); SPSMC's (eq 33 delta) decays."""
     cfg = load_config(CASE43)
     study = build_study(cfg, "lic1", laws=["spsmc", "mm99"], dead_time=(1.0, 1.2))
     out = {(s.law, s.factors[2]): run_cell(s) for s in study.specs}
     assert out["spsmc", 1.0]["verdict"] == "converged"
     assert out["mm99", 1.0]["verdict"] == "converged"
     assert out["spsmc", 1.2]["stable"], out["spsmc", 1.2]
-    assert out["mm99", 1.2]["verdict"] == "growing", out["mm99", 1.2]
+    mm = out["mm99", 1.2]
+    assert not mm["stable"] and mm["verdict"] in ("growing", "limit_cycle"), mm
+    assert mm["limited_fraction"] > 0.05 and mm["final_swing"] > 1.0
 
 
 def test_study_defaults_and_refusals(tmp_path):
@@ -90,6 +93,13 @@ def test_study_defaults_and_refusals(tmp_path):
                     "  - {at: 50, sensor: y, load: 0.1}\n")
     with pytest.raises(StudyError, match="the load at 50 s is not before the end of the run"):
         build_study(cfg, "tic1", scenario=str(late), duration=40.0)
+
+
+def test_default_laws_leave_out_a_rule_that_refuses_the_model_with_a_note():
+    study = build_study(load_config(CASE43), "lic1", dead_time=(1.0,))
+    assert [lv.label for lv in study.laws] == ["spsmc", "mm99"]
+    assert any(n.startswith("law pid left out: the pid tuning rule refused the model")
+               for n in study.notes), study.notes
 
 
 def test_override_keeps_the_rest_of_the_tuning():
