@@ -30,18 +30,18 @@ def rank_loop(config, loop: str) -> tuple[dict, list[str]]:
     def nominal(law: str) -> str:
         n = rows[law]["nominal"]
         if n is None or not n["stable"]:
-            return f"{law} ({n['verdict'] if n else 'no nominal cell'})"
-        return f"{law} (IAE {n['iae_total']:.4g})"
+            return f"nominal {n['verdict'] if n else 'not run'}"
+        return f"nominal IAE {n['iae_total']:.4g}"
 
     g = ", ".join(f"{a} x{'/'.join(f'{f:g}' for f in v)}" for a, v in GRID.items() if len(v) > 1)
-    lines = [f"robustness of the laws on this model (smcrt robustness, true plant = the model "
-             f"with {g}; acceptable: stable and IAE <= {ranking['bound']:g} x the best "
-             f"nominal):",
-             "  nominal: " + ", ".join(nominal(x) for x in ranking["nominal"]),
-             "  robust:  " + ", ".join(f"{x} {rows[x]['acceptable']}/{rows[x]['cells']} "
-                                       f"acceptable, {rows[x]['stable']} stable"
-                                       for x in ranking["robust"]),
-             f"  maps: smcrt robustness PROPOSAL --loop {loop} --plant model --out DIR"]
+    lines = [f"robustness of the laws on this model (smcrt robustness; true plant = the model "
+             f"with {g}; acceptable = stable and IAE <= {ranking['bound']:g} x the best "
+             f"nominal), most robust first:"]
+    lines += [f"  {i}. {x}: {rows[x]['acceptable']}/{rows[x]['cells']} acceptable, "
+              f"{rows[x]['stable']}/{rows[x]['cells']} stable, {nominal(x)}"
+              for i, x in enumerate(ranking["robust"], 1)]
+    lines += ["  by nominal IAE: " + ", ".join(ranking["nominal"]),
+              f"  maps: smcrt robustness PROPOSAL --loop {loop} --plant model --out DIR"]
     return ranking, lines
 
 

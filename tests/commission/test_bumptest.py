@@ -72,7 +72,8 @@ def test_foptd_plant_recovered_within_5_percent_and_proposal_validates_and_runs(
     assert {"imsmc", "imc", "pid"} <= set(ranking["nominal"])
     assert all(r["cells"] == 12 for r in ranking["laws"])
     assert "# robustness of the laws on this model" in text
-    assert "#   robust:  " + ranking["robust"][0] in text
+    assert f"#   1. {ranking['robust'][0]}: " in text
+    assert "#   by nominal IAE: " + ", ".join(ranking["nominal"]) in text
     assert doc["proposal"]["diff"].startswith(f"--- {cfg}")
     rc = smcrt_main(["validate", str(prop)])
     assert rc == 0
