@@ -12,7 +12,7 @@ against a true plant whose gain, time constants and dead time are the nominal on
 factors of a grid cell. LIST is ``0.8,1,1.25`` or ``lo:hi:n``. The nominal true plant is the
 loop's simulated plant (its ``sim`` channel), else its model (``--plant model``: always).
 The scenario is the file's (default: the configuration's ``sim.scenario``) set-point step
-and load step, else a generated one (docs/robustness.md).
+and load step, else (or with ``--scenario default``) a generated one (docs/robustness.md).
 
 Per cell: IAE of the set-point and load windows, overshoot, settling time, TV(u), peak
 output and the stability verdict (converged, decaying, limit_cycle, growing; criterion in
@@ -77,9 +77,11 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         return _error(str(exc))
     try:
+        generated = args.scenario == "default"
         study = build_study(cfg, args.loop, laws=laws, gain=gain, tau=tau, dead_time=dead,
-                            scenario=args.scenario, duration=args.duration,
-                            noise_sd=args.noise, seed=args.seed, plant=args.plant)
+                            scenario=None if generated else args.scenario,
+                            duration=args.duration, noise_sd=args.noise, seed=args.seed,
+                            plant=args.plant, config_scenario=not generated)
     except ConfigError as exc:
         print(f"smcrt robustness: {args.scenario}: invalid scenario:\n{exc}", file=sys.stderr)
         return 2
@@ -138,7 +140,8 @@ def register(sub) -> None:
                    help="run length per cell, s (default: the scenario's)")
     p.add_argument("--scenario", metavar="FILE",
                    help="scenario YAML: one sp event for the loop, at most one load event on "
-                        "its PV (default: the configuration's sim.scenario, else generated)")
+                        "its PV (default: the configuration's sim.scenario, else generated; "
+                        "'default': the generated one)")
     p.add_argument("--plant", choices=("auto", "model"), default="auto",
                    help="nominal true plant: the loop's sim channel when there is one "
                         "(auto, default) or its model")

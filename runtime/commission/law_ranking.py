@@ -41,7 +41,9 @@ def rank_loop(config, loop: str) -> tuple[dict, list[str]]:
               f"{rows[x]['stable']}/{rows[x]['cells']} stable, {nominal(x)}"
               for i, x in enumerate(ranking["robust"], 1)]
     lines += ["  by nominal IAE: " + ", ".join(ranking["nominal"]),
-              f"  maps: smcrt robustness PROPOSAL --loop {loop} --plant model --out DIR"]
+              f"  map: smcrt robustness PROPOSAL --loop {loop} --plant model --scenario default "
+              + " ".join(f"--{a.replace('_', '-')}-error {','.join(f'{f:g}' for f in v)}"
+                         for a, v in GRID.items()) + " --out DIR"]
     return ranking, lines
 
 
