@@ -58,4 +58,8 @@ def test_table_json_and_maps(tmp_path, capsys):
     pngs = sorted(p.name for p in out.glob("*.png"))
     assert "map-imc-verdict.png" in pngs and "map-smc-iae_sp.png" in pngs
     assert len(pngs) == 2 * 7
+    # --scenario default: the generated scenario although the config names one
+    assert main(argv[:-2] + ["--scenario", "default", "--json"]) == 0
+    gen = json.loads(capsys.readouterr().out)["scenario"]
+    assert gen["source"] == "default" and gen["sp"] == 1.0 and gen["duration"] == 150.0
     assert all((out / p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
