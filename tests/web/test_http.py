@@ -292,7 +292,10 @@ def test_anonymous_reading_stream_limit_and_a_stale_scan(tmp_path):
             t.join()
         for status, docs in held:
             assert status == 200 and docs and set(docs[0]["loops"]) >= {"tic1"}
-            assert len(docs) <= 4.0 / 0.5 + 1                   # at most one per 0.5 s
+            # at most one per 0.5 s, counted on the documents' own clock (the scan's wall
+            # time): a client thread scheduled late reads what was sent meanwhile
+            span = docs[-1]["wall_time"] - docs[0]["wall_time"]
+            assert len(docs) <= span / 0.5 + 2, (len(docs), span)
             scans = [d["scan"]["scans"] for d in docs]
             assert scans == sorted(scans) and scans[-1] > scans[0]
         # a closed stream frees its slot at its next update (within update_interval)
