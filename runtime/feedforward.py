@@ -32,7 +32,7 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
-__all__ = ["FeedforwardConfig", "LeadLag"]
+__all__ = ["FeedforwardConfig", "LeadLag", "ideal_feedforward"]
 
 
 @dataclass(frozen=True)
@@ -55,6 +55,30 @@ class FeedforwardConfig:
                 raise ValueError(f"feedforward {key} must be >= 0 s, got {v!r}")
         if self.lead > 0 and self.lag == 0:
             raise ValueError("feedforward lead needs a lag > 0 (a pure lead is not realisable)")
+
+
+def ideal_feedforward(process, disturbance, input: str = "d") -> tuple[FeedforwardConfig, list[str]]:
+    """The feedforward that cancels a measured disturbance, from two FOPTD models: the
+    process ``Gp = Kp e^(-Lp s)/(Tp s + 1)`` (PV per OP unit) and the disturbance's path
+    ``Gd = Kd e^(-Ld s)/(Td s + 1)`` (PV per disturbance unit), both identified by a step
+    (``smcrt identify`` with the disturbance as the step's input). Then ``Gff = -Gd/Gp``:
+    ``gain = -Kd/Kp``, ``lead = Tp``, ``lag = Td``, ``dead_time = Ld - Lp``. A disturbance
+    that reaches the PV sooner than the output does (``Ld < Lp``) cannot be cancelled: the
+    dead time is then 0 and the note says so (the usual static or lead-lag compromise).
+    Returns the configuration and the notes."""
+    for m, what in ((process, "process"), (disturbance, "disturbance")):
+        if getattr(m, "kind", "foptd") != "foptd":
+            raise ValueError(f"the {what} model must be FOPTD (an integrating path needs "
+                             "another design)")
+    notes = []
+    delay = disturbance.dead_time - process.dead_time
+    if delay < 0:
+        notes.append(f"the disturbance reaches the PV {-delay:g} s before the output does: "
+                     "not realisable exactly; dead_time 0 (the feedforward acts at once)")
+        delay = 0.0
+    cfg = FeedforwardConfig(input, -disturbance.gain / process.gain, lead=process.tau,
+                            lag=disturbance.tau, dead_time=delay)
+    return cfg, notes
 
 
 class LeadLag:

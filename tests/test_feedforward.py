@@ -185,3 +185,56 @@ def test_a_feedforward_change_is_not_applied_online():
 
     online, why = classify(("loops", "TIC1FF", "ff", "gain"))
     assert not online and "wired when the loop is built" in why
+
+
+# ---------------------------------------------------------------- design from two models
+def test_ideal_feedforward_from_the_process_and_the_disturbance_models():
+    from runtime.feedforward import ideal_feedforward
+
+    cfg, notes = ideal_feedforward(FOPTD(2.0, 30.0, 45.0), FOPTD(1.5, 20.0, 60.0), "FT2")
+    assert cfg == FeedforwardConfig("FT2", gain=-0.75, lead=30.0, lag=20.0, dead_time=15.0)
+    assert notes == []
+    cfg, notes = ideal_feedforward(FOPTD(2.0, 30.0, 45.0), FOPTD(1.5, 20.0, 30.0))
+    assert cfg.dead_time == 0.0 and "15 s before the output does" in notes[0]
+    with pytest.raises(ValueError, match="must be FOPTD"):
+        from runtime.models import IFOPTD
+        ideal_feedforward(IFOPTD(0.1, 30.0, 45.0), FOPTD(1.5, 20.0, 30.0))
+
+
+def test_the_ideal_feedforward_cancels_its_disturbance_path_exactly():
+    """Gp * Gff + Gd = 0: the sampled responses of the process driven by the feedforward of a
+    disturbance step and of the disturbance path cancel (both exact ZOH FOPTD, dead times on
+    the sample grid)."""
+    from runtime.feedforward import ideal_feedforward
+
+    ts = 0.5
+    gp, gd = FOPTD(2.0, 6.0, 2.0), FOPTD(1.5, 4.0, 5.0)
+    cfg, _ = ideal_feedforward(gp, gd)
+    f = LeadLag(cfg, ts)
+    f.reset(0.0)
+
+    def foptd_response(m, u):
+        a, n = math.exp(-ts / m.tau), int(round(m.dead_time / ts))
+        y, out = 0.0, []
+        for k in range(len(u)):
+            out.append(y)
+            y = a * y + (1 - a) * m.gain * (u[k - n] if k >= n else 0.0)
+        return out
+
+    d = [1.0] * 200
+    u = [f.update(x) for x in d]
+    total = [p + q for p, q in zip(foptd_response(gp, u), foptd_response(gd, d))]
+    worst = max(abs(x) for x in total)
+    assert worst < 0.1 * gd.gain, worst                      # without: up to 1.5
+    assert abs(total[-1]) < 1e-6
+
+
+def test_tune_ff_prints_the_loops_ff_section(capsys):
+    rc, out, err = run_inprocess(capsys, "tune", "ff", "--gain", "2", "--tau", "30",
+                                 "--dead-time", "45", "--disturbance", "1.5,20,60",
+                                 "--input", "FT2")
+    assert rc == 0, err
+    assert "ff: {input: FT2, gain: -0.75, lead: 30, lag: 20, dead_time: 15}" in out
+    rc, out, err = run_inprocess(capsys, "tune", "ff", "--gain", "2", "--tau", "30",
+                                 "--dead-time", "45")
+    assert rc == 2 and "ff needs --disturbance KD,TD,LD" in err

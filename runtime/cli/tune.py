@@ -1,12 +1,17 @@
 """``smcrt tune``: tuning of a law from a reduced process model.
 
     smcrt tune LAW --gain K --tau T --dead-time L [--kind foptd|ifoptd] [-o NAME=VALUE ...] [--json]
+    smcrt tune ff --gain K --tau T --dead-time L --disturbance KD,TD,LD [--input NAME] [--json]
 
 Prints, per parameter, the value, its unit and the equation (or rule) behind it, then the
 notes and, when the model is one of the paper's, the differences from the printed tables.
 ``--json`` prints :meth:`runtime.tuning.TuningResult.to_dict`.  ``-o`` passes a free choice to
 the tuner (e.g. ``-o lam=0.10 -o kd=0.90`` for IM-SMC, ``-o kp=0.0713`` for TDSMC,
-``-o delta=0.139`` for SPSMC).  Exit codes: 0 ok, 2 bad input (message on stderr).
+``-o delta=0.139`` for SPSMC).  ``ff``: the feedforward that cancels a measured disturbance,
+from the process model and the disturbance path's FOPTD model (gain, tau s, dead time s; both
+from a step test: ``smcrt identify``), printed as the loop's ``ff`` section
+(:func:`runtime.feedforward.ideal_feedforward`).  Exit codes: 0 ok, 2 bad input (message on
+stderr).
 """
 
 from __future__ import annotations
@@ -67,7 +72,48 @@ def format_result(result: TuningResult, units: dict[str, str]) -> str:
     return "\n".join(lines)
 
 
+def _feedforward(args: argparse.Namespace) -> int:
+    from dataclasses import asdict
+
+    from runtime.feedforward import ideal_feedforward
+    from runtime.models import FOPTD
+
+    try:
+        if args.disturbance is None:
+            raise ValueError("ff needs --disturbance KD,TD,LD (the disturbance path's model)")
+        kd, td, ld = args.disturbance
+        cfg, notes = ideal_feedforward(FOPTD(args.gain, args.tau, args.dead_time),
+                                       FOPTD(kd, td, ld), args.input)
+    except (ValueError, TypeError) as exc:
+        print(f"smcrt tune: error: {exc}", file=sys.stderr)
+        return 2
+    d = asdict(cfg)
+    if args.json:
+        print(json.dumps({"ff": d, "notes": notes}, indent=2))
+        return 0
+    print(f"feedforward for process K = {args.gain:g}, tau = {args.tau:g} s, theta = "
+          f"{args.dead_time:g} s and disturbance K = {kd:g}, tau = {td:g} s, theta = {ld:g} s")
+    print("Gff = -Gd/Gp: gain -Kd/Kp, lead tau_p, lag tau_d, dead time theta_d - theta_p")
+    print("ff: {" + ", ".join(f"{k}: {v if isinstance(v, str) else f'{v:.6g}'}"
+                              for k, v in d.items()) + "}")
+    for n in notes:
+        print(f"note: {n}")
+    return 0
+
+
+def _triple(text: str) -> tuple[float, float, float]:
+    try:
+        parts = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        parts = ()
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"expected KD,TD,LD (three numbers), got {text!r}")
+    return parts  # type: ignore[return-value]
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.law == "ff":
+        return _feedforward(args)
     kind = KIND_ALIASES[args.kind] if args.kind else ("ifoptd" if args.law == "spsmc" else "foptd")
     options = dict(args.option or [])
     try:
@@ -88,7 +134,7 @@ def register(sub) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("law", metavar="LAW",
                    help="law kind: " + ", ".join(LAWS) + " (or a plug-in law with a tuning "
-                        "rule)")
+                        "rule), or ff for a feedforward")
     p.add_argument("--gain", type=float, required=True,
                    help="process gain K, PV units per OP unit (IFOPTD: per OP unit per second); "
                         "negative for a reverse-acting process")
@@ -98,5 +144,9 @@ def register(sub) -> None:
                    help="model kind (default: ifoptd for spsmc, foptd otherwise)")
     p.add_argument("-o", "--option", type=_option, action="append", metavar="NAME=VALUE",
                    help="free choice passed to the tuner (repeatable), e.g. lam=0.10")
+    p.add_argument("--disturbance", type=_triple, metavar="KD,TD,LD",
+                   help="ff: the disturbance path's gain (PV per disturbance unit), time "
+                        "constant and dead time (s)")
+    p.add_argument("--input", default="d", help="ff: the disturbance input's name (default d)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
