@@ -697,11 +697,12 @@ class Executive:
                 self._out_of[block.name][op_name] = block.op
 
     def run(self, scans: int | None = None, duration: float | None = None,
-            open_drivers: bool = True) -> dict:
+            open_drivers: bool = True, report: bool = True) -> dict | None:
         """Run until ``scans`` scans, ``duration`` seconds of scan time, or :meth:`stop`.
 
-        Returns :meth:`status` at exit. Drivers are opened first (and closed at exit) unless
-        ``open_drivers`` is False.
+        Returns :meth:`status` at exit (``report=False``: ``None``, without the percentiles'
+        sort, for a caller that runs in chunks). Drivers are opened first (and closed at exit)
+        unless ``open_drivers`` is False.
         """
         if open_drivers:
             for d in self.drivers.values():
@@ -747,7 +748,7 @@ class Executive:
             if open_drivers:
                 for d in self.drivers.values():
                     d.close()
-        return self.status()
+        return self.status() if report else None
 
     def _log_overrun(self, late_ns: int, skipped: int) -> None:
         """Log overruns, at most one line per second of scan time (with a count of the rest)."""

@@ -321,7 +321,7 @@ def run_scenario(rt: Runtime, scenario: RunScenario, duration: float,
     w0 = time.perf_counter()
     for k in stops:
         if k > ex.k:
-            ex.run(scans=k - ex.k, open_drivers=False)
+            ex.run(scans=k - ex.k, open_drivers=False, report=False)
             if progress is not None:
                 progress(ex.k * T, n_total * T)
         for ev in commands.get(k, ()):
