@@ -63,9 +63,18 @@ def click(b, css: str) -> None:
     _retry(lambda: b.find_element(By.CSS_SELECTOR, css).click())
 
 
+def logout(b) -> None:
+    """Log out and wait for the login page (the POST's redirect) before going on: a page
+    asked for before the logout's answer arrived would still be served to the old session."""
+    b.find_element(By.ID, "logout-button").click()
+    _wait(b, lambda: b.current_url.endswith("/login") and b.find_elements(By.CSS_SELECTOR, "input#user"))
+
+
 def login(b, rt, user: str) -> None:
     b.get(rt.url + "/")
-    _wait(b, lambda: b.find_elements(By.ID, "user"))        # redirected to the login form
+    # redirected to the login form (the index page has an element id "user" too: wait for
+    # the form's input)
+    _wait(b, lambda: b.find_elements(By.CSS_SELECTOR, "input#user"))
     assert b.current_url.endswith("/login")
     b.find_element(By.ID, "user").send_keys(user)
     b.find_element(By.ID, "password").send_keys(USERS[user][0])
@@ -274,7 +283,7 @@ def test_an_engineer_changes_the_tuning_an_operator_only_sees_it(web_runtime, br
     box.send_keys("{not json")
     b.find_element(By.ID, "tuning-set").click()
     assert message(b).startswith("tuning: not JSON")
-    b.find_element(By.ID, "logout-button").click()
+    logout(b)
     login(b, web_runtime, "alice")
     open_faceplate(b, "fic3")
     assert not b.find_element(By.ID, "tuning-form").is_displayed()
