@@ -104,6 +104,15 @@ def server(tmp_path_factory):
         yield r, srv
 
 
+@pytest.fixture(scope="module")
+def long_server(tmp_path_factory):
+    """As :func:`server`, with sessions that live 10 min: the 999-session attack takes longer
+    than 1.5 s on a loaded machine, and the first sessions would expire during it."""
+    limits = LIMITS.model_copy(update={"max_session_timeout": 600.0})
+    with running_opcua(tmp_path_factory.mktemp("opcua-long"), limits=limits) as (r, srv):
+        yield r, srv
+
+
 async def _channel(srv) -> Client:
     """A client with an open plain secure channel and no session."""
     c = Client(srv.endpoint, timeout=10)
@@ -147,12 +156,12 @@ async def _wait(predicate, timeout: float = 5.0) -> float:
     return time.monotonic() - t0
 
 
-def test_999_sessions_on_one_connection_lock_nobody_out(server):
+def test_999_sessions_on_one_connection_lock_nobody_out(long_server):
     """The issue's attack: one anonymous client creates 999 sessions on one connection; it
     gets max_sessions_per_connection of them, BadTooManySessions for the rest, and a
     well-behaved client connects and reads meanwhile; once it drops the connection, all of
     its sessions are closed."""
-    _, srv = server
+    _, srv = long_server
     table = srv.guard.sessions
 
     async def go():
