@@ -19,8 +19,12 @@ Reported per configuration:
 * the 1-minute load average before and after (other jobs may share the machine).
 
 The floor: Debian's ``cyclictest`` (package ``rt-tests``) at the same period, one thread, for
-the same duration, run just before the executive's configurations at that period; we report
-the ratio of our p99 and max start latency to its p99 and max. ``cyclictest`` runs with
+the same duration. Floor and configurations alternate in ``--rounds`` rounds (default 3): each
+round runs ``cyclictest`` and then every configuration at that period for ``--seconds``, so
+both see the same state of a shared machine; the samples of the rounds are pooled (the
+histograms summed, the executive's start latencies concatenated) and we report the ratio of
+our pooled p99 and max start latency to the floor's pooled p99 and max, with the spread of the
+per-round ratios beside it. ``cyclictest`` runs with
 ``--default-system`` (it does not write ``/dev/cpu_dma_latency``, which the runtime does not do
 either) and with the same scheduling policy as us: SCHED_OTHER, or SCHED_FIFO at
 ``--priority N``. Without ``cyclictest`` (or with ``--no-cyclictest``) the floor is reported as
@@ -34,15 +38,15 @@ the interpreter's own delay. ``--spin-us 0`` shows the plain sleep.
 Loops per core: from the configurations at 10 ms, a straight-line fit of the runtime's CPU per
 scan (without the plant) against the number of loops gives a fixed cost per scan and a cost per
 loop; the number of loops that fit in 50 % of one core at 10 ms is extrapolated and then
-verified by running the goal's 500 loops (or the extrapolated count, when smaller) at 10 ms
+verified by running the goal's 1000 loops (or the extrapolated count, when smaller) at 10 ms
 for ``--verify-seconds`` on cheap pure-Python
 plants (:class:`FastPlantDevice`, so the simulator does not eat the budget), reporting CPU %
 and overruns.
 
-Goals (reported, never asserted): p99 ratio <= 2 at 10 ms; >= 500 loops per core at 10 ms under
-50 % CPU.
+Goals (reported, never asserted): p99 ratio <= 2 at 10 ms; >= 1000 loops per core at 10 ms under
+50 % CPU (issue 17; issue 3 asked for 500).
 
-    python bench/scan.py [--periods 10,1] [--loops 1,16,100] [--seconds 5] [--json]
+    python bench/scan.py [--periods 10,1] [--loops 1,16,100] [--seconds 5] [--rounds 3] [--json]
                          [--no-cyclictest] [--priority N] [--verify-seconds 5] [--profile]
 """
 
@@ -61,6 +65,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from array import array
 from pathlib import Path
 
 # The simulated plants (sim_plant) step with small numpy products; OpenBLAS then wakes its
@@ -83,7 +88,7 @@ from runtime.clock import (  # noqa: E402
     apply_realtime_options,
 )
 from runtime.models import LagZOH  # noqa: E402
-from runtime.scan import Executive, LoopBinding  # noqa: E402
+from runtime.scan import Executive, LoopBinding, RingSnapshot  # noqa: E402
 from sim_plant.device import Channel, PlantDevice  # noqa: E402
 from sim_plant.plants import lags  # noqa: E402
 from tests.sil import IMSMC_41  # noqa: E402
@@ -91,7 +96,7 @@ from tests.sil import IMSMC_41  # noqa: E402
 GOAL_P99_RATIO = 2.0
 OVERRUN_TOLERANCE = 0.01
 """Overruns in at most this fraction of the scans still count as keeping up (preemption)."""
-GOAL_LOOPS_PER_CORE = 500
+GOAL_LOOPS_PER_CORE = 1000   # issue 17 (issue 3's goal was 500)
 GOAL_CPU_FRACTION = 0.5
 #: the FOPTD plant of every loop: the model of the case 4.1 law (K = 1, tau = 1.3 s, L = 5.68 s)
 PLANT_GAIN, PLANT_TAU, PLANT_DEAD = 1.0, 1.3, 5.68
@@ -250,7 +255,41 @@ def run_config(period_ms: float, n_loops: int, seconds: float, spin_us: float | 
         },
         "log_records": handler.counts,
         "loadavg1_before": load0, "loadavg1_after": loadavg1(),
+        "_samples": (ex.stats["main"].latency_ns.snapshot(), ex.stats["main"].exec_ns.snapshot()),
     }
+
+
+def pool_rounds(rounds: list[dict]) -> dict:
+    """One configuration's rounds as one run: latency and execution samples pooled, counts
+    summed, CPU figures weighted by scans; ``rounds`` keeps each round's p99, max, overruns."""
+    out = {k: v for k, v in rounds[0].items() if k != "_samples"}
+    scans = [r["scans"] for r in rounds]
+    for k in ("seconds", "scans", "expected_scans", "overruns", "skipped_periods",
+              "watchdog_trips"):
+        out[k] = sum(r[k] for r in rounds)
+    out["cpu"] = {k: (sum(r["cpu"][k] for r in rounds) if k.endswith("_ns") else
+                      sum(r["cpu"][k] * n for r, n in zip(rounds, scans)) / max(1, sum(scans)))
+                  for k in rounds[0]["cpu"]}
+    out["log_records"] = {}
+    for r in rounds:
+        for k, v in r["log_records"].items():
+            out["log_records"][k] = out["log_records"].get(k, 0) + v
+    out["loadavg1_after"] = rounds[-1]["loadavg1_after"]
+
+    def pooled(i: int) -> dict:
+        snaps = [r["_samples"][i] for r in rounds]
+        samples = array("q")
+        for sn in snaps:
+            samples.extend(sn.samples)
+        snap = RingSnapshot(samples, max(sn.max for sn in snaps))
+        p50, p99, p999 = snap.percentiles((50, 99, 99.9))
+        return {"p50_us": p50 / 1e3, "p99_us": p99 / 1e3, "p99_9_us": p999 / 1e3,
+                "max_us": snap.max / 1e3}
+    out["start_latency_us"], out["execution_time_us"] = pooled(0), pooled(1)
+    out["rounds"] = [{"p99_us": r["start_latency_us"]["p99_us"],
+                      "max_us": r["start_latency_us"]["max_us"], "overruns": r["overruns"],
+                      "loadavg1_after": r["loadavg1_after"]} for r in rounds]
+    return out
 
 
 # ------------------------------------------------------------------------------------------
@@ -312,8 +351,29 @@ def run_cyclictest(period_us: int, seconds: float, priority: int | None) -> dict
         "histogram_overflows": int(summary.get("Histogram Overflows", 0)),
         "histogram_range_us": hist_us, "mlockall": may_lock,
         "policy": f"SCHED_FIFO {priority}" if priority is not None else "SCHED_OTHER",
-        "stderr": proc.stderr.strip()[-500:],
+        "stderr": proc.stderr.strip()[-500:], "_histogram": hist,
     }
+
+
+def pool_cyclictest(rounds: list[dict]) -> dict:
+    """The floor of several rounds as one run: histograms summed, percentiles recomputed;
+    unavailable when any round was."""
+    bad = [r for r in rounds if not r["available"]]
+    if bad:
+        return bad[0]
+    hist: dict[int, int] = {}
+    for r in rounds:
+        for us, c in r["_histogram"].items():
+            hist[us] = hist.get(us, 0) + c
+    total = sum(r["cycles"] for r in rounds)
+    p50, p99, p999 = histogram_percentiles(hist, total, (50, 99, 99.9))
+    out = {k: v for k, v in rounds[0].items() if k != "_histogram"}
+    out.update(cycles=total, p50_us=p50, p99_us=p99, p99_9_us=p999,
+               min_us=min(r["min_us"] for r in rounds), max_us=max(r["max_us"] for r in rounds),
+               avg_us=sum(r["avg_us"] * r["cycles"] for r in rounds) / max(1, total),
+               histogram_overflows=sum(r["histogram_overflows"] for r in rounds),
+               rounds=[{"p99_us": r["p99_us"], "max_us": r["max_us"]} for r in rounds])
+    return out
 
 
 def _memlock_unlimited() -> bool:
@@ -524,6 +584,14 @@ def print_report(out: dict) -> None:
               f"{_f(ratio.get('p99'), 2):>6} {_f(ratio.get('max'), 2):>6} "
               f"{r['watchdog_trips']:>3} {_f(r['loadavg1_after'], 2):>5}")
     print()
+    for r in out["configs"]:
+        ratio = r.get("ratio_to_cyclictest", {})
+        if len(r.get("rounds", ())) > 1:
+            per = ", ".join(_f(x, 2) for x in ratio.get("p99_per_round", ()))
+            print(f"{_f(r['period_ms'], 0)} ms, {r['loops']} loops: p99 per round "
+                  f"{', '.join(_f(x['p99_us']) for x in r['rounds'])} us; p99/ct per round: "
+                  f"{per or '-'}")
+    print()
     lp = out["loops_per_core"]
     if lp["available"]:
         print(f"loops per core at {lp['period_ms']:g} ms: fixed {lp['fixed_cpu_per_scan_us']:.1f} us"
@@ -594,7 +662,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--periods", default="10,1", help="base periods in ms, comma separated")
     ap.add_argument("--loops", default="1,16,100", help="loop counts, comma separated")
-    ap.add_argument("--seconds", type=float, default=5.0, help="duration of each configuration")
+    ap.add_argument("--seconds", type=float, default=5.0,
+                    help="duration of each configuration (and of the floor) per round")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="rounds of floor + configurations per period, pooled (default 3)")
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     ap.add_argument("--no-cyclictest", action="store_true", help="skip the OS floor")
     ap.add_argument("--priority", type=int, default=None,
@@ -618,6 +689,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("periods must be > 0 ms and loop counts >= 1")
     if not args.seconds > 0:
         ap.error("--seconds must be > 0")
+    if args.rounds < 1:
+        ap.error("--rounds must be >= 1")
 
     out: dict = {"machine": machine_facts(), "args": vars(args),
                  "openblas_num_threads": os.environ.get("OPENBLAS_NUM_THREADS")}
@@ -641,20 +714,30 @@ def main(argv: list[str] | None = None) -> int:
         elif abs(p * 1e3 - round(p * 1e3)) > 1e-9:
             out["cyclictest"][key] = {"available": False,
                                       "reason": "cyclictest intervals are whole microseconds"}
-        else:
-            print(f"cyclictest at {p:g} ms for {args.seconds:g} s ...", file=progress)
-            out["cyclictest"][key] = run_cyclictest(int(round(p * 1e3)), args.seconds,
-                                                    ct_priority)
+        floors: list[dict] = []
+        runs: dict[int, list[dict]] = {n: [] for n in loop_counts}
+        for rnd in range(1, args.rounds + 1):
+            if key not in out["cyclictest"]:
+                print(f"round {rnd}: cyclictest at {p:g} ms for {args.seconds:g} s ...",
+                      file=progress)
+                floors.append(run_cyclictest(int(round(p * 1e3)), args.seconds, ct_priority))
+            for n in loop_counts:
+                print(f"round {rnd}: executive at {p:g} ms, {n} loops, {args.seconds:g} s ...",
+                      file=progress)
+                if args.freeze_gc:
+                    apply_realtime_options(RealtimeOptions(freeze_gc=True))
+                runs[n].append(run_config(p, n, args.seconds, args.spin_us))
+        if floors:
+            out["cyclictest"][key] = pool_cyclictest(floors)
         ct = out["cyclictest"][key]
         for n in loop_counts:
-            print(f"executive at {p:g} ms, {n} loops, {args.seconds:g} s ...", file=progress)
-            if args.freeze_gc:
-                apply_realtime_options(RealtimeOptions(freeze_gc=True))
-            r = run_config(p, n, args.seconds, args.spin_us)
+            r = pool_rounds(runs[n])
             if ct["available"] and ct["p99_us"] and ct["max_us"]:
                 lat = r["start_latency_us"]
+                per_round = [x["p99_us"] / f["p99_us"] for x, f in zip(r["rounds"], floors)]
                 r["ratio_to_cyclictest"] = {"p99": lat["p99_us"] / ct["p99_us"],
-                                            "max": lat["max_us"] / ct["max_us"]}
+                                            "max": lat["max_us"] / ct["max_us"],
+                                            "p99_per_round": per_round}
             out["configs"].append(r)
     out["loops_per_core"] = loops_per_core(out["configs"])
     lp = out["loops_per_core"]
@@ -665,6 +748,7 @@ def main(argv: list[str] | None = None) -> int:
               file=progress)
         out["verification"] = run_config(10.0, n, args.verify_seconds, args.spin_us,
                                          plant="fast")
+        del out["verification"]["_samples"]
     if args.profile:
         print(f"profile: {args.profile_loops} loops ...", file=progress)
         out["profile"] = profile(args.profile_loops, 10.0, 500)
