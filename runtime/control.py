@@ -16,6 +16,15 @@ controls), speaking one JSON object per line in each direction::
     <- {"ok": true, "applied": true, "changes": [...], "restart": [...], "issues": [...]}
     -> {"op": "diff", "config": "edited.yaml"}              # = reload with dry_run
     -> {"op": "apply", "proposal": "tic1.proposal.yaml"}     # runtime.online_change
+    -> {"op": "proposals", "loop": "tic1"}                  # runtime.proposal_files
+    <- {"ok": true, "config": "/etc/smcrt/plant.yaml", "proposals": [{"name": ...}, ...]}
+    -> {"op": "apply", "name": "plant.tic1.proposal.yaml", "loop": "tic1",
+        "dry_run": true, "source": "web:erin"}              # a listed proposal, by name
+
+A proposal given by ``name`` must be one that ``proposals`` lists (beside the running config;
+``loop``: for that loop): the web faceplate sends names its browser gave. ``source`` (for
+``apply``, ``diff`` and ``reload``): the interface process acting for one of its users,
+``web:<user>``; the change is logged with it (and the peer's uid, here).
 
 Nothing here touches a loop directly: commands go through :meth:`Executive.submit` and are
 applied at the start of the next scan (the one command path), and status snapshots are taken
@@ -33,6 +42,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import socket
 import stat
 import struct
@@ -46,6 +56,7 @@ from runtime.control_client import default_socket_path, request  # noqa: F401  (
 log = logging.getLogger("runtime.control")
 
 MAX_REQUEST = 64 * 1024
+_ACTING_FOR = re.compile(r"web:[^\s:]{1,64}")
 
 
 class ControlSocketSchema(InterfaceSchema):
@@ -265,16 +276,25 @@ class ControlServer(Interface):
                     from runtime.commission.live import LiveBumpTests
                     self._bumptests = LiveBumpTests(self.executive)
             return self._bumptests.handle(req, f"socket:uid={uid}")
-        if op in ("reload", "diff", "apply"):
-            return self._online(op, req, f"socket:uid={uid}")
+        if op in ("reload", "diff", "apply", "proposals"):
+            source = req.get("source", f"socket:uid={uid}")
+            if not (isinstance(source, str) and _ACTING_FOR.fullmatch(source)
+                    or source == f"socket:uid={uid}"):
+                return {"ok": False, "error": "source must be web:<user> (a user name without "
+                                              "spaces or colons, 64 characters at most)"}
+            if source.startswith("web:") and op != "proposals":
+                log.info("control socket: uid %d asks %s for %s", uid, op, source)
+            return self._online(op, req, source)
         return {"ok": False, "error": f"unknown op {op!r} (status, stats_reset, command, "
-                                      f"bumptest, reload, diff, apply)"}
+                                      f"bumptest, reload, diff, apply, proposals)"}
 
     def _online(self, op: str, req: dict, source: str) -> dict:
         """``reload``/``diff``/``apply`` (:mod:`runtime.online_change`), in this thread."""
         if self.online is None:
             return {"ok": False, "error": "this runtime was started without online change "
                                           "(smcrt run provides it)"}
+        if op == "proposals" or op == "apply" and "name" in req:
+            return self._proposal(op, req, source)
         key = "proposal" if op == "apply" else "config"
         path = req.get(key)
         if path is not None and not isinstance(path, str) or op == "apply" and not path:
@@ -286,6 +306,26 @@ class ControlServer(Interface):
             return {"ok": False, "error": "partial and dry_run must be true or false"}
         return self.online.reload(path, partial=flags["partial"],
                                   dry_run=flags["dry_run"] or op == "diff", source=source)
+
+    def _proposal(self, op: str, req: dict, source: str) -> dict:
+        """``proposals`` (the listing) and ``apply`` of a proposal by ``name``
+        (:mod:`runtime.proposal_files`: listed names only)."""
+        from runtime import proposal_files
+        loop = req.get("loop")
+        if loop is not None and (not isinstance(loop, str) or loop not in self.executive.blocks):
+            return {"ok": False, "error": f"no loop {loop!r}"}
+        config, loops = self.online.path, self.executive.blocks
+        if op == "proposals":
+            return {"ok": True, "config": config,
+                    "proposals": proposal_files.listing(config, loops, loop)}
+        dry_run = req.get("dry_run", False)
+        if not isinstance(dry_run, bool):
+            return {"ok": False, "error": "dry_run must be true or false"}
+        try:
+            path = proposal_files.resolve(config, loops, req["name"], loop)
+        except ValueError as exc:
+            return {"ok": False, "unlisted": True, "error": str(exc)}
+        return self.online.apply(path, source=source, dry_run=dry_run)
 
 
 def _json_default(o):

@@ -4,12 +4,15 @@ start without importing the scan, the laws or the configuration."""
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import socket
 from pathlib import Path
 
-__all__ = ["default_socket_path", "request"]
+__all__ = ["default_socket_path", "request", "request_async"]
+
+MAX_REPLY = 16 * 1024 * 1024
 
 
 def default_socket_path() -> Path:
@@ -34,7 +37,24 @@ def request(path: str | os.PathLike, obj: dict, timeout: float = 10.0) -> dict:
         f = s.makefile("rwb")
         f.write(json.dumps(obj).encode() + b"\n")
         f.flush()
-        line = f.readline(16 * 1024 * 1024)
+        line = f.readline(MAX_REPLY)
+    if not line:
+        raise ConnectionError(f"{path}: connection closed without a reply")
+    return json.loads(line)
+
+
+async def request_async(path: str | os.PathLike, obj: dict, timeout: float = 10.0) -> dict:
+    """:func:`request` on an asyncio event loop (the web faceplate's): nothing blocks the
+    loop; ``TimeoutError`` after ``timeout`` s, ``OSError`` when nobody listens."""
+    async def call() -> bytes:
+        reader, writer = await asyncio.open_unix_connection(str(path), limit=MAX_REPLY + 1)
+        try:
+            writer.write(json.dumps(obj).encode() + b"\n")
+            await writer.drain()
+            return await reader.readline()
+        finally:
+            writer.close()
+    line = await asyncio.wait_for(call(), timeout)
     if not line:
         raise ConnectionError(f"{path}: connection closed without a reply")
     return json.loads(line)

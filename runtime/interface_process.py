@@ -93,6 +93,7 @@ class _Facts:
     snapshot: dict | None
     heartbeat: float
     history: tuple = ()
+    control_socket: str | None = None
 
 
 class InterfaceProcess(Interface):
@@ -138,6 +139,9 @@ class InterfaceProcess(Interface):
         self.heartbeat_timeout = float(heartbeat_timeout)
         self.restart_max = float(restart_max)
         self.facts = ScanFacts.of(executive)
+        #: the scan process's control socket (set by the builder when it has one): the
+        #: served kinds' ``context.socket_path`` (the web faceplate's proposals and apply)
+        self.control_socket: str | None = None
         # trend rows kept for a restarted child: the longest trend a kind shows
         self.history = min(MAX_HISTORY, max(
             [int(getattr(k.section, "trend_minutes", 0) * 60 / self.publish_interval) + 1
@@ -224,7 +228,8 @@ class InterfaceProcess(Interface):
         scan_data, child_data = channel()
         sup_ctl, child_ctl = channel()
         facts = _Facts(self.kinds, self.facts, self.end.latest, self.heartbeat_timeout / 5,
-                       tuple(self.end.rows.copy()))   # copy(): one C call, atomic
+                       tuple(self.end.rows.copy()),   # copy(): one C call, atomic
+                       self.control_socket)
         try:
             proc = subprocess.Popen(
                 [sys.executable, "-m", "runtime.interface_process", str(child_data.fileno()),
@@ -375,9 +380,10 @@ def _die_with_parent() -> None:
         pass
 
 
-def build_served(kinds, link: ScanLink) -> Interfaces:
+def build_served(kinds, link: ScanLink, control_socket: str | None = None) -> Interfaces:
     """The interfaces of the :class:`Kind` entries ``kinds`` on ``link`` (not started), in
-    the order given: what the child serves."""
+    the order given: what the child serves; ``control_socket``: the scan process's (their
+    ``context.socket_path``)."""
     import importlib
 
     members = {}
@@ -385,7 +391,8 @@ def build_served(kinds, link: ScanLink) -> Interfaces:
         module, _, name = k.target.partition(":")
         cls = getattr(importlib.import_module(module), name)
         iface = cls.from_config(k.section, executive=None,
-                                context=InterfaceContext(resolve=k.resolve, scan=link))
+                                context=InterfaceContext(resolve=k.resolve, scan=link,
+                                                         socket_path=control_socket))
         if iface is not None:
             members[k.kind] = iface
     return Interfaces(None, members)
@@ -429,7 +436,7 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     link = ScanLink(data, facts.scan, facts.snapshot, facts.history)
-    ifaces = build_served(facts.kinds, link)
+    ifaces = build_served(facts.kinds, link, facts.control_socket)
     try:
         ifaces.start()
     except Exception as exc:

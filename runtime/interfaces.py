@@ -125,7 +125,8 @@ class InterfaceContext:
 
     ``resolve(path_within_section, value)``: a file name written in the section, relative to
     the file holding it; ``socket_path``: the command line's control socket
-    (``smcrt run --socket``), ``None`` without one; ``scan``: the
+    (``smcrt run --socket``), ``None`` without one; for a kind of the interface process, the
+    scan process's control socket wherever it is (``None``: it has none); ``scan``: the
     :class:`~runtime.interface_channel.ScanLink` of a kind that runs in the interface process
     (``None`` for the others); ``served``: the kinds that run in the interface process
     (:class:`runtime.interface_process.Kind`, for the ``interface_process`` kind);

@@ -518,21 +518,25 @@ class Reloader:
         return ans
 
     # -- apply ------------------------------------------------------------------------------
-    def apply(self, proposal: str | os.PathLike, *, source: str = "api") -> dict:
+    def apply(self, proposal: str | os.PathLike, *, source: str = "api",
+              dry_run: bool = False) -> dict:
         """Put ``proposal`` in service: a whole configuration (``smcrt bumptest``'s proposal)
         or a fragment ``{loops: {NAME: {key: value, ...}}}`` for one loop (each key replaces
         the loop's key whole). The merged text is written over the running config file
         (:func:`runtime.commission.proposal.write_over`: validated beside it first, numbered
         backup, atomic replace) and reloaded; a refused reload restores the previous file.
-        Only online changes are accepted (nothing is written otherwise)."""
+        Only online changes are accepted (nothing is written otherwise). ``dry_run``: the
+        same answer up to the write (the review: which keys change, online or not, or why it
+        is refused), nothing written or applied."""
         with self._lock:
-            ans = self._apply(str(proposal), source)
+            ans = self._apply(str(proposal), source, dry_run)
         ans["restart_pending"] = [c.to_dict() for c in self.restart_pending]
-        (log.info if ans["ok"] else log.warning)("apply of %s from %s: %s", proposal, source,
-                                                 ans["message"])
+        if not dry_run:
+            (log.info if ans["ok"] else log.warning)("apply of %s from %s: %s", proposal,
+                                                     source, ans["message"])
         return ans
 
-    def _apply(self, proposal: str, source: str) -> dict:
+    def _apply(self, proposal: str, source: str, dry_run: bool = False) -> dict:
         import yaml
 
         from runtime.commission.proposal import Proposal, ProposalError, edit_loop, write_over
@@ -599,6 +603,10 @@ class Reloader:
         if not changes:
             ans["ok"] = True
             ans["message"] = "no change: the proposal is what runs"
+            return ans
+        if dry_run:
+            ans["ok"] = True
+            ans["message"] = f"dry run: {len(changes)} change(s) would apply online"
             return ans
         try:
             bak = write_over(Proposal(target, original, merged, ""), target)

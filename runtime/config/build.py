@@ -492,4 +492,7 @@ def build_interfaces(rt: Runtime, socket_path: str | Path | None = None):
         iface = cls.from_config(section, executive=ex, context=replace(ctx, served=tuple(served)))
         if iface is not None:
             members[kind] = iface
+    if "interface_process" in members and "control_socket" in members:
+        # the web faceplate's online changes go through the control socket (its apply)
+        members["interface_process"].control_socket = str(members["control_socket"].path)
     return Interfaces(ex, members)

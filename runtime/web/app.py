@@ -20,6 +20,9 @@ Routes (``docs/operator-interfaces.md``, "Web faceplate"):
   ``web:<user>``, answered after the scan that applied it: 200 applied, 409 refused (the
   block's words in ``message``), 504 not taken in ``write_timeout`` (withdrawn, never
   applied), 403 role or CSRF token missing, 400 not JSON, 404 unknown loop or action;
+* ``GET /api/loops/NAME/proposals``, ``GET /api/loops/NAME/proposals/review?name=FILE``,
+  ``POST /api/loops/NAME/proposals/apply`` (JSON ``{"name": FILE}``): an engineer's
+  proposals (:mod:`runtime.web.proposals`: their answers); 403 for the other roles;
 * ``GET /metrics`` (:mod:`runtime.web.metrics`), ``GET /healthz``: no login (a scraper and a
   load balancer carry no session).
 
@@ -103,6 +106,8 @@ class WebFaceplate(InterfaceThread):
         certificate, private_key: PEM or DER files: serve HTTPS (the OPC UA server's may be
             used).
         login_backoff: the :class:`~runtime.opcua_logins.LoginBackoff` of failed logins.
+        control_socket: the scan process's control socket, where an engineer's review and
+            apply of a proposal go (:mod:`runtime.web.proposals`); ``None``: not offered.
     """
 
     thread_name = "web"
@@ -113,7 +118,7 @@ class WebFaceplate(InterfaceThread):
                  write_timeout: float = 2.0, session_timeout: float = 1800.0,
                  trend_minutes: float = 10.0, publish_interval: float = 0.5,
                  max_streams: int = 64, certificate=None, private_key=None,
-                 login_backoff: LoginBackoff | None = None):
+                 login_backoff: LoginBackoff | None = None, control_socket=None):
         if not 0 <= port <= 65535:
             raise ValueError(f"port must be in 0..65535, got {port!r}")
         if bool(certificate) != bool(private_key):
@@ -138,6 +143,7 @@ class WebFaceplate(InterfaceThread):
         self.trend_minutes = float(trend_minutes)
         self.certificate, self.private_key = certificate, private_key
         self.login_backoff = login_backoff if login_backoff is not None else LoginBackoff()
+        self.control_socket = str(control_socket) if control_socket else None
         self.sessions = Sessions(session_timeout)
         self.loops = list(self._configs)
         self.trends = Trends(self.loops, trend_minutes * 60.0 / publish_interval + 1,
@@ -168,7 +174,8 @@ class WebFaceplate(InterfaceThread):
                    publish_interval=section.publish_interval, max_streams=section.max_streams,
                    certificate=res("certificate", section.certificate),
                    private_key=res("private_key", section.private_key),
-                   login_backoff=LoginBackoff.from_schema(section.login_backoff))
+                   login_backoff=LoginBackoff.from_schema(section.login_backoff),
+                   control_socket=context.socket_path)
 
     @property
     def scheme(self) -> str:

@@ -27,9 +27,10 @@ OPERATOR_ACTIONS = frozenset({"sp", "mode", "output", "ack", "shelve", "unshelve
 MAY: dict[str, frozenset] = {
     "viewer": frozenset(),
     "operator": OPERATOR_ACTIONS,
-    "engineer": OPERATOR_ACTIONS | {"tuning", "model"},
+    "engineer": OPERATOR_ACTIONS | {"tuning", "model", "apply"},
 }
-"""Role -> the command actions (:class:`runtime.scan.Command`) it may send."""
+"""Role -> the command actions (:class:`runtime.scan.Command`) it may send, and ``apply``:
+the review and apply of a proposal (:mod:`runtime.web.proposals`)."""
 
 ANONYMOUS = "anonymous"
 """The user name of a visitor without a session (``allow_anonymous``: a viewer)."""

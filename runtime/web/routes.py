@@ -15,6 +15,7 @@ import secrets
 
 from aiohttp import web
 
+from runtime.web import proposals
 from runtime.web.app import ACTIONS, LOGIN_COOKIE, MAX_BODY, SESSION_COOKIE, dumps
 from runtime.web.auth import ANONYMOUS, MAY, Session, same_token
 
@@ -187,7 +188,8 @@ def build_app(face) -> web.Application:
         return _json(code, body)
 
     # -- writes ----------------------------------------------------------------------------
-    async def command(request: web.Request):
+    def writer(request: web.Request) -> Session | web.Response:
+        """The session of a POST, or the answer refusing it (no login, no CSRF token)."""
         s = face.sessions.get(request.cookies.get(SESSION_COOKIE))
         if s is None:
             return _json(401 if not face.allow_anonymous else 403,
@@ -197,6 +199,22 @@ def build_app(face) -> web.Application:
             log.warning("web: %s: POST %s without a valid CSRF token refused", s.user,
                         request.path)
             return _json(403, {"ok": False, "message": "CSRF token missing or wrong"})
+        return s
+
+    async def json_body(request: web.Request, key: str, what: str):
+        """``body[key]`` of a JSON object body, or the 400 answer refusing the body."""
+        try:
+            body = json.loads(await request.text())
+            if not isinstance(body, dict) or key not in body:
+                raise ValueError(f"expected {{\"{key}\": {what}}}")
+        except ValueError as exc:
+            return _json(400, {"ok": False, "message": f"not a JSON command: {exc}"})
+        return body[key]
+
+    async def command(request: web.Request):
+        s = writer(request)
+        if not isinstance(s, Session):
+            return s
         loop, action = request.match_info["loop"], request.match_info["action"]
         if loop not in face.loops:
             return _json(404, {"ok": False, "message": f"no loop {loop!r}"})
@@ -206,14 +224,44 @@ def build_app(face) -> web.Application:
         if not s.may(action):
             return _json(403, {"ok": False, "message": f"{s.user} ({s.role}) may not "
                                f"{action}"})
-        try:
-            body = json.loads(await request.text())
-            if not isinstance(body, dict) or "value" not in body:
-                raise ValueError("expected {\"value\": ...}")
-        except ValueError as exc:
-            return _json(400, {"ok": False, "message": f"not a JSON command: {exc}"})
-        code, out = await face.write(s.user, loop, action, body["value"])
+        value = await json_body(request, "value", "...")
+        if isinstance(value, web.Response):
+            return value
+        code, out = await face.write(s.user, loop, action, value)
         return _json(code, out)
+
+    # -- proposals (engineers) ----------------------------------------------------------------
+    def engineer(request: web.Request, s: Session) -> web.Response | None:
+        """The refusal of a proposal request: an unknown loop, a role that may not apply."""
+        if request.match_info["loop"] not in face.loops:
+            return _json(404, {"ok": False, "message": f"no loop {request.match_info['loop']!r}"})
+        if not s.may("apply"):
+            return _json(403, {"ok": False, "message": f"{s.user} ({s.role}) may not review or "
+                               "apply proposals"})
+        return None
+
+    async def proposal_list(request: web.Request):
+        s = reader(request)
+        refused = engineer(request, s)
+        return refused or _json(*await proposals.listing(face, request.match_info["loop"]))
+
+    async def proposal_review(request: web.Request):
+        s = reader(request)
+        refused = engineer(request, s)
+        return refused or _json(*await proposals.review(
+            face, s.user, request.match_info["loop"], request.query.get("name")))
+
+    async def proposal_apply(request: web.Request):
+        s = writer(request)
+        if not isinstance(s, Session):
+            return s
+        refused = engineer(request, s)
+        if refused:
+            return refused
+        name = await json_body(request, "name", "FILE")
+        if isinstance(name, web.Response):
+            return name
+        return _json(*await proposals.apply(face, s.user, request.match_info["loop"], name))
 
     app = web.Application(middlewares=[headers], client_max_size=MAX_BODY)
     app.router.add_get("/", index)
@@ -226,6 +274,9 @@ def build_app(face) -> web.Application:
     app.router.add_get("/api/trend/{loop}", trend)
     app.router.add_get("/events", events)
     app.router.add_post("/api/loops/{loop}/{action}", command)
+    app.router.add_get("/api/loops/{loop}/proposals", proposal_list)
+    app.router.add_get("/api/loops/{loop}/proposals/review", proposal_review)
+    app.router.add_post("/api/loops/{loop}/proposals/apply", proposal_apply)
     app.router.add_get("/metrics", metrics)
     app.router.add_get("/healthz", healthz)
     return app

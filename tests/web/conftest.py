@@ -156,13 +156,18 @@ def stop_runtime(rt: WebRuntime) -> None:
             rt.proc.wait()
 
 
-@pytest.fixture(scope="module")
-def web_runtime(tmp_path_factory):
-    rt = start_runtime(tmp_path_factory.mktemp("web"))
+def serve(tmp_path_factory, name: str):
+    """A fixture's body: :func:`start_runtime` in a new folder ``name``, stopped after."""
+    rt = start_runtime(tmp_path_factory.mktemp(name))
     try:
         yield rt
     finally:
         stop_runtime(rt)
+
+
+@pytest.fixture(scope="module")
+def web_runtime(tmp_path_factory):
+    yield from serve(tmp_path_factory, "web")
 
 
 # ------------------------------------------------------------------ a plain HTTP client

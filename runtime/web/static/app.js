@@ -3,7 +3,8 @@
 // POST /api/loops/NAME/ACTION with the session's CSRF token, answered after the scan.
 "use strict";
 
-const state = { session: null, doc: null, loop: null, trend: null, pendingOp: null, updates: 0 };
+const state = { session: null, doc: null, loop: null, trend: null, pendingOp: null, updates: 0,
+  axes: null, review: null };
 
 function $(sel) { return document.querySelector(sel); }
 function el(tag, attrs, text) {
@@ -17,7 +18,11 @@ function fmt(v) {
   if (typeof v !== "number") return String(v);
   return Number.isInteger(v) ? v.toFixed(1) : v.toPrecision(6).replace(/(\.\d*?)0+$/, "$1").replace(/\.$/, ".0");
 }
-function clock(t) { return new Date(t * 1000).toLocaleTimeString([], { hour12: false }); }
+function pad2(n) { return String(n).padStart(2, "0"); }
+function clock(t) {   // wall clock HH:MM:SS (local time)
+  const d = new Date(t * 1000);
+  return `${pad2(d.getHours())}:${pad2(d.getMinutes())}:${pad2(d.getSeconds())}`;
+}
 function unit(name, which) { const f = state.session.loops[name]; return f ? f[which] : ""; }
 
 // ---------------------------------------------------------------- start
@@ -118,6 +123,7 @@ function route() {
     $('button.mode[data-mode="cascade"]').hidden = !f.cascade;
     state.trend = null;
     loadTrend(name);
+    loadProposals(name);
     if (state.doc) showFaceplate();
   }
 }
@@ -172,6 +178,7 @@ function showFaceplate() {
     $("#tuning-input").value = JSON.stringify(st.tuning);
     tf.dataset.loop = name;
   }
+  $("#proposals").hidden = !may("apply");
   showAlarms(name, st);
   if (state.trend && state.trend.t.length && state.doc.wall_time > state.trend.t[state.trend.t.length - 1]) {
     const tr = state.trend;
@@ -259,40 +266,177 @@ function wireFaceplate() {
     try { v = JSON.parse($("#tuning-input").value); } catch (err) { setMessage("tuning: not JSON: " + err.message, "refused"); return; }
     send("tuning", v);
   });
+  $("#apply-button").addEventListener("click", () => {
+    const r = state.review;
+    if (!r) return;
+    const n = r.changes.length;
+    $("#apply-confirm-text").textContent = `Apply ${r.name} to the running runtime (${n} online change${n === 1 ? "" : "s"})?`;
+    $("#apply-confirm").hidden = false;
+  });
+  $("#apply-confirm-yes").addEventListener("click", () => { $("#apply-confirm").hidden = true; applyProposal(); });
+  $("#apply-confirm-no").addEventListener("click", () => { $("#apply-confirm").hidden = true; setApplyMessage("not applied", ""); });
   $("#op-confirm-yes").addEventListener("click", () => { $("#op-confirm").hidden = true; send("output", state.pendingOp); });
   $("#op-confirm-no").addEventListener("click", () => { $("#op-confirm").hidden = true; setMessage("output not changed", ""); });
 }
 
+// ---------------------------------------------------------------- proposals (engineers)
+// The runtime lists them (beside its config) and answers the review (a dry run) and the
+// apply, through its control socket: the page only ever sends a name it was given.
+function setApplyMessage(text, cls) { const m = $("#apply-message"); m.textContent = text; m.className = cls; }
+function shown(v) { return v === null || v === undefined ? "absent" : JSON.stringify(v); }
+
+async function getJSON(url) {
+  const r = await fetch(url, { credentials: "same-origin" });
+  let out;
+  try { out = await r.json(); } catch (e) { out = { ok: false, message: `HTTP ${r.status}` }; }
+  return [r.status, out];
+}
+
+async function loadProposals(name) {
+  $("#proposal-review").hidden = true;
+  state.review = null;
+  if (!may("apply")) return;
+  const [code, out] = await getJSON(`/api/loops/${encodeURIComponent(name)}/proposals`);
+  if (state.loop !== name) return;
+  const body = $("#proposal-list tbody");
+  body.textContent = "";
+  if (code !== 200) { $("#proposal-none").hidden = true; setApplyMessage(out.message, "refused"); return; }
+  $("#proposal-none").hidden = out.proposals.length > 0;
+  for (const p of out.proposals) {
+    const tr = el("tr", { "data-name": p.name });
+    tr.appendChild(el("td", { class: "name" }, p.name));
+    tr.appendChild(el("td", {}, new Date(p.mtime * 1000).toLocaleString([], { hourCycle: "h23" })));
+    const td = el("td"), b = el("button", { class: "review" }, "Review");
+    b.addEventListener("click", () => reviewProposal(p.name));
+    td.appendChild(b); tr.appendChild(td);
+    body.appendChild(tr);
+  }
+}
+
+async function reviewProposal(file) {
+  const name = state.loop;
+  setApplyMessage("", "");
+  $("#apply-confirm").hidden = true;
+  const [code, out] = await getJSON(`/api/loops/${encodeURIComponent(name)}/proposals/review?name=${encodeURIComponent(file)}`);
+  if (state.loop !== name) return;
+  $("#proposal-review").hidden = false;
+  $("#review-title").textContent = "Review of " + file;
+  const body = $("#review-changes tbody");
+  body.textContent = "";
+  for (const c of out.changes || []) {
+    const tr = el("tr", { "data-path": c.path, class: c.online ? "online" : "restart" });
+    tr.appendChild(el("td", {}, c.path));
+    tr.appendChild(el("td", { class: "old" }, shown(c.old)));
+    tr.appendChild(el("td", { class: "new" }, shown(c.new)));
+    tr.appendChild(el("td", { class: "how" }, c.online ? `online (${c.action})` : "restart: " + c.reason));
+    body.appendChild(tr);
+  }
+  const issues = $("#review-issues");
+  issues.textContent = "";
+  for (const i of out.issues || []) issues.appendChild(el("li", {}, i));
+  for (const c of (out.restart || []).filter(c => !(out.changes || []).some(d => d.path === c.path)))
+    issues.appendChild(el("li", {}, `${c.path}: ${c.reason}`));
+  const ok = code === 200 && out.ok;
+  const m = $("#review-message");
+  m.textContent = ok ? out.message : "refused: " + out.message.replace(/^refused: /, "");
+  m.className = ok ? "ok" : "refused";
+  state.review = ok && (out.changes || []).length ? { name: file, changes: out.changes } : null;
+  $("#apply-button").disabled = !state.review;
+}
+
+async function applyProposal() {
+  const name = state.loop, file = state.review.name;
+  setApplyMessage(`apply of ${file} sent...`, "");
+  let r, out;
+  try {
+    r = await fetch(`/api/loops/${encodeURIComponent(name)}/proposals/apply`, {
+      method: "POST", credentials: "same-origin",
+      headers: { "Content-Type": "application/json", "X-CSRF-Token": state.session.csrf },
+      body: JSON.stringify({ name: file }),
+    });
+    out = await r.json();
+  } catch (e) { setApplyMessage("not sent: " + e, "refused"); return; }
+  const pending = (out.restart_pending || []).map(c => c.path);
+  const tail = pending.length ? `; restart pending (earlier partial reloads): ${pending.join(", ")}` : "";
+  if (r.status === 200 && out.ok) setApplyMessage(`applied: ${out.message}${tail}`, "ok");
+  else setApplyMessage(`refused: ${String(out.message).replace(/^refused: /, "")}${tail}`, "refused");
+  state.review = null;
+  $("#apply-button").disabled = true;
+}
+
 // ---------------------------------------------------------------- trend (canvas)
+// Axis ticks at "nice" steps (1, 2 or 5 x 10^n) of the value, the axis spanning whole steps;
+// time ticks at whole seconds/minutes of the wall clock (HH:MM:SS). state.axes keeps the
+// labels drawn (what the browser tests read back).
+function niceStep(span, n) {
+  const raw = span / n, p = Math.pow(10, Math.floor(Math.log10(raw))), f = raw / p;
+  return (f <= 1 ? 1 : f <= 2 ? 2 : f <= 5 ? 5 : 10) * p;
+}
+function niceAxis(lo, hi, n) {
+  if (!(hi > lo)) { const d = Math.abs(lo) > 0 ? Math.abs(lo) * 0.1 : 1; lo -= d; hi += d; }
+  const step = niceStep(hi - lo, n), dec = Math.max(0, -Math.floor(Math.log10(step) + 1e-9));
+  const first = Math.floor(lo / step + 1e-9), last = Math.ceil(hi / step - 1e-9);
+  const ticks = [];
+  for (let i = first; i <= last; i++) ticks.push(Number((i * step).toFixed(dec)));
+  return { lo: first * step, hi: last * step, step, ticks, labels: ticks.map(v => v.toFixed(dec)) };
+}
+const TIME_STEPS = [1, 2, 5, 10, 15, 30, 60, 120, 300, 600, 900, 1800, 3600];
+function timeAxis(t0, t1, n) {
+  const step = TIME_STEPS.find(s => (t1 - t0) / s <= n) || 3600;
+  const off = -new Date(t0 * 1000).getTimezoneOffset() * 60;     // s east of UTC
+  const ticks = [];
+  for (let t = Math.ceil((t0 + off) / step) * step - off; t <= t1; t += step) ticks.push(t);
+  return { step, ticks, labels: ticks.map(clock) };
+}
+
+
 function drawTrend() {
   const c = $("#trend"), g = c.getContext("2d"), tr = state.trend;
-  const W = c.width, H = c.height, L = 60, R = 60, T = 10, B = 30;
+  const W = c.width, H = c.height, L = 64, R = 64, T = 24, B = 28;
   g.clearRect(0, 0, W, H);
   g.font = "11px sans-serif";
-  if (!tr || tr.t.length < 2) { g.fillStyle = "#667"; g.fillText("trend: waiting for data", L, H / 2); return; }
+  if (!tr || tr.t.length < 2) { state.axes = null; g.fillStyle = "#667"; g.fillText("trend: waiting for data", L, H / 2); return; }
   const t0 = tr.t[0], t1 = tr.t[tr.t.length - 1];
   const finite = (a) => a.filter(v => v !== null && isFinite(v));
-  const range = (vals) => { let lo = Math.min(...vals), hi = Math.max(...vals); if (!(hi > lo)) { lo -= 1; hi += 1; } const m = (hi - lo) * 0.05; return [lo - m, hi + m]; };
-  const [plo, phi] = range(finite(tr.sp.concat(tr.pv)));
-  const [olo, ohi] = range(finite(tr.op));
+  const span = (vals) => vals.length ? [Math.min(...vals), Math.max(...vals)] : [0, 1];
+  const left = niceAxis(...span(finite(tr.sp.concat(tr.pv))), 5);
+  const right = niceAxis(...span(finite(tr.op)), 5);
+  const time = timeAxis(t0, t1, 6);
   const x = (t) => L + (W - L - R) * (t - t0) / Math.max(1e-9, t1 - t0);
-  const yl = (v) => T + (H - T - B) * (1 - (v - plo) / (phi - plo));
-  const yr = (v) => T + (H - T - B) * (1 - (v - olo) / (ohi - olo));
-  g.strokeStyle = "#cfd4da"; g.fillStyle = "#444"; g.lineWidth = 1;
-  for (let i = 0; i <= 4; i++) {
-    const yy = T + (H - T - B) * i / 4;
+  const yl = (v) => T + (H - T - B) * (1 - (v - left.lo) / (left.hi - left.lo));
+  const yr = (v) => T + (H - T - B) * (1 - (v - right.lo) / (right.hi - right.lo));
+  const css = getComputedStyle(document.documentElement);
+  const color = (k, d) => css.getPropertyValue(k).trim() || d;
+  g.lineWidth = 1;
+  g.strokeStyle = "#cfd4da"; g.fillStyle = "#444"; g.textBaseline = "middle";
+  g.textAlign = "right";
+  for (let i = 0; i < left.ticks.length; i++) {
+    const yy = yl(left.ticks[i]);
     g.beginPath(); g.moveTo(L, yy); g.lineTo(W - R, yy); g.stroke();
-    g.fillText(fmt(phi - (phi - plo) * i / 4), 2, yy + 4);
-    g.fillText(fmt(ohi - (ohi - olo) * i / 4), W - R + 4, yy + 4);
+    g.fillText(left.labels[i], L - 4, yy);
   }
-  for (let i = 0; i <= 4; i++) {
-    const tt = t0 + (t1 - t0) * i / 4;
-    g.fillText(clock(tt), x(tt) - 24 * i / 2, H - 10);
+  g.textAlign = "left";
+  for (let i = 0; i < right.ticks.length; i++) {
+    const yy = yr(right.ticks[i]);
+    g.beginPath(); g.moveTo(W - R, yy); g.lineTo(W - R + 4, yy); g.stroke();
+    g.fillText(right.labels[i], W - R + 6, yy);
   }
-  g.fillText(unit(state.loop, "pv_unit"), 2, T + 14 + (H - T - B) / 8);
-  g.fillText(unit(state.loop, "op_unit"), W - R + 4, T + 14 + (H - T - B) / 8);
-  const line = (vals, y, color) => {
-    g.strokeStyle = color; g.lineWidth = 1.5; g.beginPath();
+  g.textAlign = "center"; g.textBaseline = "top";
+  for (let i = 0; i < time.ticks.length; i++) {
+    const xx = x(time.ticks[i]);
+    g.beginPath(); g.moveTo(xx, T); g.lineTo(xx, H - B + 4); g.stroke();
+    g.fillText(time.labels[i], Math.min(W - 26, Math.max(26, xx)), H - B + 6);
+  }
+  const pu = unit(state.loop, "pv_unit"), ou = unit(state.loop, "op_unit");
+  g.textBaseline = "alphabetic"; g.font = "bold 11px sans-serif";
+  g.textAlign = "left"; g.fillStyle = color("--pv", "#16803c"); g.fillText(`SP, PV [${pu}]`, 2, 12);
+  g.textAlign = "left"; g.fillStyle = color("--op", "#b35c00"); g.fillText(`OP [${ou}]`, W - R + 6, 12);
+  g.textAlign = "start"; g.font = "11px sans-serif";
+  state.axes = { left: { unit: pu, step: left.step, labels: left.labels },
+                 right: { unit: ou, step: right.step, labels: right.labels },
+                 time: { step: time.step, labels: time.labels } };
+  const line = (vals, y, col) => {
+    g.strokeStyle = col; g.lineWidth = 1.5; g.beginPath();
     let pen = false;
     for (let i = 0; i < vals.length; i++) {
       const v = vals[i];
@@ -302,10 +446,9 @@ function drawTrend() {
     }
     g.stroke();
   };
-  const css = getComputedStyle(document.documentElement);
-  line(tr.op, yr, css.getPropertyValue("--op").trim() || "#b35c00");
-  line(tr.sp, yl, css.getPropertyValue("--sp").trim() || "#1f5fbf");
-  line(tr.pv, yl, css.getPropertyValue("--pv").trim() || "#16803c");
+  line(tr.op, yr, color("--op", "#b35c00"));
+  line(tr.sp, yl, color("--sp", "#1f5fbf"));
+  line(tr.pv, yl, color("--pv", "#16803c"));
   $("#trend-span").textContent = `${clock(t0)} to ${clock(t1)}`;
 }
 
