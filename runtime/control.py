@@ -293,17 +293,17 @@ class ControlServer(Interface):
         if self.online is None:
             return {"ok": False, "error": "this runtime was started without online change "
                                           "(smcrt run provides it)"}
-        if op == "proposals" or op == "apply" and "name" in req:
+        if op == "proposals" or op == "apply" and req.get("name") is not None:
             return self._proposal(op, req, source)
         key = "proposal" if op == "apply" else "config"
         path = req.get(key)
         if path is not None and not isinstance(path, str) or op == "apply" and not path:
             return {"ok": False, "error": f"{op} needs '{key}' as a file name"}
-        if op == "apply":
-            return self.online.apply(path, source=source)
         flags = {k: req.get(k, False) for k in ("partial", "dry_run")}
         if not all(isinstance(v, bool) for v in flags.values()):
             return {"ok": False, "error": "partial and dry_run must be true or false"}
+        if op == "apply":
+            return self.online.apply(path, source=source, dry_run=flags["dry_run"])
         return self.online.reload(path, partial=flags["partial"],
                                   dry_run=flags["dry_run"] or op == "diff", source=source)
 
@@ -318,14 +318,11 @@ class ControlServer(Interface):
         if op == "proposals":
             return {"ok": True, "config": config,
                     "proposals": proposal_files.listing(config, loops, loop)}
-        dry_run = req.get("dry_run", False)
-        if not isinstance(dry_run, bool):
-            return {"ok": False, "error": "dry_run must be true or false"}
         try:
             path = proposal_files.resolve(config, loops, req["name"], loop)
         except ValueError as exc:
             return {"ok": False, "unlisted": True, "error": str(exc)}
-        return self.online.apply(path, source=source, dry_run=dry_run)
+        return self._online(op, {**req, "proposal": str(path), "name": None}, source)
 
 
 def _json_default(o):

@@ -2,11 +2,11 @@
 
     smcrt reload [CONFIG] [--socket PATH] [--partial] [--dry-run] [--json]
     smcrt diff CONFIG [--socket PATH] [--json]
-    smcrt apply PROPOSAL.yaml [--socket PATH] [--json]
+    smcrt apply PROPOSAL.yaml [--socket PATH] [--dry-run] [--json]
 
 The runtime loads and validates the file itself (``reload`` without CONFIG: the file it runs,
 as SIGHUP does), diffs it against what runs and applies the online changes at one scan
-boundary (:mod:`runtime.online_change`); ``diff`` applies nothing. ``apply`` writes a
+boundary (:mod:`runtime.online_change`); ``diff`` and ``--dry-run`` apply nothing. ``apply`` writes a
 reviewed proposal (``smcrt bumptest``'s, or a fragment ``loops: {NAME: {...}}``) over the
 running config file, then reloads it.
 
@@ -76,7 +76,8 @@ def _apply(args) -> int:
     if not Path(args.proposal).is_file():
         print(f"smcrt apply: error: {args.proposal}: no such file", file=sys.stderr)
         return 2
-    return _online(args, {"op": "apply", "proposal": _abs(args.proposal)}, "apply", True)
+    return _online(args, {"op": "apply", "proposal": _abs(args.proposal),
+                          "dry_run": args.dry_run}, "apply", not args.dry_run)
 
 
 def register(sub) -> None:
@@ -105,6 +106,8 @@ def register(sub) -> None:
                                             "running config file (numbered backup), then "
                                             "reloaded.")
     p.add_argument("proposal", metavar="PROPOSAL.yaml")
+    p.add_argument("--dry-run", action="store_true",
+                   help="review: what it would change (or why it is refused), apply nothing")
     p.add_argument("--json", action="store_true", help="the runtime's answer as JSON")
     _add_socket(p)
     p.set_defaults(func=_apply)

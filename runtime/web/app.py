@@ -144,6 +144,7 @@ class WebFaceplate(InterfaceThread):
         self.certificate, self.private_key = certificate, private_key
         self.login_backoff = login_backoff if login_backoff is not None else LoginBackoff()
         self.control_socket = str(control_socket) if control_socket else None
+        self.proposal_busy = asyncio.Lock()     # one review or apply at a time
         self.sessions = Sessions(session_timeout)
         self.loops = list(self._configs)
         self.trends = Trends(self.loops, trend_minutes * 60.0 / publish_interval + 1,

@@ -11,8 +11,9 @@ refused there, whatever the browser sent.
 
 Each function returns ``(HTTP status, body)``: 200 listed, reviewed, applied (or "no
 change"); 409 refused (``message`` as the runtime words it, ``restart``/``issues`` why);
-404 a name the runtime does not list for this loop; 503 no control socket, or it did not
-answer within :data:`TIMEOUT` s.
+404 a name the runtime does not list for this loop; 503 no control socket, it did not
+answer within :data:`TIMEOUT` s, or another review or apply of this server is under way (one
+at a time: each loads a configuration in the scan's process, as ``smcrt diff`` does).
 """
 
 from __future__ import annotations
@@ -65,8 +66,13 @@ async def listing(face, loop: str) -> tuple[int, dict]:
 async def _apply(face, user: str, loop: str, name, dry_run: bool) -> tuple[int, dict]:
     if not isinstance(name, str) or not 0 < len(name) <= 255:
         return 400, {"ok": False, "message": "a proposal is named by its file name"}
-    code, reply = await _ask(face, {"op": "apply", "name": name, "loop": loop,
-                                    "dry_run": dry_run, "source": f"web:{user}"})
+    if face.proposal_busy.locked():
+        # each one loads and validates a configuration in the scan's process: one at a time
+        return 503, {"ok": False, "message": "another review or apply of a proposal is under "
+                     "way: try again when it has been answered"}
+    async with face.proposal_busy:
+        code, reply = await _ask(face, {"op": "apply", "name": name, "loop": loop,
+                                        "dry_run": dry_run, "source": f"web:{user}"})
     if code != 200:
         return code, reply
     body = {k: reply[k] for k in _ANSWER if k in reply}

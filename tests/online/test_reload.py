@@ -182,6 +182,16 @@ def test_apply_a_fragment_writes_the_file_and_reloads_it(running, tmp_path):
     frag = tmp_path / "frag.yaml"
     frag.write_text("loops:\n  tic1:\n    tuning: {lam: 0.8, kd: 0.6, delta: 0.65}\n"
                     "    op_high: 17.5\n", encoding="utf-8")
+    before = _state(running.loop())
+    dry = running.cli("apply", str(frag), "--dry-run", "--json")     # the review
+    assert dry.returncode == 0, dry.stdout + dry.stderr
+    review = json.loads(dry.stdout)
+    assert review["ok"] and not review["applied"] and review["message"].startswith("dry run: ")
+    assert {c["path"] for c in review["changes"]} == {
+        "loops.tic1.tuning.lam", "loops.tic1.tuning.kd", "loops.tic1.tuning.delta",
+        "loops.tic1.op_high"}
+    assert cfg.read_text() == PLANT and _state(running.loop()) == before
+    assert not (tmp_path / "plant.yaml.bak").exists()
     out = running.cli("apply", str(frag))
     assert out.returncode == 0, out.stdout + out.stderr
     lp = running.loop()
