@@ -6,9 +6,9 @@
 
 The runtime loads and validates the file itself (``reload`` without CONFIG: the file it runs,
 as SIGHUP does), diffs it against what runs and applies the online changes at one scan
-boundary (:mod:`runtime.online_change`); ``diff`` and ``--dry-run`` apply nothing. ``apply`` writes a
-reviewed proposal (``smcrt bumptest``'s, or a fragment ``loops: {NAME: {...}}``) over the
-running config file, then reloads it.
+boundary (:mod:`runtime.online_change`); ``diff`` and ``--dry-run`` apply nothing. ``apply``
+writes a reviewed proposal (``smcrt bumptest``'s, or a fragment ``loops: {NAME: {...}}``) over
+the running config file, then reloads it.
 
 Exit codes: 0 applied (or, for ``diff``/``--dry-run``, the answer printed), 1 refused (an
 invalid file, changes that need a restart without ``--partial``), 2 bad usage, 3 no runtime

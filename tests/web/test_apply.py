@@ -164,11 +164,46 @@ def test_a_refused_proposal_shows_why_and_changes_nothing(rt, browser):
 
 
 @pytest.mark.browser
+def test_an_apply_answer_names_the_changes_a_restart_still_has_to_make(rt, browser):
+    """After ``smcrt reload --partial`` of a restart-only change (the scan period), an apply
+    from the page is applied and its answer says what awaits a restart."""
+    import subprocess
+    import sys
+    _text, _wait, login, open_faceplate, _ = browser_helpers()
+    text = rt.config.read_text()
+    assert "period: 0.05\n" in text
+    rt.config.write_text(text.replace("period: 0.05\n", "period: 0.1\n"))
+    out = subprocess.run([sys.executable, "-m", "runtime.cli.main", "reload", "--partial",
+                          "--socket", str(rt.sock)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and "scan.period: 0.05 -> 0.1  [RESTART: " in out.stdout, \
+        out.stdout + out.stderr
+    name = fragment(rt, "pending", {"op_high": 2.5})
+    b = browser
+    login(b, rt, "erin")
+    open_faceplate(b, "tic1")
+    row = f'#proposal-list tr[data-name="{name}"]'
+    _wait(b, lambda: b.find_elements(By.CSS_SELECTOR, row))
+    b.find_element(By.CSS_SELECTOR, row + " button.review").click()
+    _wait(b, lambda: b.find_elements(By.CSS_SELECTOR,
+                                     '#review-changes tr[data-path="loops.tic1.op_high"]'))
+    assert [e.get_attribute("data-path") for e in
+            b.find_elements(By.CSS_SELECTOR, "#review-changes tbody tr")] == ["loops.tic1.op_high"]
+    b.find_element(By.ID, "apply-button").click()
+    b.find_element(By.ID, "apply-confirm-yes").click()
+    _wait(b, lambda: _text(b, "#apply-message").startswith("applied: "), 90)
+    assert _text(b, "#apply-message").endswith(
+        "; restart pending (earlier partial reloads): scan.period")
+    assert rt.status()["loops"]["tic1"]["op_limits"] == [-2.0, 2.5]
+    assert "op_high: 2.5" in rt.config.read_text()
+
+
+@pytest.mark.browser
 def test_trend_axes_have_nice_ticks_units_and_wall_clock_times(rt, browser):
     _text, _wait, login, open_faceplate, _ = browser_helpers()
     b = browser
     login(b, rt, "alice")
     open_faceplate(b, "tic2")
+    assert not b.find_element(By.ID, "proposals").is_displayed()     # an operator's page
     _wait(b, lambda: b.execute_script("return state.axes && state.trend.t.length > 10"))
     axes = b.execute_script("return state.axes")
     assert (axes["left"]["unit"], axes["right"]["unit"]) == ("degC", "%")
