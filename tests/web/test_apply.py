@@ -204,7 +204,7 @@ def test_trend_axes_have_nice_ticks_units_and_wall_clock_times(rt, browser):
     login(b, rt, "alice")
     open_faceplate(b, "tic2")
     assert not b.find_element(By.ID, "proposals").is_displayed()     # an operator's page
-    _wait(b, lambda: b.execute_script("return state.axes && state.trend.t.length > 10"))
+    _wait(b, lambda: b.execute_script("return state.axes && state.trend.t.length > 30"))
     axes = b.execute_script("return state.axes")
     assert (axes["left"]["unit"], axes["right"]["unit"]) == ("degC", "%")
     for side in ("left", "right"):
