@@ -283,3 +283,29 @@ def test_only_names_the_runtime_lists_are_accepted(rt, tmp_path):
     r = request(rt.sock, {"op": "proposals", "source": "web:erin; rm"})
     assert not r["ok"] and r["error"].startswith("source must be web:<user>")
     assert rt.config.read_text() == text
+
+
+def test_one_review_at_a_time_while_the_runtime_does_not_answer(rt):
+    """With the scan's process stopped (SIGSTOP) its control socket answers nobody: of two
+    reviews sent together, one waits for the runtime and the other is refused at once (503,
+    one at a time); after SIGCONT the first gets its answer."""
+    import os
+    import signal
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+
+    name = bumptest_proposal(rt)
+    clients = [engineer(rt), engineer(rt)]
+    os.kill(rt.proc.pid, signal.SIGSTOP)
+    try:
+        with ThreadPoolExecutor(2) as pool:
+            futures = [pool.submit(review, c, name) for c in clients]
+            done, waiting = wait(futures, timeout=50, return_when=FIRST_COMPLETED)
+            assert len(done) == 1 and len(waiting) == 1
+            status, out = done.pop().result()
+            assert status == 503 and out["message"].startswith(
+                "another review or apply of a proposal is under way")
+            os.kill(rt.proc.pid, signal.SIGCONT)
+            status, out = waiting.pop().result(timeout=60)
+    finally:
+        os.kill(rt.proc.pid, signal.SIGCONT)
+    assert status == 200 and out["ok"], out
