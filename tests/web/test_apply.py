@@ -177,11 +177,14 @@ def test_an_apply_answer_names_the_changes_a_restart_still_has_to_make(rt, brows
                           "--socket", str(rt.sock)], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and "scan.period: 0.05 -> 0.1  [RESTART: " in out.stdout, \
         out.stdout + out.stderr
-    name = fragment(rt, "pending", {"op_high": 2.5})
     b = browser
     login(b, rt, "erin")
     open_faceplate(b, "tic1")
+    _wait(b, lambda: b.find_elements(By.CSS_SELECTOR, "#proposal-list tbody tr"))
+    name = fragment(rt, "pending", {"op_high": 2.5})       # written while the page is open
     row = f'#proposal-list tr[data-name="{name}"]'
+    assert not b.find_elements(By.CSS_SELECTOR, row)
+    b.find_element(By.ID, "proposals-refresh").click()
     _wait(b, lambda: b.find_elements(By.CSS_SELECTOR, row))
     b.find_element(By.CSS_SELECTOR, row + " button.review").click()
     _wait(b, lambda: b.find_elements(By.CSS_SELECTOR,

@@ -266,6 +266,7 @@ function wireFaceplate() {
     try { v = JSON.parse($("#tuning-input").value); } catch (err) { setMessage("tuning: not JSON: " + err.message, "refused"); return; }
     send("tuning", v);
   });
+  $("#proposals-refresh").addEventListener("click", () => { setApplyMessage("", ""); loadProposals(state.loop); });
   $("#apply-button").addEventListener("click", () => {
     const r = state.review;
     if (!r) return;
