@@ -157,8 +157,9 @@ def split_dead_time(dead_time: float, ts: float) -> tuple[int, float]:
 class _DelayedZOH:
     """Shared part of the ZOH models: the input dead time as an inline ring buffer.
 
-    The ring is kept in the model itself (not a :class:`DelayLine` object) because the laws
-    step two models per sample and the method call would double the cost of the hot path.
+    The ring is kept in the model itself (not a :class:`DelayLine` object) because a method
+    call per sample would double the cost of the laws' hot path (for the same reason one
+    object steps both the delayed and the delay-free copy, ``y`` and ``y_free``).
     With a fraction of a sample the ring holds ``d + 1`` samples, so both ``u[k-d]`` and
     ``u[k-d-1]`` are at hand.
     """
@@ -187,16 +188,19 @@ class LagZOH(_DelayedZOH):
     """Exact ZOH realisation of ``K/(tau s + 1)`` with an optional input dead time.
 
     ``step(u)`` applies input ``u`` (held over the next sample, after the dead time) and returns
-    the output at the next sample instant; ``y`` is the current output.
+    the output at the next sample instant; ``y`` is the current output. ``y_free`` is the
+    output of the same lag without the dead time, stepped with the same input (the delay-free
+    model ``G_m^-`` of a Smith predictor; equal to ``y`` when there is no dead time): a law
+    reads both model outputs from one object and advances them with one call.
     """
 
-    __slots__ = ("_a", "_b", "_a_f", "_b_f", "_a_1f", "_b_1f")
+    __slots__ = ("y_free", "_a", "_b", "_a_f", "_b_f", "_a_1f", "_b_1f")
 
     def __init__(self, gain: float, tau: float, ts: float, dead_time: float = 0.0) -> None:
         self.gain = float(gain)
         self.tau = float(tau)
         self.ts = float(ts)
-        self.y = 0.0
+        self.y = self.y_free = 0.0
         self._init_delay(dead_time, ts)
         self._a = math.exp(-ts / tau)
         self._b = self.gain * (1.0 - self._a)
@@ -208,18 +212,22 @@ class LagZOH(_DelayedZOH):
 
     def set_steady(self, u: float) -> None:
         """Set the state to the steady state of a constant input ``u`` (delay line filled)."""
-        self.y = self.gain * u
+        self.y = self.y_free = self.gain * u
         self._fill(u)
 
-    def set_state(self, y: float, u_history: float) -> None:
-        """Set the output to ``y`` and the delay line to the constant input ``u_history``."""
+    def set_state(self, y: float, u_history: float, *, y_free: float | None = None) -> None:
+        """Set the output to ``y``, the delay-free output to ``y_free`` (default ``y``) and the
+        delay line to the constant input ``u_history``."""
         self.y = float(y)
+        self.y_free = self.y if y_free is None else float(y_free)
         self._fill(u_history)
 
     def step(self, u: float) -> float:
+        a, b = self._a, self._b
+        self.y_free = a * self.y_free + b * u
         n = self._n
         if n == 0:
-            y = self._a * self.y + self._b * u
+            y = a * self.y + b * u
         else:
             buf = self._buf
             i = self._i
@@ -230,7 +238,7 @@ class LagZOH(_DelayedZOH):
                 i = 0
             self._i = i
             if self._frac == 0.0:
-                y = self._a * self.y + self._b * u_old
+                y = a * self.y + b * u_old
             else:
                 # u[k-d-1] acts over the first f*Ts of the sample, u[k-d] over the rest.
                 x = self._a_f * self.y + self._b_f * u_old
@@ -251,17 +259,18 @@ class IntegratingLagZOH(_DelayedZOH):
 
     States: ``v`` (= dy/dt) and ``y``. ``step(u)`` returns the output at the next sample.
     Over a hold of length ``h``: ``v+ = a v + K(1-a) u``, ``y+ = y + tau(1-a) v +
-    K(h - tau(1-a)) u`` with ``a = exp(-h/tau)``.
+    K(h - tau(1-a)) u`` with ``a = exp(-h/tau)``. ``y_free`` and ``v_free`` are the states of
+    the same model without the dead time, stepped with the same input (as in :class:`LagZOH`).
     """
 
-    __slots__ = ("v", "_c", "_c_f", "_c_1f")
+    __slots__ = ("v", "y_free", "v_free", "_c", "_c_f", "_c_1f")
 
     def __init__(self, gain: float, tau: float, ts: float, dead_time: float = 0.0) -> None:
         self.gain = float(gain)
         self.tau = float(tau)
         self.ts = float(ts)
-        self.y = 0.0
-        self.v = 0.0
+        self.y = self.y_free = 0.0
+        self.v = self.v_free = 0.0
         self._init_delay(dead_time, ts)
         f = self._frac
         self._c = self._coefficients(ts)
@@ -273,13 +282,20 @@ class IntegratingLagZOH(_DelayedZOH):
         k = self.gain
         return a, k * (1.0 - a), self.tau * (1.0 - a), k * (h - self.tau * (1.0 - a))
 
-    def set_state(self, y: float, v: float, u_history: float) -> None:
-        """Set ``y``, ``v`` and fill the delay line with the constant input ``u_history``."""
+    def set_state(self, y: float, v: float, u_history: float, *,
+                  y_free: float | None = None) -> None:
+        """Set ``y``, ``v``, the delay-free states to ``y_free`` (default ``y``) and ``v``, and
+        fill the delay line with the constant input ``u_history``."""
         self.y = float(y)
-        self.v = float(v)
+        self.v = self.v_free = float(v)
+        self.y_free = self.y if y_free is None else float(y_free)
         self._fill(u_history)
 
     def step(self, u: float) -> float:
+        a, bv, cy, dy = self._c
+        y, v = self.y_free, self.v_free
+        self.y_free = y + cy * v + dy * u
+        self.v_free = a * v + bv * u
         n = self._n
         y, v = self.y, self.v
         if n != 0:
@@ -299,8 +315,7 @@ class IntegratingLagZOH(_DelayedZOH):
                 y, v = y + cy * v + dy * u_old, a * v + bv * u_old
                 self.y, self.v = y, v
                 return y
-            u = u_old
-        a, bv, cy, dy = self._c
+            u = u_old                    # whole samples: the coefficients of one sample
         self.y = y = y + cy * v + dy * u
         self.v = a * v + bv * u
         return y

@@ -84,7 +84,7 @@ def test_fractional_dead_time_model_matches_plant_exactly(theta):
     y = 0.0
     for k in range(800):
         u = law.update(1.0, y)
-        em.append(y - law._delayed.y)
+        em.append(y - law._model.y)
         y = p.step(u)
     assert max(abs(e) for e in em) < 1e-12
 

@@ -162,7 +162,10 @@ class ControlLaw(ABC):
 
     * ``_compute(sp, pv) -> float``: the requested output at this sample, from the states at
       this sample; may advance per-sample integrators (the base closes the sample later);
-    * ``_advance(u_applied)``: move models and delay lines one sample with the applied output;
+    * ``_advance(u_applied)``: move models and delay lines one sample with the applied output
+      (by default nothing: a law without an internal model). A law whose only move is its
+      model's ``step`` binds it in the constructor, ``self._advance = self._model.step``: one
+      Python call less per sample;
     * ``_back_calculate(u_applied)``: optional; re-balance integrators when the applied output
       differs from the requested one (called from ``track`` only when ``update`` ran);
     * ``_initialize(sp, pv, u) -> float``: set states for a bumpless start and return the output
@@ -271,8 +274,8 @@ class ControlLaw(ABC):
     @abstractmethod
     def _compute(self, sp: float, pv: float) -> float: ...
 
-    @abstractmethod
-    def _advance(self, u_applied: float) -> None: ...
+    def _advance(self, u_applied: float) -> None:
+        """Move models and delay lines one sample with the applied output (here: none)."""
 
     def _back_calculate(self, u_applied: float) -> None:
         """Re-balance integrators for an applied output different from the request."""

@@ -66,8 +66,10 @@ class IMSMC(ControlLaw):
         self._sgn = model.sign
         self._inv_k = 1.0 / k
         self._c_e = tau * self.lam / k           # (tau/K) * lam
-        self._free = LagZOH(k, tau, self.ts)                       # y_m^-
-        self._delayed = LagZOH(k, tau, self.ts, model.dead_time)   # y_m
+        self._model = LagZOH(k, tau, self.ts, model.dead_time)     # y_m, and y_m^- as y_free
+        self._advance = self._model.step     # both copies move with the applied output
+        # The constants of _compute, in one tuple read per sample.
+        self._coef = (self.ts, self._sgn, self.lam, self._inv_k, self._c_e, self.kd, self.delta)
         self._integral = 0.0
         self._integral_before = 0.0
         self._e = 0.0
@@ -76,22 +78,20 @@ class IMSMC(ControlLaw):
 
     def _error(self, sp: float, pv: float, y_free: float) -> float:
         if self._predictor:
-            return sp - (y_free + (pv - self._delayed.y))
+            return sp - (y_free + (pv - self._model.y))
         return sp - pv
 
     def _compute(self, sp: float, pv: float) -> float:
-        y_free = self._free.y
-        e = sp - (y_free + (pv - self._delayed.y)) if self._predictor else sp - pv
+        ts, sgn, lam, inv_k, c_e, kd, delta = self._coef
+        model = self._model
+        y_free = model.y_free
+        e = sp - (y_free + (pv - model.y)) if self._predictor else sp - pv
         e_free = sp - y_free
         self._integral_before = integral = self._integral
-        self._integral = integral = integral + e * self.ts
-        s = self._sgn * (e_free + self.lam * integral)
+        self._integral = integral = integral + e * ts
+        s = sgn * (e_free + lam * integral)
         self._e, self._e_free, self._y_free = e, e_free, y_free
-        return y_free * self._inv_k + self._c_e * e + self.kd * s / (abs(s) + self.delta)  # sat()
-
-    def _advance(self, u_applied: float) -> None:
-        self._free.step(u_applied)
-        self._delayed.step(u_applied)
+        return y_free * inv_k + c_e * e + kd * s / (abs(s) + delta)  # sat()
 
     def _integral_for(self, u: float, y_free: float, e: float, e_free: float) -> float | None:
         """The integral that makes eq 15 return ``u``, or ``None`` if no value can."""
@@ -107,9 +107,8 @@ class IMSMC(ControlLaw):
         self._integral = self._integral_before if i is None else i
 
     def _initialize(self, sp: float, pv: float, u: float) -> float:
-        self._free.set_steady(u)
-        self._delayed.set_steady(u)
-        y_free = self._free.y
+        self._model.set_steady(u)
+        y_free = self._model.y_free
         e = self._error(sp, pv, y_free)
         e_free = sp - y_free
         i = self._integral_for(u, y_free, e, e_free)
@@ -122,8 +121,7 @@ class IMSMC(ControlLaw):
         return y_free * self._inv_k + self._c_e * e + self.kd * sat(s, self.delta)
 
     def _reset(self) -> None:
-        self._free.set_steady(0.0)
-        self._delayed.set_steady(0.0)
+        self._model.set_steady(0.0)
         self._integral = self._integral_before = 0.0
 
     def describe(self) -> dict:

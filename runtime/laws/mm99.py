@@ -78,26 +78,32 @@ class DelayedIntegratorZOH:
     ``step(u)`` holds ``u`` over the next sample (after the dead time) and returns the output
     at the next sample instant. With ``L = (d + f) Ts`` the delayed input is ``u[k-d-1]`` for
     the first ``f Ts`` of the sample and ``u[k-d]`` for the rest, integrated exactly.
+    ``y_free`` is the output of the same integrator without the dead time, stepped with the
+    same input (as in :class:`runtime.models.LagZOH`).
     """
 
-    __slots__ = ("gain", "ts", "y", "_delay", "_frac", "_c_old", "_c_new")
+    __slots__ = ("gain", "ts", "y", "y_free", "_delay", "_frac", "_c_old", "_c_new", "_c_free")
 
     def __init__(self, gain: float, ts: float, dead_time: float = 0.0) -> None:
         self.gain = float(gain)
         self.ts = float(ts)
-        self.y = 0.0
+        self.y = self.y_free = 0.0
         d, f = split_dead_time(dead_time, ts)
         self._frac = f
         self._c_old = self.gain * f * self.ts
         self._c_new = self.gain * (1.0 - f) * self.ts
+        self._c_free = self.gain * self.ts
         self._delay = DelayLine(d + (1 if f > 0.0 else 0))
 
-    def set_state(self, y: float, u_history: float) -> None:
-        """Set the output to ``y`` and the delay line to the constant input ``u_history``."""
+    def set_state(self, y: float, u_history: float, *, y_free: float | None = None) -> None:
+        """Set the output to ``y``, the delay-free output to ``y_free`` (default ``y``) and
+        the delay line to the constant input ``u_history``."""
         self.y = float(y)
+        self.y_free = self.y if y_free is None else float(y_free)
         self._delay.fill(u_history)
 
     def step(self, u: float) -> float:
+        self.y_free += self._c_free * u
         if self._frac == 0.0:
             self.y += self._c_new * self._delay.pop_push(u)
         else:
@@ -143,14 +149,15 @@ class MM99(ControlLaw):
         self._ko = self._sgn * self.ko
         self._kod = self._ko * self.td / self.derivative_filter
         self._a_f = math.exp(-self.ts / self.derivative_filter)
+        # y_m, and y_m^- as y_free
         if self.predictor == "ipdt":
             self.predictor_dead_time = model.dead_time + model.tau
-            self._free = DelayedIntegratorZOH(k, self.ts)
-            self._delayed = DelayedIntegratorZOH(k, self.ts, self.predictor_dead_time)
+            self._model = DelayedIntegratorZOH(k, self.ts, self.predictor_dead_time)
         else:
             self.predictor_dead_time = model.dead_time
-            self._free = IntegratingLagZOH(k, model.tau, self.ts)
-            self._delayed = IntegratingLagZOH(k, model.tau, self.ts, model.dead_time)
+            self._model = IntegratingLagZOH(k, model.tau, self.ts, model.dead_time)
+        # The constants of _compute, in one tuple read per sample.
+        self._coef = (self._a_f, 1.0 - self._a_f, self._ko, self._kod, self._kr)
         self._ef = 0.0      # e_m through 1/(Tf s + 1)
         self._u_d = 0.0     # disturbance part of the last output (held in manual)
 
@@ -160,26 +167,23 @@ class MM99(ControlLaw):
         return self._u_d
 
     def _compute(self, sp: float, pv: float) -> float:
-        e_m = pv - self._delayed.y
+        a_f, b_f, ko, kod, kr = self._coef
+        model = self._model
+        e_m = pv - model.y
         ef = self._ef
-        self._ef = self._a_f * ef + (1.0 - self._a_f) * e_m
-        u_d = self._ko * e_m + self._kod * (e_m - ef)
+        self._ef = a_f * ef + b_f * e_m
+        u_d = ko * e_m + kod * (e_m - ef)
         self._u_d = u_d
-        return self._kr * (sp - self._free.y - e_m) - u_d
+        return kr * (sp - model.y_free - e_m) - u_d
 
     def _advance(self, u_applied: float) -> None:
-        u_r = u_applied + self._u_d
-        self._free.step(u_r)
-        self._delayed.step(u_r)
+        self._model.step(u_applied + self._u_d)
 
     def _set_models(self, y_free: float, y_delayed: float, u_r: float) -> None:
-        v = self.model.gain * u_r
         if self.predictor == "ipdt":
-            self._free.set_state(y_free, u_r)
-            self._delayed.set_state(y_delayed, u_r)
+            self._model.set_state(y_delayed, u_r, y_free=y_free)
         else:
-            self._free.set_state(y_free, v, u_r)
-            self._delayed.set_state(y_delayed, v, u_r)
+            self._model.set_state(y_delayed, self.model.gain * u_r, u_r, y_free=y_free)
 
     def _initialize(self, sp: float, pv: float, u: float) -> float:
         # The model ramps with a constant input u_r0 (the set-point path's next output), so
@@ -191,10 +195,10 @@ class MM99(ControlLaw):
         y_free = sp - u_r0 / self._kr - e_m0
         y_delayed = y_free - k * lp * u_r0
         self._set_models(y_free, y_delayed, u_r0)
-        e_m = pv - self._delayed.y
+        e_m = pv - self._model.y
         self._ef = e_m                        # no derivative at the next sample
         self._u_d = self._ko * e_m
-        return self._kr * (sp - self._free.y - e_m) - self._u_d
+        return self._kr * (sp - self._model.y_free - e_m) - self._u_d
 
     def _reset(self) -> None:
         self._set_models(0.0, 0.0, 0.0)

@@ -180,8 +180,8 @@ class PID(ControlLaw):
         self._de = de
         return pd + i
 
-    def _advance(self, u_applied: float) -> None:
-        """Nothing to move: the PID has no model; its states advanced in ``_compute``."""
+    # _advance: the base's, nothing to move: the PID has no model; its states advanced in
+    # _compute.
 
     def _back_calculate(self, u_applied: float) -> None:
         if not self._integrating:

@@ -123,22 +123,26 @@ class ClassicSMC(ControlLaw):
         self._integral_before = 0.0
         self._pre = 0.0           # U_C of the open sample
         self._s_rest = 0.0        # S without the integral term (sign(K) applied later)
+        # The constants of _compute, in one tuple read per sample.
+        self._coef = (self._inv_tf, self._a_f, 1.0 - self._a_f, self.ts, self.lam1, self._sgn,
+                      self.lam0, self._inv_k, self._c_dx, self._c_e, self.kd, self.delta)
 
     def _compute(self, sp: float, pv: float) -> float:
-        dx = (pv - self._xf) * self._inv_tf
-        self._xf = self._a_f * self._xf + (1.0 - self._a_f) * pv
+        inv_tf, a_f, b_f, ts, lam1, sgn, lam0, inv_k, c_dx, c_e, kd, delta = self._coef
+        xf = self._xf
+        dx = (pv - xf) * inv_tf
+        self._xf = a_f * xf + b_f * pv
         e = sp - pv
-        self._integral_before = self._integral
-        self._integral += e * self.ts
-        s_rest = self.lam1 * e - dx
-        s = self._sgn * (s_rest + self.lam0 * self._integral)
-        pre = pv * self._inv_k + self._u_op + self._c_dx * dx + self._c_e * e
+        self._integral_before = integral = self._integral
+        self._integral = integral = integral + e * ts
+        s_rest = lam1 * e - dx
+        s = sgn * (s_rest + lam0 * integral)
+        pre = pv * inv_k + self._u_op + c_dx * dx + c_e * e
         self._pre, self._s_rest = pre, s_rest
-        return pre + self.kd * sat(s, self.delta)
+        return pre + kd * (s / (abs(s) + delta))             # sat()
 
-    def _advance(self, u_applied: float) -> None:
-        # No internal model: the filter and the integral advance in _compute.
-        pass
+    # _advance: the base's, nothing to move: no internal model; the filter and the integral
+    # advance in _compute.
 
     def _integral_for(self, u: float, pre: float, s_rest: float) -> float | None:
         """The integral that makes the law return ``u``, or ``None`` if no value can."""

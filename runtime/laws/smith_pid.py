@@ -61,33 +61,28 @@ class SmithPID(ControlLaw):
         super().__init__(model, ts, bumpless_time=bumpless_time)
         self.pid = PID(model, ts, **pid)
         k, tau = model.gain, model.tau
-        self._free = LagZOH(k, tau, self.ts)                        # y_m^-
-        self._delayed = LagZOH(k, tau, self.ts, model.dead_time)    # y_m
+        self._model = LagZOH(k, tau, self.ts, model.dead_time)     # y_m, and y_m^- as y_free
+        self._advance = self._model.step     # both copies move with the applied output
         self._pid_compute = self.pid._compute
 
     def _compute(self, sp: float, pv: float) -> float:
-        return self._pid_compute(sp, self._free.y + (pv - self._delayed.y))
-
-    def _advance(self, u_applied: float) -> None:
-        self._free.step(u_applied)
-        self._delayed.step(u_applied)
+        model = self._model
+        return self._pid_compute(sp, model.y_free + (pv - model.y))
 
     def _back_calculate(self, u_applied: float) -> None:
         self.pid._back_calculate(u_applied)
 
     def _initialize(self, sp: float, pv: float, u: float) -> float:
-        self._free.set_steady(u)
-        self._delayed.set_steady(u)
-        return self.pid._initialize(sp, self._free.y + (pv - self._delayed.y), u)
+        self._model.set_steady(u)
+        return self.pid._initialize(sp, self.predicted_pv(pv), u)
 
     def _reset(self) -> None:
-        self._free.set_steady(0.0)
-        self._delayed.set_steady(0.0)
+        self._model.set_steady(0.0)
         self.pid.reset()
 
     def predicted_pv(self, pv: float) -> float:
         """``y_p = y_m^- + (y - y_m)``, the PV the PID sees for measurement ``pv`` now."""
-        return self._free.y + (pv - self._delayed.y)
+        return self._model.y_free + (pv - self._model.y)
 
     def describe(self) -> dict:
         d = super().describe()

@@ -101,8 +101,7 @@ class SPSMC(ControlLaw):
         self._ko = self.ko * model.sign        # eq 34's Ko carries the sign of K
         self._c_v = (1.0 - tau * self.lam1) / k
         self._c_e = tau * self.lam0 / k
-        self._free = IntegratingLagZOH(k, tau, self.ts)
-        self._delayed = IntegratingLagZOH(k, tau, self.ts, model.dead_time)
+        self._model = IntegratingLagZOH(k, tau, self.ts, model.dead_time)  # y_m; y_m^-, v free
         # Filtered derivative of e_m, exact ZOH of s/(Tf s + 1) on a sampled input:
         #   D = a D_prev + (1 - a) (e_m - e_m_prev)/Ts, a = exp(-Ts/Tf)
         tf = self.tau_d / self.derivative_filter_n
@@ -115,32 +114,36 @@ class SPSMC(ControlLaw):
         self._u_d = 0.0
         self._e = 0.0
         self._v = 0.0
+        # The constants of _compute, in one tuple read per sample. sign(K) of eq 29 is carried
+        # by KD: sign(K) KD sat(S') == KD sat(sign(K) S') exactly (sat is odd, and negation is
+        # exact in floating point), one multiplication less per sample.
+        self._coef = (self._df_a, self._df_b, self._ko, self.tau_d, self.ts, self.lam1,
+                      self.lam0, self._c_v, self._c_e, self._sgn * self.kd, self.delta)
 
     def _error(self, sp: float, y_free: float, em: float) -> float:
         return sp - (y_free + em) if self._predictor else sp - y_free
 
     def _compute(self, sp: float, pv: float) -> float:
-        free = self._free
-        y_free, v = free.y, free.v
-        em = pv - self._delayed.y
+        df_a, df_b, ko, tau_d, ts, lam1, lam0, c_v, c_e, skd, delta = self._coef
+        model = self._model
+        y_free, v = model.y_free, model.v_free
+        em = pv - model.y
         prev = self._em_prev
         if prev is None:
             prev = em
-        self._d_em = d_em = self._df_a * self._d_em + self._df_b * (em - prev)
+        self._d_em = d_em = df_a * self._d_em + df_b * (em - prev)
         self._em_prev = em
-        u_d = self._ko * (em + self.tau_d * d_em)
+        u_d = ko * (em + tau_d * d_em)
         e = sp - (y_free + em) if self._predictor else sp - y_free
         self._integral_before = integral = self._integral
-        self._integral = integral = integral + e * self.ts
-        s = self._sgn * (self.lam1 * e + self.lam0 * integral - v)
-        u_r = self._c_v * v + self._c_e * e + self.kd * s / (abs(s) + self.delta)   # sat()
+        self._integral = integral = integral + e * ts
+        s = lam1 * e + lam0 * integral - v                    # S/sign(K), eq 29
+        u_r = c_v * v + c_e * e + skd * s / (abs(s) + delta)  # eq 28, sat() inline
         self._u_d, self._e, self._v = u_d, e, v
         return u_r - u_d
 
     def _advance(self, u_applied: float) -> None:
-        u_r = u_applied + self._u_d
-        self._free.step(u_r)
-        self._delayed.step(u_r)
+        self._model.step(u_applied + self._u_d)
 
     def _integral_for(self, u_r: float, v: float, e: float) -> float | None:
         if self.kd == 0.0:
@@ -161,8 +164,7 @@ class SPSMC(ControlLaw):
         # transfer bias does.
         em = -u / self._ko if self._ko != 0.0 else 0.0
         y_model = pv - em
-        self._free.set_state(y_model, 0.0, 0.0)
-        self._delayed.set_state(y_model, 0.0, 0.0)
+        self._model.set_state(y_model, 0.0, 0.0)
         self._d_em = 0.0
         self._em_prev = em
         u_d = self._ko * em
@@ -176,8 +178,7 @@ class SPSMC(ControlLaw):
         return self._c_e * e + self.kd * sat(s, self.delta) - u_d
 
     def _reset(self) -> None:
-        self._free.set_state(0.0, 0.0, 0.0)
-        self._delayed.set_state(0.0, 0.0, 0.0)
+        self._model.set_state(0.0, 0.0, 0.0)
         self._d_em = 0.0
         self._em_prev = None
         self._integral = self._integral_before = 0.0

@@ -80,8 +80,8 @@ class TDSMC(ControlLaw):
         self._gain_s = self.ks * model.sign
         self._inv_k = 1.0 / k
         self._tau_k = tau / k
-        self._free = LagZOH(k, tau, self.ts)
-        self._delayed = LagZOH(k, tau, self.ts, model.dead_time)
+        self._model = LagZOH(k, tau, self.ts, model.dead_time)     # y_m, and y_m^- as y_free
+        self._advance = self._model.step     # both copies move with the applied output
         self._use_drdt = setpoint_derivative == "filtered"
         # Filtered derivative, backward Euler: D = (Tf D_prev + (r - r_prev)) / (Tf + Ts)
         self._df_a = self.setpoint_filter / (self.setpoint_filter + self.ts)
@@ -98,40 +98,34 @@ class TDSMC(ControlLaw):
         return self._drdt
 
     def _compute(self, sp: float, pv: float) -> float:
-        y_free = self._free.y
-        e1 = sp - (y_free + (pv - self._delayed.y))
+        model = self._model
+        y_free = model.y_free
+        e1 = sp - (y_free + (pv - model.y))
         s = self._gain_s * e1
-        u = y_free * self._inv_k + self.kd * sat(s, self.delta)
+        u = y_free * self._inv_k + self.kd * (s / (abs(s) + self.delta))    # sat()
         if self._use_drdt:
             u += self._tau_k * self._setpoint_rate(sp)
         return u
 
-    def _advance(self, u_applied: float) -> None:
-        self._free.step(u_applied)
-        self._delayed.step(u_applied)
-
     def _initialize(self, sp: float, pv: float, u: float) -> float:
         # Delayed model at the steady state of u; the delay-free model output is the one free
         # state: solve eq 21 for it (monotone in y_m^-), so the next update returns u exactly.
-        self._delayed.set_steady(u)
-        self._free.set_steady(u)
+        self._model.set_steady(u)
         self._drdt = 0.0
         self._sp_prev = sp
         k = self.model.gain
-        c = sp - (pv - self._delayed.y)          # e_1 = c - y_m^-
+        c = sp - (pv - self._model.y)            # e_1 = c - y_m^-
 
         def residual(y: float) -> float:
             return y * self._inv_k + self.kd * sat(self._gain_s * (c - y), self.delta) - u
 
         # |KD * sat| < KD, so the root lies where |y/K - u| < KD: the ends below bracket it.
         lo, hi = sorted((k * (u - self.kd) - abs(k), k * (u + self.kd) + abs(k)))
-        self._free.set_state(solve_bracketed(residual, lo, hi), u)
-        y_free = self._free.y
+        self._model.y_free = y_free = solve_bracketed(residual, lo, hi)
         return y_free * self._inv_k + self.kd * sat(self._gain_s * (c - y_free), self.delta)
 
     def _reset(self) -> None:
-        self._free.set_steady(0.0)
-        self._delayed.set_steady(0.0)
+        self._model.set_steady(0.0)
         self._drdt = 0.0
         self._sp_prev = None
 
