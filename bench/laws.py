@@ -3,8 +3,8 @@
 For each law: the time of one ``update(sp, pv)`` followed by ``track(u)`` (what the runtime
 does every scan; a law's models advance in one or the other), divided by the time of one
 ``simple_pid.PID.__call__(pv, dt)`` measured in the same run. Reported as ratios (the figure
-that transfers between machines) and nanoseconds (which do not). Goals: PID <= 1.0x,
-SMC laws <= 1.5x.
+that transfers between machines) and nanoseconds (which do not). Goals (issue 17): every
+law <= 1.0x, the PID <= 0.5x.
 
 Method: each candidate runs a closed loop against a cheap first-order plant (so the law sees
 changing inputs, not a constant that a branch predictor would love), in ``--rounds`` rounds
@@ -123,7 +123,7 @@ def run(samples: int, rounds: int) -> dict:
                "ratio_to_simple_pid": round((best[name] - plant) / base, 3)}
         for name in laws
     }
-    goals = {name: (1.0 if name == "pid" else 1.5) for name in ("pid", "imsmc", "tdsmc", "spsmc")}
+    goals = {name: (0.5 if name == "pid" else 1.0) for name in CASES}
     return {
         "benchmark": "laws",
         "python": platform.python_version(),

@@ -82,6 +82,7 @@ class IMC(ControlLaw):
         self._c_w = r / k                  # direct term on w
         self._c_x = (1.0 - r) / k          # term on the lag state x
         self._a = math.exp(-self.ts / self.tau_f)
+        self._b = 1.0 - self._a
         self._delayed = LagZOH(k, model.tau, self.ts, model.dead_time)   # y_m
         self._x = 0.0
         self._w = 0.0
@@ -93,7 +94,7 @@ class IMC(ControlLaw):
 
     def _advance(self, u_applied: float) -> None:
         self._delayed.step(u_applied)
-        self._x = self._a * self._x + (1.0 - self._a) * self._w
+        self._x = self._a * self._x + self._b * self._w
 
     def _initialize(self, sp: float, pv: float, u: float) -> float:
         self._delayed.set_steady(u)
