@@ -9,8 +9,14 @@ law <= 1.0x, the PID <= 0.5x.
 Method: each candidate runs a closed loop against a cheap first-order plant (so the law sees
 changing inputs, not a constant that a branch predictor would love), in ``--rounds`` rounds
 interleaved with the baseline; the best round per candidate is kept (the usual estimator for
-CPU cost on a shared machine: noise only adds time). The plant's own cost is measured the
+CPU cost on a shared machine: noise only adds time). Many short rounds (default 35 x 20,000
+samples, about 15 ms each) rather than a few long ones: on a loaded machine a 100 ms round
+rarely escapes a preemption, a 15 ms one often does. The plant's own cost is measured the
 same way and subtracted from every figure.
+
+The figure of a law includes the base class's ``update``/``track`` protocol (two calls from the
+loop, two into the law, the open-sample and transfer-bias bookkeeping); it is measured on its
+own as ``protocol``, a law that computes only ``sp - pv``: the floor under every law.
 
     python bench/laws.py [--samples N] [--rounds R] [--json]
 """
@@ -28,6 +34,7 @@ import time
 from simple_pid import PID as SimplePID
 
 from runtime.laws import create_law
+from runtime.laws.base import ControlLaw
 from runtime.models import FOPTD, IFOPTD
 
 TS = 0.1
@@ -43,6 +50,21 @@ CASES = {
     "smith_pid": ("foptd", None),
     "mm99": ("ifoptd", None),
 }
+
+
+class _Protocol(ControlLaw):
+    """The base class's update/track protocol around a law that computes only ``sp - pv``."""
+
+    kind = "protocol"
+
+    def _compute(self, sp: float, pv: float) -> float:
+        return sp - pv
+
+    def _initialize(self, sp: float, pv: float, u: float) -> float:
+        return u
+
+    def _reset(self) -> None:
+        pass
 
 
 def _model(kind: str):
@@ -105,6 +127,7 @@ def run(samples: int, rounds: int) -> dict:
             laws[name] = _make(name)
         except Exception as exc:  # report, never hide, a law that is not available
             skipped[name] = f"{type(exc).__name__}: {exc}"
+    laws["protocol"] = _Protocol(_model("foptd"), TS)
     best = {name: math.inf for name in ["plant", "simple_pid", *laws]}
     gc.disable()
     try:
@@ -123,6 +146,7 @@ def run(samples: int, rounds: int) -> dict:
                "ratio_to_simple_pid": round((best[name] - plant) / base, 3)}
         for name in laws
     }
+    protocol = results.pop("protocol")
     goals = {name: (0.5 if name == "pid" else 1.0) for name in CASES}
     return {
         "benchmark": "laws",
@@ -132,6 +156,7 @@ def run(samples: int, rounds: int) -> dict:
         "rounds": rounds,
         "simple_pid_ns_per_call": round(base, 1),
         "laws": results,
+        "protocol": protocol,
         "goals": {k: {"max_ratio": v,
                       "met": (results[k]["ratio_to_simple_pid"] <= v) if k in results else None}
                   for k, v in goals.items()},
@@ -141,8 +166,8 @@ def run(samples: int, rounds: int) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--samples", type=int, default=100_000)
-    p.add_argument("--rounds", type=int, default=7)
+    p.add_argument("--samples", type=int, default=20_000)
+    p.add_argument("--rounds", type=int, default=35)
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = p.parse_args(argv)
     r = run(args.samples, args.rounds)
@@ -156,6 +181,9 @@ def main(argv: list[str] | None = None) -> int:
         g = r["goals"].get(name)
         goal = "" if g is None else f"<= {g['max_ratio']:.1f}x {'met' if g['met'] else 'NOT met'}"
         print(f"{name:<10} {v['ns_per_sample']:>10.0f} {v['ratio_to_simple_pid']:>13.2f}  {goal}")
+    v = r["protocol"]
+    print(f"{'protocol':<10} {v['ns_per_sample']:>10.0f} {v['ratio_to_simple_pid']:>13.2f}  "
+          "(update + track of a law computing sp - pv: in every figure above)")
     for name, why in r["skipped"].items():
         print(f"{name:<10} skipped: {why}")
     return 0
