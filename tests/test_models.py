@@ -75,3 +75,36 @@ def test_set_steady_is_a_fixed_point():
     m.set_steady(0.4)
     for _ in range(50):
         assert m.step(0.4) == pytest.approx(0.8, abs=1e-15)
+
+
+@pytest.mark.parametrize("theta", [0.0, 0.3, 0.33, 5.68])
+@pytest.mark.parametrize("integrating", [False, True])
+def test_y_free_is_the_delay_free_model_to_the_last_bit(theta, integrating):
+    """``y_free`` (and ``v_free``) of a model with dead time step exactly as the same model
+    without it: the laws read the Smith predictor's two copies from one object."""
+    cls = IntegratingLagZOH if integrating else LagZOH
+    both, free = cls(-1.7, 0.9, 0.1, theta), cls(-1.7, 0.9, 0.1)
+    if integrating:
+        both.set_state(0.2, 0.05, 0.4, y_free=-0.3)
+        free.set_state(-0.3, 0.05, 0.0)
+    else:
+        both.set_state(0.2, 0.4, y_free=-0.3)
+        free.set_state(-0.3, 0.0)
+    for k in range(200):
+        u = math.sin(0.07 * k) + (0.5 if k % 37 < 5 else 0.0)
+        both.step(u)
+        assert both.y_free.hex() == free.step(u).hex()
+        if integrating:
+            assert both.v_free.hex() == free.v.hex()
+
+
+def test_mm99_integrator_y_free_is_the_delay_free_integrator():
+    from runtime.laws.mm99 import DelayedIntegratorZOH
+
+    both, free = DelayedIntegratorZOH(0.8, 0.1, 2.06), DelayedIntegratorZOH(0.8, 0.1)
+    both.set_state(1.0, 0.3, y_free=0.25)
+    free.set_state(0.25, 0.0)
+    for k in range(100):
+        u = math.cos(0.11 * k)
+        both.step(u)
+        assert both.y_free.hex() == free.step(u).hex()
