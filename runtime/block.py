@@ -52,7 +52,10 @@ holds the last output and raises ``law_fault``.
 Cascade: a block in CASCADE takes its SP from ``sp_source`` (another loop's output or an
 input). While a secondary is not in CASCADE, its primary is put in *output tracking* (its
 output follows the secondary's SP), so closing the cascade is bumpless too. A bad cascade
-source sheds the secondary to AUTO at its last SP.
+source sheds the secondary to AUTO at its last SP. A ratio station (``ratio``,
+:mod:`runtime.ratio`) is a loop's cascade source too: in CASCADE its SP is ``ratio * wild +
+bias``; outside CASCADE the ratio tracks the SP (bumpless close); a bad wild flow sheds the
+loop to AUTO as a bad cascade source does.
 
 External output tracking (``track_output``, set per scan by the executive from a loop's
 ``track`` input, :mod:`runtime.track`): while another controller drives the final element (a
@@ -81,6 +84,7 @@ from runtime.feedforward import FeedforwardConfig, LeadLag
 from runtime.laws import create_law
 from runtime.laws.base import ControlLaw
 from runtime.models import ProcessModel
+from runtime.ratio import RatioConfig, RatioStation
 
 
 class Mode(str, enum.Enum):
@@ -190,6 +194,8 @@ class LoopConfig:
         gap: control gap (PV units, 0: none): in AUTO/CASCADE, while ``|SP - PV| <= gap`` the
             law's share of the output is held (the law is told the held output, so nothing
             integrates inside the gap); a feedforward term still acts.
+        ratio: ratio station (:mod:`runtime.ratio`; ``None``: none), the loop's cascade SP
+            source; its wild-flow sample is set per scan in :attr:`LoopBlock.ratio_sample`.
     """
 
     name: str
@@ -216,6 +222,7 @@ class LoopConfig:
     ff: FeedforwardConfig | None = None
     gap: float = 0.0
     description: str = ""
+    ratio: RatioConfig | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "bad_pv_action", BadPVAction(self.bad_pv_action))
@@ -301,6 +308,9 @@ class LoopBlock:
         self.ff_term = 0.0
         self._ff = LeadLag(c.ff, self.period) if c.ff is not None else None
         self._ff_running = False
+        # ratio station (runtime.ratio): the wild-flow sample, set per scan by the executive
+        self.ratio_sample: tuple[float, Quality] = (math.nan, Quality.BAD)
+        self.ratio = RatioStation(c.ratio) if c.ratio is not None else None
         self._term_prev = 0.0         # the feedforward term of the last execution
         self.in_gap = False           # the last execution held the law's share (control gap)
         self.watchdog_tripped = False
@@ -381,6 +391,24 @@ class LoopBlock:
             return False, "set point comes from the cascade source in CASCADE mode"
         self.sp_target = v
         return True, f"set point {value}"
+
+    def set_ratio(self, value: float) -> tuple[bool, str]:
+        """The ratio of the loop's ratio station (:mod:`runtime.ratio`), in CASCADE only
+        (outside it the ratio follows the SP), within the configured limits."""
+        rs = self.ratio
+        if rs is None:
+            return False, f"loop {self.name} has no ratio station"
+        v, why = _command_number("ratio", value)
+        if v is None:
+            return False, why
+        lo, hi = rs.config.limits
+        if not lo <= v <= hi:
+            return False, f"ratio {value} outside [{lo:g}, {hi:g}]"
+        if self.mode is not Mode.CASCADE:
+            return False, ("the ratio follows the set point outside CASCADE mode: set the SP, "
+                           "or switch to CASCADE first")
+        rs.ratio = v
+        return True, f"ratio {value}"
 
     def set_output(self, value: float) -> tuple[bool, str]:
         c = self.config
@@ -544,7 +572,12 @@ class LoopBlock:
                 self._bad_left -= 1
                 grace = delayed = True      # held, bad_pv raised: not yet the fallback
 
-        # set point: cascade source, or PV tracking in MANUAL; then the ramp
+        # set point: cascade source (a ratio station's SP), or PV tracking in MANUAL; the ramp
+        rs = self.ratio
+        if rs is not None:
+            w, wq = self.ratio_sample
+            rs.observe(w, wq is _GOOD)
+            cascade_sp, cascade_quality = rs.sp, (_GOOD if rs.good else Quality.BAD)
         if mode is _CASCADE:
             if cascade_sp is not None and cascade_quality is _GOOD and cascade_sp - cascade_sp == 0.0:
                 self.sp_target = self._clamp_sp(cascade_sp)
@@ -553,10 +586,14 @@ class LoopBlock:
             else:
                 self.mode = mode = Mode.AUTO
                 alarms.set("cascade_source_bad", True, now,
-                           "cascade set-point source is bad: shed to AUTO")
+                           "cascade set-point source is bad: shed to AUTO" if rs is None else
+                           f"wild flow {rs.config.input} is {self.ratio_sample[1].value} (value "
+                           f"{self.ratio_sample[0]!r}): shed to AUTO at SP {self.sp_target:.6g}")
         elif mode is _MANUAL and c.sp_track_pv_in_manual and good:
             self.sp_target = self._clamp_sp(self.pv)
             self.sp = self.sp_target
+        if rs is not None and mode is not _CASCADE:
+            rs.track(self.sp_target)
         d = self.sp_target - self.sp
         step = self._sp_step
         if d > step:
@@ -719,11 +756,14 @@ class LoopBlock:
         """Plain data: the loop's state; ``alarms`` the active alarm names, ``alarm_states``
         every alarm raised since start (name -> active, acknowledged, since (scan s),
         message of its last activation); ``ff`` (a loop with feedforward only): its input,
-        the term in the output (OP units) and whether the input is good."""
+        the term in the output (OP units) and whether the input is good; ``ratio`` (a loop
+        with a ratio station only): :meth:`runtime.ratio.RatioStation.status`."""
         st = self._status()
         if self._ff is not None:
             st["ff"] = {"input": self.config.ff.input, "term": self.ff_term,  # type: ignore[union-attr]
                         "good": self._ff_running}
+        if self.ratio is not None:
+            st["ratio"] = self.ratio.status()
         return st
 
     def _status(self) -> dict:
@@ -748,22 +788,30 @@ class LoopBlock:
         """What survives a restart: mode, set point, manual output, the last output ``op``,
         the law's model and tuning in service, and (``configured``) the model and tuning the
         configuration gave, so that a warm start can tell an online change from an edited
-        configuration. ``configured`` is computed once and shared between calls: read only."""
-        return {"mode": self.mode.value, "sp": self.sp_target, "manual_op": self.manual_op,
-                "op": self.op, "tuning": dict(self.law_spec.tuning),
-                "model": self.law_spec.model.to_dict(),
-                "configured": self._configured_fp}
+        configuration. ``configured`` is computed once and shared between calls: read only.
+        A loop with a ratio station also retains its ``ratio``."""
+        st = {"mode": self.mode.value, "sp": self.sp_target, "manual_op": self.manual_op,
+              "op": self.op, "tuning": dict(self.law_spec.tuning),
+              "model": self.law_spec.model.to_dict(),
+              "configured": self._configured_fp}
+        if self.ratio is not None:
+            st["ratio"] = self.ratio.ratio
+        return st
 
     def retained_key(self) -> tuple:
         """The settings of :meth:`retained` an operator or the runtime changes (mode, SP
         target, manual output, law in service, configured law), cheap to compare every scan:
         two equal keys mean equal :meth:`retained` apart from the automatic values, ``op`` and,
         while it follows a signal (CASCADE, or MANUAL with ``sp_track_pv_in_manual``), ``sp``.
-        The laws are the :class:`LawSpec` objects (equal when identical, else by value)."""
+        The laws are the :class:`LawSpec` objects (equal when identical, else by value). A
+        ratio station's ratio is the operator's in CASCADE (in the key), else it follows."""
         mode = self.mode
         follows = mode is _CASCADE or (mode is _MANUAL and self.config.sp_track_pv_in_manual)
-        return (mode, None if follows else self.sp_target, self.manual_op, self.law_spec,
-                self._configured_law)
+        key = (mode, None if follows else self.sp_target, self.manual_op, self.law_spec,
+               self._configured_law)
+        if self.ratio is not None and mode is _CASCADE:
+            key += (self.ratio.ratio,)
+        return key
 
     def restore(self, state: dict) -> list[str]:
         """Warm start from :meth:`retained`; returns warnings for values that were refused."""
@@ -803,6 +851,14 @@ class LoopBlock:
                 setattr(self, key, float(v))
             else:
                 warnings.append(f"{self.name}: retained {key} {v} outside limits; ignored")
+        if self.ratio is not None and "ratio" in state:
+            v, lo_hi = state["ratio"], self.ratio.config.limits
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) \
+                    and lo_hi[0] <= v <= lo_hi[1]:
+                self.ratio.ratio = float(v)
+            else:
+                warnings.append(f"{self.name}: retained ratio {v!r} is not a number within "
+                                f"[{lo_hi[0]:g}, {lo_hi[1]:g}]; ignored")
         try:
             mode = Mode(state.get("mode", self.mode.value))
         except ValueError:

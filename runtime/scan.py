@@ -227,7 +227,8 @@ def _short(value, limit: int = 80) -> str:
 class Command:
     """A change requested by an interface; applied at the start of the next scan.
 
-    ``action``: ``mode`` (value: manual/auto/cascade), ``sp``, ``output``, ``tuning``
+    ``action``: ``mode`` (value: manual/auto/cascade), ``sp``, ``output``, ``ratio`` (a
+    ratio station's ratio, :mod:`runtime.ratio`), ``tuning``
     (value: dict), ``model`` (value: ``{"model": {kind, gain, tau, dead_time}, "tuning":
     {...}}``, both replaced together), ``ack`` (value: alarm name or None); with ``loop``
     None, ``reload`` (value: a :class:`runtime.online_change.Plan`, applied whole).
@@ -390,6 +391,9 @@ class Executive:
         # feedforward inputs (runtime.feedforward): (block, disturbance signal)
         self._ffs = [(b.block, b.block.config.ff.input) for b in self.loops
                      if b.block.config.ff is not None]
+        # ratio stations' wild flows (runtime.ratio): (block, wild-flow signal)
+        self._wilds = [(b.block, b.block.config.ratio.input) for b in self.loops
+                       if b.block.config.ratio is not None]
         self.heartbeats = list(heartbeats)
         #: the live bump test (runtime.commission.live), for the interfaces' snapshot
         self.bumptest = None
@@ -461,9 +465,13 @@ class Executive:
                                  f"task {task.name!r} period {expected} s")
             if b.pv not in inputs:
                 raise ValueError(f"loop {n}: PV signal {b.pv!r} is not an input of any driver")
-            ff = b.block.config.ff
+            ff, ratio = b.block.config.ff, b.block.config.ratio
+            if ratio is not None and b.sp_source is not None:
+                raise ValueError(f"loop {n}: a ratio station and sp_source {b.sp_source!r}: "
+                                 "one cascade set-point source")
             for what, sig in (("track", b.track), ("track_active", b.track_active),
-                              ("feedforward input", ff.input if ff is not None else None)):
+                              ("feedforward input", ff.input if ff is not None else None),
+                              ("ratio input", ratio.input if ratio is not None else None)):
                 if sig is not None and sig not in inputs:
                     raise ValueError(f"loop {n}: {what} signal {sig!r} is not an input of "
                                      "any driver")
@@ -536,12 +544,15 @@ class Executive:
             return False, f"unknown loop {cmd.loop!r}"
         try:
             if cmd.action == "mode":
-                has_src = any(b.block is block and b.sp_source for b in self.loops)
+                has_src = block.ratio is not None or any(b.block is block and b.sp_source
+                                                         for b in self.loops)
                 return block.set_mode(str(cmd.value), cascade_available=has_src)
             if cmd.action == "sp":          # the block refuses non-numbers itself (bools too)
                 return block.set_sp(cmd.value)
             if cmd.action == "output":
                 return block.set_output(cmd.value)
+            if cmd.action == "ratio":
+                return block.set_ratio(cmd.value)
             if cmd.action == "tuning":
                 if not isinstance(cmd.value, dict):
                     return False, "tuning must be a mapping of parameter names to values"
@@ -641,6 +652,9 @@ class Executive:
         for block, signal in self._ffs:
             d = image.get(signal, _MISSING)
             block.ff_sample = (d.value, d.quality)
+        for block, signal in self._wilds:
+            w = image.get(signal, _MISSING)
+            block.ratio_sample = (w.value, w.quality)
         due = {name for name, task in self.tasks.items() if k % task.divisor == task.phase}
         # per-loop CPU time is sampled on one scan in 16 (two clock reads per loop otherwise)
         timed = (k & 15) == 0

@@ -113,7 +113,7 @@ FAULT_DOMAINS: dict[str, dict[str, dict[str, bool]]] = {
     "actuator": ACTUATOR_FAULTS,
     "transport": TRANSPORT_FAULTS,
 }
-LOOP_ACTIONS = ("sp", "mode", "output", "tuning", "ack")
+LOOP_ACTIONS = ("sp", "mode", "output", "ratio", "tuning", "ack")
 DEVICE_ACTIONS = ("load", "disturbance", "noise", "fault")
 ACTIONS = LOOP_ACTIONS + DEVICE_ACTIONS
 MODES = ("manual", "auto", "cascade")
@@ -379,7 +379,7 @@ def _event(i: int, ev: Any, lines: _Lines, source: str) -> ScenarioEvent:
     if action in LOOP_ACTIONS:
         check_keys(_COMMON + ("loop", action))
         loop = target("loop")
-        if action in ("sp", "output"):
+        if action in ("sp", "output", "ratio"):
             v = number(v, action)
         elif action == "mode":
             if v not in MODES:

@@ -111,8 +111,12 @@ def register(sub) -> None:
     p = sub.add_parser("set")
     _add_socket(p)
     p.add_argument("loop")
-    p.add_argument("--sp", type=float, required=True, help="new set point (PV units)")
-    p.set_defaults(func=lambda a: _command(a, a.loop, "sp", a.sp))
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--sp", type=float, help="new set point (PV units)")
+    what.add_argument("--ratio", type=float, help="new ratio of the loop's ratio station "
+                                                  "(PV units per wild-flow unit; CASCADE only)")
+    p.set_defaults(func=lambda a: _command(a, a.loop, *(("sp", a.sp) if a.ratio is None
+                                                        else ("ratio", a.ratio))))
 
     p = sub.add_parser("mode")
     _add_socket(p)

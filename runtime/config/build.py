@@ -38,6 +38,7 @@ from runtime.clock import Clock, RealTimeClock, VirtualClock
 from runtime.config.loader import ConfigError, Issue
 from runtime.config.validate import Config
 from runtime.feedforward import FeedforwardConfig
+from runtime.ratio import RatioConfig
 from runtime.heartbeat import heartbeats_from_config
 from runtime.housekeeping import (RetainHook, TrendHook, retained_loops_of, retained_state,
                                   warm_start)
@@ -281,6 +282,8 @@ def _loop_config(spec, drivers: dict[str, Driver]) -> LoopConfig:
         description=s.description,
         ff=(FeedforwardConfig(s.ff.input, s.ff.gain, s.ff.lead, s.ff.lag, s.ff.dead_time)
             if s.ff is not None else None),
+        ratio=(RatioConfig(s.ratio.input, s.ratio.initial, tuple(s.ratio.limits), s.ratio.bias)
+               if s.ratio is not None else None),
         **_point_facts(drivers, s.pv, s.op),
     )
 

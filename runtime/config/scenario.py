@@ -183,8 +183,16 @@ def _check(e, config: Config, doc: Document, issues: list[Issue]) -> Event | Non
             if not lo <= e.value <= hi:
                 _err(issues, doc, p + ("sp",), f"outside the loop's set-point limits "
                                                f"[{lo:g}, {hi:g}] (got {e.value:g})")
-        if e.action == "mode" and e.value == "cascade" and ls.sp_source is None:
+        if e.action == "mode" and e.value == "cascade" and ls.sp_source is None \
+                and ls.ratio is None:
             _err(issues, doc, p + ("mode",), f"loop {e.target} has no sp_source for cascade")
+        if e.action == "ratio":
+            if ls.ratio is None:
+                _err(issues, doc, p + ("ratio",), f"loop {e.target} has no ratio station")
+            elif not ls.ratio.limits[0] <= e.value <= ls.ratio.limits[1]:
+                lo, hi = ls.ratio.limits
+                _err(issues, doc, p + ("ratio",), f"outside the loop's ratio limits "
+                                                  f"[{lo:g}, {hi:g}] (got {e.value:g})")
         return Event(e.at, e.action, e.value, loop=e.target, name=e.name, index=e.index)
     plants = {n: d.plant for n, d in config.drivers.items() if d.plant is not None}
     sensors = {y: n for n, p in plants.items() for y in p.sensors}
@@ -325,8 +333,8 @@ def run_scenario(rt: Runtime, scenario: RunScenario, duration: float,
             if progress is not None:
                 progress(ex.k * T, n_total * T)
         for ev in commands.get(k, ()):
-            action = {"sp": "sp", "mode": "mode", "output": "output", "tuning": "tuning",
-                      "ack": "ack"}[ev.action]
+            action = {"sp": "sp", "mode": "mode", "output": "output", "ratio": "ratio",
+                      "tuning": "tuning", "ack": "ack"}[ev.action]
             ex.submit(Command(ev.loop, action, ev.value, source="scenario"))
     wall = time.perf_counter() - w0
     return SimResult(n_total * T, ex.scans, wall, loop_phases(rt, scenario, n_total * T),

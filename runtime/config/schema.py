@@ -23,7 +23,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, Field, ValidationInfo, field_validator
 
-from drivers.point_config import NAME_RE, Name, Num, Seconds
+from drivers.point_config import NAME_RE, Name, Num, Pair, Seconds
 from drivers.point_config import ConfigModel as _Model
 from runtime.heartbeat import HeartbeatSchema
 
@@ -126,6 +126,17 @@ class FeedforwardSchema(_Model):
     dead_time: NonNeg = 0.0
 
 
+class RatioSchema(_Model):
+    """A ratio station (:mod:`runtime.ratio`): the loop's cascade SP is ``ratio * input +
+    bias``; ``input`` the wild flow, ``initial`` the ratio at a cold start, ``limits`` ``[low,
+    high]`` of the operator's ratio, ``bias`` PV units."""
+
+    input: Name
+    initial: Num
+    limits: Pair
+    bias: Num = 0.0
+
+
 class LoopSchema(_Model):
     description: str = ""
     law: str
@@ -156,6 +167,7 @@ class LoopSchema(_Model):
     track: TrackSchema | None = None
     ff: FeedforwardSchema | None = None
     gap: NonNeg = 0.0
+    ratio: RatioSchema | None = None
 
 
 # ------------------------------------------------------------------- retain and trend

@@ -663,9 +663,11 @@ class _Validator:
                     self.err(p + ("ff", "lead"), "a lead needs a lag > 0 (a pure lead is not "
                                                  "realisable)")
                     ok = False
-            if s.initial_mode == "cascade" and s.sp_source is None:
+            if s.ratio is not None:
+                ok &= self.ratio(p + ("ratio",), s, inputs, outputs, drivers is not None)
+            if s.initial_mode == "cascade" and s.sp_source is None and s.ratio is None:
                 self.err(p + ("initial_mode",), "cascade needs sp_source (an input or "
-                                                "loop:NAME)")
+                                                "loop:NAME) or a ratio station")
                 ok = False
             ok &= self.limits(p, s)
             # tuning and the law itself
@@ -686,6 +688,27 @@ class _Validator:
                 specs[name] = LoopSpec(name, s, model, tuning, sources, s.task, period)
         self.cascade_cycles(schemas)
         return specs
+
+    def ratio(self, p: Path_, s: LoopSchema, inputs: dict, outputs: dict, wired: bool) -> bool:
+        """A loop's ratio station (:mod:`runtime.ratio`): its wild flow an input, its limits
+        ordered with the initial ratio inside, and no other cascade source."""
+        r, ok = s.ratio, True
+        if wired:
+            ok &= self.signal(p + ("input",), r.input, inputs, outputs, want="input")
+        lo, hi = r.limits
+        if not lo < hi:
+            self.err(p + ("limits",), f"must be [low, high] with low < high (got [{lo:g}, "
+                                      f"{hi:g}])")
+            ok = False
+        elif not lo <= r.initial <= hi:
+            self.err(p + ("initial",), f"must be inside limits [{lo:g}, {hi:g}] (got "
+                                       f"{r.initial:g})")
+            ok = False
+        if s.sp_source is not None:
+            self.err(p, f"a ratio station is the loop's cascade SP source: remove sp_source "
+                        f"{s.sp_source!r} (one source)")
+            ok = False
+        return ok
 
     def signal(self, path: Path_, sig: str, good: dict, wrong: dict, *, want: str,
                hint: str = "") -> bool:
