@@ -116,24 +116,37 @@ def load_step_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     Other columns are ignored; column names are matched without case or surrounding blanks.
     ``ValueError`` names the missing column or the first bad row (1-based line number).
     """
+    cols = load_csv_columns(path, ("t", "u", "y"))
+    return cols["t"], cols["u"], cols["y"]
+
+
+def load_csv_columns(path: str | Path, required: tuple[str, ...],
+                     optional: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """The numeric columns ``required`` (and those of ``optional`` the header has) of a CSV
+    file with a header, by name (matched without case or surrounding blanks); other columns
+    are ignored. ``ValueError`` names the missing column or the first bad row (1-based line
+    number)."""
     path = Path(path)
     try:
         fh = path.open(newline="", encoding="utf-8")
     except OSError as exc:
         raise ValueError(f"cannot read {path}: {exc.strerror or exc}") from exc
+    need = ",".join(required)
     with fh:
         reader = csv.reader(fh)
         header = next(reader, None)
         if header is None:
-            raise ValueError(f"{path}: empty file; expected a header with columns t,u,y")
+            raise ValueError(f"{path}: empty file; expected a header with columns {need}")
         names = [h.strip().lower() for h in header]
         index = {}
-        for col in ("t", "u", "y"):
+        for col in required + optional:
             if col not in names:
+                if col in optional:
+                    continue
                 raise ValueError(f"{path}: missing column {col!r} in header {header!r} "
-                                 f"(need t,u,y)")
+                                 f"(need {need})")
             index[col] = names.index(col)
-        cols: dict[str, list[float]] = {"t": [], "u": [], "y": []}
+        cols: dict[str, list[float]] = {c: [] for c in index}
         for lineno, row in enumerate(reader, start=2):
             if not row or all(not c.strip() for c in row):
                 continue
@@ -144,7 +157,7 @@ def load_step_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]
                     cell = row[i] if i < len(row) else "<missing>"
                     raise ValueError(f"{path}, line {lineno}: column {col!r} is not a number: "
                                      f"{cell!r}") from None
-    return np.array(cols["t"]), np.array(cols["u"]), np.array(cols["y"])
+    return {c: np.array(v) for c, v in cols.items()}
 
 
 @dataclass
@@ -561,4 +574,4 @@ def identify(t, u, y, kind: str, **options) -> IdentificationResult:
 
 
 __all__ = ["IdentificationResult", "KIND_ALIASES", "identify", "identify_fopdt", "noise_std",
-           "identify_ifopdt", "load_step_csv", "step_response"]
+           "identify_ifopdt", "load_csv_columns", "load_step_csv", "step_response"]

@@ -2,6 +2,7 @@
 
     smcrt tune LAW --gain K --tau T --dead-time L [--kind foptd|ifoptd] [-o NAME=VALUE ...] [--json]
     smcrt tune ff --gain K --tau T --dead-time L --disturbance KD,TD,LD [--input NAME] [--json]
+    smcrt tune ff --gain K --tau T --dead-time L --disturbance-record FILE.csv [--input NAME]
 
 Prints, per parameter, the value, its unit and the equation (or rule) behind it, then the
 notes and, when the model is one of the paper's, the differences from the printed tables.
@@ -10,8 +11,10 @@ the tuner (e.g. ``-o lam=0.10 -o kd=0.90`` for IM-SMC, ``-o kp=0.0713`` for TDSM
 ``-o delta=0.139`` for SPSMC).  ``ff``: the feedforward that cancels a measured disturbance,
 from the process model and the disturbance path's FOPTD model (gain, tau s, dead time s; both
 from a step test: ``smcrt identify``), printed as the loop's ``ff`` section
-(:func:`runtime.feedforward.ideal_feedforward`).  Exit codes: 0 ok, 2 bad input (message on
-stderr).
+(:func:`runtime.feedforward.ideal_feedforward`).  ``--disturbance-record``: the disturbance
+model identified from a recorded step in the disturbance with the loop in MANUAL (CSV columns
+``t``, ``d``, ``y``, optional ``op`` and ``mode``; :mod:`runtime.disturbance_id`), printed
+with its fit, then the ``ff`` section.  Exit codes: 0 ok, 2 bad input (message on stderr).
 """
 
 from __future__ import annotations
@@ -78,9 +81,19 @@ def _feedforward(args: argparse.Namespace) -> int:
     from runtime.feedforward import ideal_feedforward
     from runtime.models import FOPTD
 
+    identified = None
     try:
+        if args.disturbance_record is not None:
+            from runtime.disturbance_id import identify_disturbance, load_disturbance_csv
+            if args.disturbance is not None:
+                raise ValueError("give --disturbance or --disturbance-record, not both")
+            rec = load_disturbance_csv(args.disturbance_record)
+            identified = identify_disturbance(rec["t"], rec["d"], rec["y"], rec.get("op"))
+            m = identified.model
+            args.disturbance = (m.gain, m.tau, m.dead_time)
         if args.disturbance is None:
-            raise ValueError("ff needs --disturbance KD,TD,LD (the disturbance path's model)")
+            raise ValueError("ff needs --disturbance KD,TD,LD (the disturbance path's model) "
+                             "or --disturbance-record FILE.csv (a step in it, loop in MANUAL)")
         kd, td, ld = args.disturbance
         cfg, notes = ideal_feedforward(FOPTD(args.gain, args.tau, args.dead_time),
                                        FOPTD(kd, td, ld), args.input)
@@ -89,8 +102,18 @@ def _feedforward(args: argparse.Namespace) -> int:
         return 2
     d = asdict(cfg)
     if args.json:
-        print(json.dumps({"ff": d, "notes": notes}, indent=2))
+        out = {"ff": d, "notes": notes}
+        if identified is not None:
+            out["disturbance"] = identified.to_dict()
+        print(json.dumps(out, indent=2))
         return 0
+    if identified is not None:
+        r = identified
+        print(f"disturbance path identified from {args.disturbance_record} ({r.method}): "
+              f"Kd = {kd:.6g}, tau = {td:.6g} s, theta = {ld:.6g} s; fit NRMSE "
+              f"{100 * r.nrmse:.3g} %, R^2 {r.r_squared:.6f}")
+        for w in r.warnings:
+            print(f"warning: {w}")
     print(f"feedforward for process K = {args.gain:g}, tau = {args.tau:g} s, theta = "
           f"{args.dead_time:g} s and disturbance K = {kd:g}, tau = {td:g} s, theta = {ld:g} s")
     print("Gff = -Gd/Gp: gain -Kd/Kp, lead tau_p, lag tau_d, dead time theta_d - theta_p")
@@ -147,6 +170,9 @@ def register(sub) -> None:
     p.add_argument("--disturbance", type=_triple, metavar="KD,TD,LD",
                    help="ff: the disturbance path's gain (PV per disturbance unit), time "
                         "constant and dead time (s)")
+    p.add_argument("--disturbance-record", metavar="FILE.csv",
+                   help="ff: identify the disturbance path from a recorded step in it, loop in "
+                        "MANUAL (columns t, d, y; optional op, mode)")
     p.add_argument("--input", default="d", help="ff: the disturbance input's name (default d)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
