@@ -120,7 +120,9 @@ class Alarm:
 @dataclass(frozen=True)
 class AlarmEvent:
     """``kind``: ``active``, ``cleared``, ``acknowledged``, ``shelved``, ``unshelved``,
-    ``suppressed`` or ``unsuppressed``; ``by``: who (a command's source), when an operator."""
+    ``suppressed`` or ``unsuppressed``; ``by``: who (a command's source), when an operator.
+    Not an alarm's: ``schedule`` (a gain schedule switched sets, :mod:`runtime.gain_schedule`;
+    ``alarm`` is "schedule", ``active`` False)."""
 
     time: float
     source: str

@@ -57,6 +57,11 @@ source sheds the secondary to AUTO at its last SP. A ratio station (``ratio``,
 bias``; outside CASCADE the ratio tracks the SP (bumpless close); a bad wild flow sheds the
 loop to AUTO as a bad cascade source does.
 
+Gain scheduling (``schedule``, :mod:`runtime.gain_schedule`): each execution, before the
+output, the scheduling variable picks a parameter set (hysteresis on the boundaries); a new
+set's law, built with the block, goes in service through :meth:`LoopBlock.install_law`
+(bumpless); a bad scheduling signal holds the set and raises ``schedule_bad``.
+
 External output tracking (``track_output``, set per scan by the executive from a loop's
 ``track`` input, :mod:`runtime.track`): while another controller drives the final element (a
 PLC that took over while the runtime was down), the output follows that element's actual
@@ -73,18 +78,22 @@ nothing races the execution.
 from __future__ import annotations
 
 import enum
+import logging
 import math
 import numbers
 from dataclasses import dataclass, field, replace
 from collections.abc import Mapping
 
 from drivers.quality import Quality
-from runtime.alarms import SUPPRESS_IN_MANUAL, AlarmSet, AlarmSpec, default_priority
+from runtime.alarms import SUPPRESS_IN_MANUAL, AlarmEvent, AlarmSet, AlarmSpec, default_priority
 from runtime.feedforward import FeedforwardConfig, LeadLag
+from runtime.gain_schedule import BLOCK_VARIABLES, GainSchedule, ScheduleConfig
 from runtime.laws import create_law
 from runtime.laws.base import ControlLaw
 from runtime.models import ProcessModel
 from runtime.ratio import RatioConfig, RatioStation
+
+log = logging.getLogger("runtime.block")
 
 
 class Mode(str, enum.Enum):
@@ -196,6 +205,8 @@ class LoopConfig:
             integrates inside the gap); a feedforward term still acts.
         ratio: ratio station (:mod:`runtime.ratio`; ``None``: none), the loop's cascade SP
             source; its wild-flow sample is set per scan in :attr:`LoopBlock.ratio_sample`.
+        schedule: gain schedule (:mod:`runtime.gain_schedule`; ``None``: none); a signal
+            variable's sample is set per scan in :attr:`LoopBlock.schedule_sample`.
     """
 
     name: str
@@ -223,6 +234,7 @@ class LoopConfig:
     gap: float = 0.0
     description: str = ""
     ratio: RatioConfig | None = None
+    schedule: ScheduleConfig | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "bad_pv_action", BadPVAction(self.bad_pv_action))
@@ -311,6 +323,9 @@ class LoopBlock:
         # ratio station (runtime.ratio): the wild-flow sample, set per scan by the executive
         self.ratio_sample: tuple[float, Quality] = (math.nan, Quality.BAD)
         self.ratio = RatioStation(c.ratio) if c.ratio is not None else None
+        # gain schedule (runtime.gain_schedule): every set's law built here, once
+        self.schedule_sample: tuple[float, Quality] = (math.nan, Quality.BAD)
+        self.schedule = GainSchedule(c.schedule, self.period) if c.schedule is not None else None
         self._term_prev = 0.0         # the feedforward term of the last execution
         self.in_gap = False           # the last execution held the law's share (control gap)
         self.watchdog_tripped = False
@@ -627,6 +642,9 @@ class LoopBlock:
                           if self.fallback and c.auto_return is not None else
                           ": an operator must return the loop to automatic"))
 
+        if self.schedule is not None:
+            self._select_set(self.schedule, now, good)
+
         # feedforward: its term, computed in every mode (AUTO then starts bumplessly)
         ff = self._ff
         term = self._feedforward(ff, now) if ff is not None else 0.0
@@ -721,6 +739,41 @@ class LoopBlock:
         alarms.tick(now, self.mode is _MANUAL)
         return op
 
+    def _select_set(self, gs: GainSchedule, now: float, pv_good: bool) -> None:
+        """The gain schedule's set for this execution: a new one's law installed (bumpless);
+        a bad scheduling signal holds the set (alarm ``schedule_bad``), a bad PV holds it
+        silently (``bad_pv`` says so)."""
+        var = gs.config.variable
+        alarms = self.alarms
+        if var == "pv":
+            v, ok = self.pv, pv_good
+        elif var == "sp":
+            v, ok = self.sp, True
+        elif var == "op":
+            v, ok = self.op, True
+        else:
+            v, q = self.schedule_sample
+            ok = q is _GOOD
+        ok = ok and v - v == 0.0
+        if var not in BLOCK_VARIABLES and ok == ("schedule_bad" in alarms.active):
+            alarms.set("schedule_bad", not ok, now,
+                       f"scheduling signal {var} is {self.schedule_sample[1].value} (value "
+                       f"{self.schedule_sample[0]!r}): set {gs.active} held")
+        if not ok:
+            return
+        was = gs.active
+        i = gs.select(v)
+        if i is None:
+            return
+        spec = gs.config.sets[i].law
+        self.install_law(spec, gs.laws[i])
+        if was is not None:
+            m = spec.model
+            msg = (f"schedule: set {was} -> {i} ({var} {v:.6g}): model K {m.gain:.6g}, tau "
+                   f"{m.tau:.6g} s, theta {m.dead_time:.6g} s, tuning {dict(spec.tuning)}")
+            log.info("t=%.3f %s: %s", now, self.name, msg)
+            alarms.events.append(AlarmEvent(now, self.name, "schedule", False, msg, "schedule"))
+
     def _feedforward(self, ff: LeadLag, now: float) -> float:
         """This execution's feedforward term: the filter's output for a GOOD finite
         disturbance sample; the last term while it is not (alarm ``ff_bad``); on the first
@@ -757,13 +810,16 @@ class LoopBlock:
         every alarm raised since start (name -> active, acknowledged, since (scan s),
         message of its last activation); ``ff`` (a loop with feedforward only): its input,
         the term in the output (OP units) and whether the input is good; ``ratio`` (a loop
-        with a ratio station only): :meth:`runtime.ratio.RatioStation.status`."""
+        with a ratio station only): :meth:`runtime.ratio.RatioStation.status`; ``schedule``
+        (a gain-scheduled loop only): :meth:`runtime.gain_schedule.GainSchedule.status`."""
         st = self._status()
         if self._ff is not None:
             st["ff"] = {"input": self.config.ff.input, "term": self.ff_term,  # type: ignore[union-attr]
                         "good": self._ff_running}
         if self.ratio is not None:
             st["ratio"] = self.ratio.status()
+        if self.schedule is not None:
+            st["schedule"] = self.schedule.status()
         return st
 
     def _status(self) -> dict:

@@ -102,6 +102,7 @@ OFFLINE: dict[str, str] = {
     "loops.*.sp_source": "rewiring a loop's signals changes the scan plan",
     "loops.*.ff": "the feedforward filter and its input are wired when the loop is built",
     "loops.*.ratio": "the ratio station and its wild flow are wired when the loop is built",
+    "loops.*.schedule": "the gain schedule's laws are built with the loop",
     "loops.*.task": "the loop's task sets its period, the law's sample time",
     "scan.period": "the base period is every law's sample time and every task's clock",
     "scan.tasks": "a task period changes the laws' sample time",

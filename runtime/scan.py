@@ -50,6 +50,7 @@ from drivers.quality import Quality, Reason
 from runtime.alarms import AlarmSet
 from runtime.block import LoopBlock, Mode
 from runtime.clock import Clock, RealTimeClock, VirtualClock
+from runtime.gain_schedule import BLOCK_VARIABLES
 from runtime.link_state import LinkMonitor
 from runtime.track import TrackInput
 
@@ -394,6 +395,10 @@ class Executive:
         # ratio stations' wild flows (runtime.ratio): (block, wild-flow signal)
         self._wilds = [(b.block, b.block.config.ratio.input) for b in self.loops
                        if b.block.config.ratio is not None]
+        # gain schedules on a signal (runtime.gain_schedule): (block, scheduling signal)
+        self._sched = [(b.block, b.block.config.schedule.variable) for b in self.loops
+                       if b.block.config.schedule is not None
+                       and b.block.config.schedule.variable not in BLOCK_VARIABLES]
         self.heartbeats = list(heartbeats)
         #: the live bump test (runtime.commission.live), for the interfaces' snapshot
         self.bumptest = None
@@ -465,13 +470,16 @@ class Executive:
                                  f"task {task.name!r} period {expected} s")
             if b.pv not in inputs:
                 raise ValueError(f"loop {n}: PV signal {b.pv!r} is not an input of any driver")
-            ff, ratio = b.block.config.ff, b.block.config.ratio
+            ff, ratio, sched = b.block.config.ff, b.block.config.ratio, b.block.config.schedule
+            sched_sig = (sched.variable if sched is not None
+                         and sched.variable not in BLOCK_VARIABLES else None)
             if ratio is not None and b.sp_source is not None:
                 raise ValueError(f"loop {n}: a ratio station and sp_source {b.sp_source!r}: "
                                  "one cascade set-point source")
             for what, sig in (("track", b.track), ("track_active", b.track_active),
                               ("feedforward input", ff.input if ff is not None else None),
-                              ("ratio input", ratio.input if ratio is not None else None)):
+                              ("ratio input", ratio.input if ratio is not None else None),
+                              ("schedule variable", sched_sig)):
                 if sig is not None and sig not in inputs:
                     raise ValueError(f"loop {n}: {what} signal {sig!r} is not an input of "
                                      "any driver")
@@ -655,6 +663,9 @@ class Executive:
         for block, signal in self._wilds:
             w = image.get(signal, _MISSING)
             block.ratio_sample = (w.value, w.quality)
+        for block, signal in self._sched:
+            v = image.get(signal, _MISSING)
+            block.schedule_sample = (v.value, v.quality)
         due = {name for name, task in self.tasks.items() if k % task.divisor == task.phase}
         # per-loop CPU time is sampled on one scan in 16 (two clock reads per loop otherwise)
         timed = (k & 15) == 0

@@ -62,10 +62,12 @@ class Plant:
 
 
 def _run(block: LoopBlock, plant: Plant | None, n: int, wild: float | None = 40.0,
-         q: Quality = GOOD, pv: float = 20.0) -> list[float]:
+         q: Quality = GOOD, pv: float = 20.0, sample: str = "ratio_sample") -> list[float]:
+    """``n`` executions, the block's ``sample`` (a per-scan input sample) at ``(wild, q)``
+    (``None``: NaN), the PV the plant's (or ``pv`` without a plant); the outputs."""
     out = []
     for _ in range(n):
-        block.ratio_sample = (math.nan if wild is None else wild, q)
+        setattr(block, sample, (math.nan if wild is None else wild, q))
         y = plant.y if plant is not None else pv
         op = block.execute(block.executions * TS, y, GOOD)
         if plant is not None:

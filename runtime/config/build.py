@@ -38,6 +38,7 @@ from runtime.clock import Clock, RealTimeClock, VirtualClock
 from runtime.config.loader import ConfigError, Issue
 from runtime.config.validate import Config
 from runtime.feedforward import FeedforwardConfig
+from runtime.gain_schedule import ScheduleConfig, ScheduleSet
 from runtime.ratio import RatioConfig
 from runtime.heartbeat import heartbeats_from_config
 from runtime.housekeeping import (RetainHook, TrendHook, retained_loops_of, retained_state,
@@ -284,6 +285,10 @@ def _loop_config(spec, drivers: dict[str, Driver]) -> LoopConfig:
             if s.ff is not None else None),
         ratio=(RatioConfig(s.ratio.input, s.ratio.initial, tuple(s.ratio.limits), s.ratio.bias)
                if s.ratio is not None else None),
+        schedule=(ScheduleConfig(s.schedule.variable,
+                                 tuple(ScheduleSet(LawSpec(s.law, m, dict(t)), below)
+                                       for below, m, t in spec.schedule),
+                                 s.schedule.hysteresis) if s.schedule is not None else None),
         **_point_facts(drivers, s.pv, s.op),
     )
 

@@ -84,7 +84,7 @@ class ModelSchema(_Model):
 
 AlarmName = Literal["pv_high_high", "pv_high", "pv_low", "pv_low_low", "deviation", "bad_pv",
                     "fallback", "output_limited", "law_fault", "watchdog",
-                    "cascade_source_bad"]
+                    "cascade_source_bad", "schedule_bad"]
 
 
 class AlarmsSchema(_Model):
@@ -137,6 +137,24 @@ class RatioSchema(_Model):
     bias: Num = 0.0
 
 
+class ScheduleSetSchema(_Model):
+    """One gain-schedule set: in service while the variable is ``below`` (none: the last
+    set); its ``model`` and ``tuning`` (as a loop's, for the loop's law)."""
+
+    below: Num | None = None
+    model: ModelSchema
+    tuning: Any = "auto"
+
+
+class ScheduleSchema(_Model):
+    """Gain scheduling (:mod:`runtime.gain_schedule`): ``variable`` ``pv``, ``sp``, ``op`` or
+    an input signal; ``hysteresis`` in its units; ``sets`` in increasing ranges."""
+
+    variable: Name
+    hysteresis: NonNeg = 0.0
+    sets: Annotated[list[ScheduleSetSchema], Field(min_length=2)]
+
+
 class LoopSchema(_Model):
     description: str = ""
     law: str
@@ -168,6 +186,7 @@ class LoopSchema(_Model):
     ff: FeedforwardSchema | None = None
     gap: NonNeg = 0.0
     ratio: RatioSchema | None = None
+    schedule: ScheduleSchema | None = None
 
 
 # ------------------------------------------------------------------- retain and trend

@@ -84,6 +84,8 @@ class LoopSpec:
     tuning_sources: dict       # key -> "config" or the tuning rule (e.g. "eq 19")
     task: str
     period: float
+    #: gain schedule sets (runtime.gain_schedule): (below or None, model, tuning) each
+    schedule: tuple = ()
 
 
 @dataclass
@@ -684,10 +686,65 @@ class _Validator:
                 continue
             if not self.build_law(p, s, cls, model, period, tuning):
                 continue
-            if ok:
-                specs[name] = LoopSpec(name, s, model, tuning, sources, s.task, period)
+            sched = () if s.schedule is None else self.schedule(
+                p + ("schedule",), s, cls, period, inputs, outputs, drivers is not None)
+            if ok and sched is not None:
+                specs[name] = LoopSpec(name, s, model, tuning, sources, s.task, period, sched)
         self.cascade_cycles(schemas)
         return specs
+
+    def schedule(self, p: Path_, s: LoopSchema, cls, period: float, inputs: dict,
+                 outputs: dict, wired: bool) -> tuple | None:
+        """A loop's gain schedule (:mod:`runtime.gain_schedule`): the variable (the loop's
+        own, or an input), the boundaries (every set but the last, increasing, more than 2 x
+        hysteresis apart), each set's model and tuning valid for the loop's law (built once
+        here, as the loop's own). The sets as ``(below, model, tuning)``, or ``None``."""
+        from runtime.gain_schedule import BLOCK_VARIABLES
+
+        g, ok = s.schedule, True
+        if g.variable not in BLOCK_VARIABLES and wired:
+            ok &= self.signal(p + ("variable",), g.variable, inputs, outputs, want="input",
+                              hint=" (or pv, sp, op: the loop's own)")
+        sets, prev, last = [], None, len(g.sets) - 1
+        for i, st in enumerate(g.sets):
+            q = p + ("sets", i)
+            if i < last and st.below is None:
+                self.err(q, "needs 'below' (every set but the last holds below a boundary)")
+                ok = False
+            elif i == last and st.below is not None:
+                self.err(q + ("below",), "the last set holds above the last boundary: no "
+                                         "'below'")
+                ok = False
+            elif st.below is not None:
+                if prev is not None and not st.below - prev > 2 * g.hysteresis:
+                    self.err(q + ("below",), f"must be above the previous boundary {prev:g} "
+                                             f"by more than 2 x hysteresis {g.hysteresis:g} "
+                                             f"(got {st.below:g})")
+                    ok = False
+                prev = st.below
+            if st.model.kind not in cls.model_kinds:
+                need = "/".join(k.upper() for k in cls.model_kinds)
+                self.err(q + ("model", "kind"), f"law {s.law} needs an {need} model (kind: "
+                         f"{' or '.join(cls.model_kinds)}); got {st.model.kind!r}")
+                ok = False
+                continue
+            ss = s.model_copy(update={"model": st.model, "tuning": st.tuning})
+            tuning, _ = self.tuning(q, ss, cls)
+            if tuning is None:
+                ok = False
+                continue
+            model = ProcessModel(st.model.kind, st.model.gain, st.model.tau, st.model.dead_time)
+            if not model.dead_time / period <= MAX_DEAD_TIME_SAMPLES:
+                self.err(q + ("model", "dead_time"), f"is {model.dead_time / period:.6g} "
+                         f"samples of the loop's period {period:g} s; at most "
+                         f"{MAX_DEAD_TIME_SAMPLES}")
+                ok = False
+                continue
+            if not self.build_law(q, ss, cls, model, period, tuning):
+                ok = False
+                continue
+            sets.append((st.below, model, tuning))
+        return tuple(sets) if ok else None
 
     def ratio(self, p: Path_, s: LoopSchema, inputs: dict, outputs: dict, wired: bool) -> bool:
         """A loop's ratio station (:mod:`runtime.ratio`): its wild flow an input, its limits

@@ -22,7 +22,8 @@ PAPER = [p for p in CONFIGS if p.name.startswith("paper-")]
 def test_the_examples_are_there():
     names = {p.name for p in CONFIGS}
     assert {"paper-4.1-imsmc.yaml", "paper-4.2-tdsmc.yaml", "paper-4.3-spsmc.yaml",
-            "modbus-sil.yaml", "can-sil.yaml", "canopen-cia401.yaml", "ratio.yaml"} <= names
+            "modbus-sil.yaml", "can-sil.yaml", "canopen-cia401.yaml", "ratio.yaml",
+            "gain-schedule.yaml"} <= names
 
 
 TEMPLATES = sorted((REPO / "config" / "templates").glob("*.yaml"))
