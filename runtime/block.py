@@ -755,10 +755,13 @@ class LoopBlock:
             v, q = self.schedule_sample
             ok = q is _GOOD
         ok = ok and v - v == 0.0
-        if var not in BLOCK_VARIABLES and ok == ("schedule_bad" in alarms.active):
+        if var not in BLOCK_VARIABLES and ok == ("schedule_bad" in alarms.active) \
+                and (ok or self._grace_left == 0):      # not while the start-up grace holds
             alarms.set("schedule_bad", not ok, now,
                        f"scheduling signal {var} is {self.schedule_sample[1].value} (value "
-                       f"{self.schedule_sample[0]!r}): set {gs.active} held")
+                       f"{self.schedule_sample[0]!r}): " + (f"set {gs.active} held" if
+                       gs.active is not None else "the loop's configured model and tuning "
+                       "kept until it is good"))
         if not ok:
             return
         was = gs.active

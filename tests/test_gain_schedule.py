@@ -249,3 +249,15 @@ def test_a_schedule_change_is_not_applied_online():
 
     online, why = classify(("loops", "TIC1S", "schedule", "sets", 0, "below"))
     assert not online and "built with the loop" in why
+
+
+def test_a_signal_bad_from_the_start_keeps_the_configured_law_with_an_alarm():
+    b = _block("pid")
+    configured = b.law
+    _run(b, None, 3, s=None)
+    assert b.schedule.active is None and b.law is configured
+    assert "the loop's configured model and tuning kept" in \
+        b.alarms.alarms["schedule_bad"].message
+    _run(b, None, 1, s=12.0)
+    assert b.schedule.active == 1 and b.schedule.switches == 0     # a first choice
+    assert not [e for e in b.alarms.events if e.kind == "schedule"]

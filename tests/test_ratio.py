@@ -217,6 +217,35 @@ def test_retained_ratio_survives_a_restart_and_a_bad_one_is_refused():
         in warnings[0]
 
 
+def test_the_ratio_survives_a_restart_of_the_runtime(tmp_path):
+    """The example built with a retained-state file: the operator's ratio 0.8 in CASCADE,
+    an orderly shutdown, a new build warm-starts with it (and the SP it gives)."""
+    from runtime.clock import VirtualClock
+    from runtime.config import build, load_config
+    from runtime.scan import Command
+
+    def runtime():
+        cfg = load_config(EXAMPLES / "ratio.yaml", [f"retain.path={tmp_path / 'retain.json'}",
+                                                    "loops.FIC1.initial_mode=cascade"])
+        rt = build(cfg, clock=VirtualClock(), use_config_trend=False, use_journal=False)
+        rt.open()
+        return rt
+
+    rt = runtime()
+    rt.executive.run(scans=4, open_drivers=False)
+    cmd = rt.executive.submit(Command("FIC1", "ratio", 0.8))
+    rt.executive.run(scans=20, open_drivers=False)
+    assert cmd.ok, cmd.message
+    rt.shutdown()
+    rt = runtime()
+    assert any(n.startswith("retain: warm start") for n in rt.notes), rt.notes
+    b = rt.blocks["FIC1"]
+    assert b.ratio.ratio == 0.8 and b.mode is Mode.CASCADE
+    rt.executive.run(scans=2, open_drivers=False)
+    assert b.sp_target == pytest.approx(0.8 * 40.0)
+    rt.shutdown()
+
+
 @pytest.mark.parametrize("law", sorted(LAWS))
 def test_every_law_follows_the_wild_flow_behind_a_ratio_station(law):
     """Each law in CASCADE behind the station on its own model as the plant: the SP
