@@ -261,3 +261,19 @@ def test_a_signal_bad_from_the_start_keeps_the_configured_law_with_an_alarm():
     _run(b, None, 1, s=12.0)
     assert b.schedule.active == 1 and b.schedule.switches == 0     # a first choice
     assert not [e for e in b.alarms.events if e.kind == "schedule"]
+
+
+def test_the_active_set_is_in_the_status_of_the_control_socket(tmp_path):
+    """The example in real time (period 0.05 s) with the control socket: `smcrt status`
+    shows the schedule; an SP command into the high region switches the set."""
+    from tests.test_ratio import served
+
+    with served(tmp_path, "gain-schedule.yaml", "scan.period=0.05") as (rt, smcrt):
+        table = smcrt("status")
+        assert table.returncode == 0, table.stderr
+        assert "loop TIC1S schedule on sp 40: set 0 (boundaries 42, 50, hysteresis 1), " \
+               "switches 0" in table.stdout, table.stdout
+        assert smcrt("set", "TIC1S", "--sp", "56").returncode == 0
+        st = json.loads(smcrt("status", "--json").stdout)["loops"]["TIC1S"]
+        assert st["schedule"]["active"] == 2 and st["schedule"]["switches"] == 1
+        assert st["model"]["gain"] == 0.192

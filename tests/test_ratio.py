@@ -7,6 +7,7 @@ control socket and ``smcrt set --ratio``."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -359,16 +360,16 @@ def test_a_ratio_change_is_not_applied_online():
 
 
 # ----------------------------------------------------------------- the control socket
-def test_status_and_set_ratio_through_the_control_socket(tmp_path):
-    """The example built on the real-time clock (period 0.05 s), with the control socket
-    served; `smcrt status --json` shows the ratio, `smcrt set --ratio` sets it (and refuses
-    one outside the limits with the block's words)."""
+@contextlib.contextmanager
+def served(tmp_path, example: str, *overrides: str):
+    """``example`` built on the real-time clock with ``overrides``, running in a thread with
+    the control socket served; yields ``(runtime, smcrt)``, ``smcrt(*args)`` running the real
+    CLI against that socket in a subprocess."""
     from runtime.clock import RealTimeClock
     from runtime.config import build, load_config
     from runtime.control import ControlServer
 
-    cfg = load_config(EXAMPLES / "ratio.yaml", overrides=["scan.period=0.05",
-                                                          "loops.FIC1.initial_mode=cascade"])
+    cfg = load_config(EXAMPLES / example, overrides=list(overrides))
     rt = build(cfg, clock=RealTimeClock(), use_retain=False, use_config_trend=False,
                use_journal=False)
     sock = tmp_path / "ctl" / "control.sock"
@@ -376,16 +377,34 @@ def test_status_and_set_ratio_through_the_control_socket(tmp_path):
     server.start()
     th = threading.Thread(target=lambda: rt.executive.run(), daemon=True)
     th.start()
+
+    def smcrt(*args):
+        return subprocess.run([sys.executable, "-m", "runtime.cli.main", *args,
+                               "--socket", str(sock)], capture_output=True, text=True,
+                              timeout=60, cwd=os.getcwd())
     try:
-        def smcrt(*args):
-            return subprocess.run([sys.executable, "-m", "runtime.cli.main", *args,
-                                   "--socket", str(sock)], capture_output=True, text=True,
-                                  timeout=60, cwd=os.getcwd())
+        yield rt, smcrt
+    finally:
+        rt.executive.stop()
+        th.join(10)
+        server.stop()
+
+
+def test_status_and_set_ratio_through_the_control_socket(tmp_path):
+    """The example built on the real-time clock (period 0.05 s), with the control socket
+    served; `smcrt status --json` shows the ratio, `smcrt set --ratio` sets it (and refuses
+    one outside the limits with the block's words)."""
+    with served(tmp_path, "ratio.yaml", "scan.period=0.05",
+                "loops.FIC1.initial_mode=cascade") as (rt, smcrt):
         out = smcrt("status", "--json")
         assert out.returncode == 0, out.stderr
         st = json.loads(out.stdout)["loops"]["FIC1"]
         assert st["mode"] == "cascade" and st["ratio"]["ratio"] == 0.5
         assert st["ratio"]["input"] == "FW" and st["ratio"]["wild"] == pytest.approx(40.0)
+        table = smcrt("status")
+        assert table.returncode == 0, table.stderr
+        assert "loop FIC1 ratio 0.5 x wild flow FW 40 + 0 = ratio SP 20 (limits 0.2, 1)" \
+            in table.stdout, table.stdout
         out = smcrt("set", "FIC1", "--ratio", "0.75")
         assert out.returncode == 0 and "ratio 0.75" in out.stdout, out.stderr
         assert rt.blocks["FIC1"].ratio.ratio == 0.75
@@ -396,7 +415,3 @@ def test_status_and_set_ratio_through_the_control_socket(tmp_path):
         log = [e for e in rt.executive.command_log if e["action"] == "ratio"]
         assert [e["ok"] for e in log] == [True, False, False]
         assert log[0]["source"].startswith("socket:uid=")
-    finally:
-        rt.executive.stop()
-        th.join(10)
-        server.stop()

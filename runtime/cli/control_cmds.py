@@ -61,6 +61,17 @@ def _print_status(st: dict) -> None:
     print("  ".join(c.ljust(w) for c, w in zip(cols, widths)))
     for r in rows:
         print("  ".join(v.ljust(w) for v, w in zip(r, widths)))
+    for name, lp in st["loops"].items():        # ratio stations and gain schedules
+        r, g = lp.get("ratio"), lp.get("schedule")
+        if r:
+            print(f"loop {name} ratio {_fmt(r['ratio'])} x wild flow {r['input']} "
+                  f"{_fmt(r['wild'])}{'' if r['good'] else ' (bad)'} + {_fmt(r['bias'])} = "
+                  f"ratio SP {_fmt(r['sp'])} (limits {_fmt(r['limits'][0])}, "
+                  f"{_fmt(r['limits'][1])})")
+        if g:
+            print(f"loop {name} schedule on {g['variable']} {_fmt(g['value'])}: set "
+                  f"{_fmt(g['active'])} (boundaries {', '.join(map(_fmt, g['bounds']))}, "
+                  f"hysteresis {_fmt(g['hysteresis'])}), switches {g['switches']}")
     for name, t in st["tasks"].items():
         lat, ex = t["start_latency"], t["execution_time"]
         print(f"task {name} (every {t['divisor']} scan(s)): executions {t['executions']}, "
