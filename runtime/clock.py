@@ -40,9 +40,9 @@ class Clock(ABC):
     @abstractmethod
     def sleep_until(self, deadline_ns: int) -> None: ...
 
-    def wall_ns(self) -> int:
-        """Wall time for measuring execution (the real one even under a virtual clock)."""
-        return time.perf_counter_ns()
+    #: wall time (ns) for measuring execution, the real one even under a virtual clock
+    #: (``time.perf_counter_ns`` itself: no Python frame per call)
+    wall_ns = staticmethod(time.perf_counter_ns)
 
 
 class RealTimeClock(Clock):

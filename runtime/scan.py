@@ -101,26 +101,34 @@ class LoopBinding:
 
 class Ring:
     """Bounded ring of int64 samples (no allocation per push); percentiles from a
-    :meth:`snapshot`."""
+    :meth:`snapshot`. The write position and the fill follow from :attr:`pushed` (counted
+    since :meth:`clear`), so a push is one store and two counters."""
 
-    __slots__ = ("_a", "_n", "_i", "max", "pushed")
+    __slots__ = ("_a", "_size", "_base", "max", "pushed")
 
     def __init__(self, size: int = 65536):
         self._a = array("q", bytes(8 * size))
-        self._n = 0
-        self._i = 0
+        self._size = size
+        self._base = 0          # ``pushed`` at the last clear
         self.max = 0
         self.pushed = 0
 
     def push(self, v: int) -> None:
-        a = self._a
-        a[self._i] = v
-        self._i = (self._i + 1) % len(a)
-        if self._n < len(a):
-            self._n += 1
+        p = self.pushed
+        self._a[(p - self._base) % self._size] = v
+        self.pushed = p + 1
         if v > self.max:
             self.max = v
-        self.pushed += 1
+
+    @property
+    def _n(self) -> int:
+        """Samples held."""
+        return min(self.pushed - self._base, self._size)
+
+    @property
+    def _i(self) -> int:
+        """Index of the next push."""
+        return (self.pushed - self._base) % self._size
 
     def since(self, pushed: int, limit: int = 4096) -> tuple[bytes, int]:
         """The samples pushed after the count ``pushed`` that the ring still holds (the
@@ -137,15 +145,15 @@ class Ring:
     def snapshot(self) -> RingSnapshot:
         """The samples held now (a copy: one memcpy, about 30 us for 65536 samples) and the
         maximum ever pushed."""
-        a = self._a
-        return RingSnapshot(a[: self._n] if self._n < len(a) else a[:], self.max)
+        a, n = self._a, self._n
+        return RingSnapshot(a[:n] if n < len(a) else a[:], self.max)
 
     def percentiles(self, qs: Iterable[float]) -> list[float]:
         return self.snapshot().percentiles(qs)
 
     def clear(self) -> None:
         """Forget every sample and the maximum (O(1)); :attr:`pushed` counts on."""
-        self._n = self._i = 0
+        self._base = self.pushed
         self.max = 0
 
     def __len__(self) -> int:
@@ -376,6 +384,9 @@ class Executive:
         self._check_wiring()
         self.stats = {name: TaskStats() for name in self.tasks}
         self.scan_stats = TaskStats()
+        # the tasks due at period index k repeat with the divisors' least common multiple
+        self._due_cycle = math.lcm(*(t.divisor for t in self.tasks.values()))
+        self._due_cache: dict[int, tuple[frozenset[str], tuple[TaskStats, ...]]] = {}
         self.io_budget = io_budget * self.period
         self.housekeeping = list(housekeeping)
         self.image: dict[str, Sample] = {}
@@ -482,6 +493,18 @@ class Executive:
                         raise ValueError(f"loop {n}: cascade source is the loop itself")
                 elif src not in inputs:
                     raise ValueError(f"loop {n}: cascade source {src!r} is not an input")
+
+    def _due(self, k: int) -> tuple[frozenset[str], tuple[TaskStats, ...]]:
+        """The names of the tasks due at period index ``k`` and their statistics (in task
+        order), computed once per phase of the divisors' cycle (at most 4096 kept)."""
+        key = k % self._due_cycle
+        due = self._due_cache.get(key)
+        if due is None:
+            names = [n for n, t in self.tasks.items() if k % t.divisor == t.phase]
+            due = (frozenset(names), tuple(self.stats[n] for n in names))
+            if len(self._due_cache) < 4096:
+                self._due_cache[key] = due
+        return due
 
     # -- hooks added while running -------------------------------------------------------------
     def add_housekeeping(self, hook: Callable[[Executive, float], None]) -> None:
@@ -630,18 +653,20 @@ class Executive:
             self.watchdog.scan_started(wall0, k)
         if self._tripped.is_set():
             self._enter_safe_state(t)
-        self._apply_commands(t)
+        if self._commands:
+            self._apply_commands(t)
         self._read(t)
         if self._tripped.is_set():      # the watchdog tripped while the read hung
             self._enter_safe_state(t)
-        self._cascade_tracking()
+        if self._cascades:
+            self._cascade_tracking()
         image = self.image
         for tr in self._tracks:         # after the cascades: another controller's output wins
             tr.apply(image, t)
         for block, signal in self._ffs:
             d = image.get(signal, _MISSING)
             block.ff_sample = (d.value, d.quality)
-        due = {name for name, task in self.tasks.items() if k % task.divisor == task.phase}
+        due, due_stats = self._due(k)
         # per-loop CPU time is sampled on one scan in 16 (two clock reads per loop otherwise)
         timed = (k & 15) == 0
         wall = self.clock.wall_ns
@@ -676,8 +701,7 @@ class Executive:
         wall1 = self.clock.wall_ns()
         if self.watchdog:
             self.watchdog.scan_ended()
-        for name in due:
-            st = self.stats[name]
+        for st in due_stats:
             st.executions += 1
             st.exec_ns.push(wall1 - wall0)
         self.scans += 1
@@ -725,9 +749,8 @@ class Executive:
                 start = clock.now_ns()
                 lateness = start - deadline
                 self.scan_stats.latency_ns.push(lateness)
-                for name, task in self.tasks.items():
-                    if self.k % task.divisor == task.phase:
-                        self.stats[name].latency_ns.push(lateness)
+                for st in self._due(self.k)[1]:
+                    st.latency_ns.push(lateness)
                 self.scan_once()
                 end = clock.now_ns()
                 next_deadline = t0 + self.k * T
