@@ -23,12 +23,20 @@ is the process CPU time per scan (all threads: on a loaded machine the wall figu
 the load, the CPU figure much less). Every wire trend is compared with the in-process one
 (``identical``).
 
+``--loops 1,10,100,1000`` adds the growth of the in-process lockstep cost with the number of
+loops: ``bench/scan.py``'s rig (one IM-SMC loop per plain-float FOPTD plant,
+:class:`bench.scan.FastPlantDevice`, so that the simulator does not hide the runtime's cost) on
+a virtual clock, process CPU per scan (best of ``--repeat``), and the marginal cost per loop
+between consecutive counts (``(cpu(N) - cpu(M)) / (N - M)``); the goal: the marginal cost at
+the largest count within 1.2x of that at 100. ``--setups`` runs a subset of the set-ups.
+
 ``--handoff`` adds the floor of a two-thread exchange on the virtual bus: one 16-byte frame
 each way between two threads (send, the other thread's ``recv`` wakes and answers), the
 minimum any lockstep scan over the virtual bus pays on top of its own work, on one CPU and on
 all of them.
 
-    .venv/bin/python bench/sil.py [--seconds 200] [--repeat 3] [--json]
+    .venv/bin/python bench/sil.py [--seconds 200] [--repeat 3] [--json] [--setups in_process,...]
+                                  [--loops 1,10,100,1000] [--handoff]
 """
 
 from __future__ import annotations
@@ -67,6 +75,8 @@ from tests.sil_wire.rig import (  # noqa: E402
 )
 
 LOADS = [[100.0, 0.1]]
+SETUPS = ("in_process", "virtual_can", "virtual_can_2cpu", "virtual_can_v1", "modbus_tcp")
+GOAL_MARGINAL_RATIO = 1.2
 GOALS = {"in_process": 2000.0, "virtual_can": 500.0, "virtual_can_2cpu": 500.0, "virtual_can_v1": 500.0,
          "modbus_tcp": 100.0}
 
@@ -154,11 +164,39 @@ def handoff(rounds: int = 5000, frame_class=None) -> dict:
     return {"round_trip_us": wall / rounds * 1e6, "rounds": rounds}
 
 
-def measure(seconds: float, repeat: int) -> dict:
+def scaling(counts: list[int], scans: int, repeat: int) -> dict:
+    """Process CPU per lockstep scan with ``n`` loops for each ``n`` in ``counts`` (best of
+    ``repeat`` runs of ``scans`` scans after 10 warm-up scans; us), and the marginal cost per
+    loop from each count to the next."""
+    from bench.scan import build
+    from runtime.clock import VirtualClock
+
+    cpu: dict[int, float] = {}
+    for n in counts:
+        best = float("inf")
+        for _ in range(repeat):
+            ex, _, drv = build(n, PERIOD, VirtualClock(), "fast")
+            ex.run(scans=10, open_drivers=False, report=False)
+            c0 = time.process_time_ns()
+            ex.run(scans=scans, open_drivers=False, report=False)
+            best = min(best, (time.process_time_ns() - c0) / scans / 1e3)
+            drv.close()
+        cpu[n] = best
+    marginal = {f"{a}-{b}": (cpu[b] - cpu[a]) / (b - a) for a, b in zip(counts, counts[1:])}
+    out = {"scans": scans, "cpu_per_scan_us": cpu, "marginal_per_loop_us": marginal}
+    to_100 = next((v for k, v in marginal.items() if k.endswith("-100")), None)
+    if to_100 is not None and counts[-1] > 100:
+        ratio = list(marginal.values())[-1] / to_100
+        out.update(marginal_ratio=ratio, goal_ratio=GOAL_MARGINAL_RATIO,
+                   goal_met=ratio <= GOAL_MARGINAL_RATIO)
+    return out
+
+
+def measure(seconds: float, repeat: int, setups=SETUPS) -> dict:
     results: dict = {}
     reference = None
     with tempfile.TemporaryDirectory() as tmp:
-        for name in ("in_process", "virtual_can", "virtual_can_2cpu", "virtual_can_v1", "modbus_tcp"):
+        for name in setups:
             walls, cpus, identical = [], [], True
             for i in range(repeat):
                 if name == "in_process":
@@ -174,7 +212,8 @@ def measure(seconds: float, repeat: int) -> dict:
                         (wall, cpu), trend = virtual_can(seconds, i, embed=False)
                 else:
                     (wall, cpu), trend = modbus_tcp(seconds, Path(tmp), i)
-                identical = identical and trend == reference
+                # None: no in_process run to compare with
+                identical = None if reference is None else (identical and trend == reference)
                 walls.append(wall)
                 cpus.append(cpu)
             scans = int(round(seconds / PERIOD))
@@ -201,12 +240,31 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     ap.add_argument("--handoff", action="store_true",
                     help="also measure the two-thread round trip on the virtual bus")
+    ap.add_argument("--setups", default=",".join(SETUPS),
+                    help=f"comma-separated set-ups to run (default all: {','.join(SETUPS)})")
+    ap.add_argument("--loops", default="",
+                    help="also measure the in-process cost per scan for these loop counts, "
+                         "e.g. 1,10,100,1000")
+    ap.add_argument("--scaling-scans", type=int, default=200,
+                    help="scans per --loops run (default 200)")
     args = ap.parse_args(argv)
+    setups = [s for s in args.setups.split(",") if s]
+    unknown = sorted(set(setups) - set(SETUPS))
+    if unknown:
+        ap.error(f"unknown set-up(s) {', '.join(unknown)}; choose from {', '.join(SETUPS)}")
+    try:
+        counts = sorted({int(c) for c in args.loops.split(",") if c.strip()})
+    except ValueError:
+        ap.error(f"--loops takes comma-separated loop counts, got {args.loops!r}")
+    if any(c < 1 for c in counts):
+        ap.error("--loops: every count must be >= 1")
     load_before = loadavg1()
-    results = measure(args.seconds, args.repeat)
+    results = measure(args.seconds, args.repeat, setups)
     out = {"case": "4.1 IM-SMC, Ts = 0.1 s, lockstep", "seconds": args.seconds, "repeat": args.repeat,
            "results": results, "loadavg1_before": load_before, "loadavg1_after": loadavg1(),
            "machine": machine_facts()}
+    if counts:
+        out["scaling"] = scaling(counts, args.scaling_scans, args.repeat)
     if args.handoff:
         from drivers.can import _Msg
 
@@ -225,6 +283,16 @@ def main(argv=None) -> int:
         print(f"{name:<17} {r['speed_x_real_time']:>12.0f} {r['best_x']:>9.0f} {r['worst_x']:>9.0f} "
               f"{r['wall_per_scan_us']:>9.1f} {r['cpu_per_scan_us']:>9.1f} {r['goal_x']:>6.0f}x  "
               f"{r['identical_to_in_process']}  ({mark})")
+    sc = out.get("scaling")
+    if sc:
+        print(f"in-process lockstep, N loops on plain-float plants, process CPU per scan (best of "
+              f"{args.repeat} x {sc['scans']} scans):")
+        print("  " + ", ".join(f"{n} loops {v:.1f} us" for n, v in sc["cpu_per_scan_us"].items()))
+        print("  marginal per loop: " + ", ".join(f"{k}: {v:.2f} us"
+                                                  for k, v in sc["marginal_per_loop_us"].items()))
+        if "marginal_ratio" in sc:
+            print(f"  marginal at {counts[-1]} / at 100: {sc['marginal_ratio']:.2f} (goal <= "
+                  f"{sc['goal_ratio']}: {'met' if sc['goal_met'] else 'MISSED'})")
     if args.handoff:
         print(f"virtual bus, two threads, one 16-byte FD frame each way: "
               f"{out['virtual_bus_handoff']['round_trip_us']:.1f} us per round trip (can.Message), "

@@ -271,6 +271,18 @@ class LoopBlock:
         period: execution period in seconds (the law's sample period ``Ts``).
     """
 
+    # One block per loop, read and written on every execution: its state in slots (a fixed
+    # record of 8-byte references instead of a dict per block; bench/sil.py --loops shows the
+    # gain at 1,000 loops). ``__dict__`` stays, for any attribute not listed here.
+    __slots__ = (
+        "config", "name", "period", "law_spec", "_configured_law", "_configured_fp", "law",
+        "alarms", "mode", "sp_target", "sp", "op", "manual_op", "pv", "pv_raw", "pv_time",
+        "pv_quality", "limited", "fallback", "tracking", "track_output", "ff_sample",
+        "ff_term", "_ff", "_ff_running", "_term_prev", "in_gap", "watchdog_tripped",
+        "_good_time", "_grace_left", "awaiting_pv", "_bad_delay_n", "_bad_left",
+        "_shed_manual", "_needs_init", "_pv_filter_a", "_op_step", "_sp_step", "executions",
+        "__dict__", "__weakref__")
+
     def __init__(self, config: LoopConfig, law: LawSpec, period: float):
         if not (period > 0 and math.isfinite(period)):
             raise ValueError(f"loop {config.name}: period must be > 0, got {period!r}")
