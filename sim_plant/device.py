@@ -95,10 +95,11 @@ class StepLoads:
 class _Row:
     """Per-channel simulation state (internal)."""
 
-    __slots__ = ("channel", "sim", "u_sub", "y_add", "sensor", "level", "load")
+    __slots__ = ("channel", "u", "sim", "u_sub", "y_add", "sensor", "level", "load")
 
     def __init__(self, channel, sim, u_sub, y_add, sensor):
         self.channel = channel
+        self.u = channel.u        # its actuator signal
         self.sim = sim
         self.u_sub = u_sub
         self.y_add = y_add
@@ -196,7 +197,7 @@ class PlantDevice:
         starts at rest, at its operating point, when it is first read)."""
         if self.origin is None:
             self.origin = t
-        target = int(math.floor((t - self.origin) / self.dt + 1e-9))
+        target = math.floor((t - self.origin) / self.dt + 1e-9)
         events = self._events
         while self.steps < target:
             if events and events[0][0] <= self.steps:
@@ -208,17 +209,19 @@ class PlantDevice:
 
     def _step(self) -> None:
         pos = self._pos
-        u = self._u
-        for name, act in self._acts.items():
-            pos[name] = act.step(u[name])
+        if self._acts:
+            u = self._u
+            for name, act in self._acts.items():
+                pos[name] = act.step(u[name])
         t_step = self.steps * self.dt
         for r in self._rows:
             load = r.level
             if r.load is not None:
                 load += r.load(t_step)
-            r.sim.step(pos[r.channel.u] - r.u_sub, load)
+            sim = r.sim
+            sim.step(pos[r.u] - r.u_sub, load)
             if r.sensor is not None:
-                r.sensor.step(r.y_add + r.sim.y)
+                r.sensor.step(r.y_add + sim.y)
 
     # -- I/O -------------------------------------------------------------------------------
     def units(self) -> dict[str, str]:
@@ -239,13 +242,14 @@ class PlantDevice:
         frozen one (``t`` on the caller's clock)."""
         out: dict[str, float | tuple[float, float] | None] = {}
         faults = self._faults
+        by_y = self._by_y
         for n in names:
-            r = self._by_y.get(n)
+            r = by_y.get(n)
             if r is None:
                 lr = self._by_load.get(n)
                 out[n] = None if lr is None else self._load(lr)
                 continue
-            f = faults.get(n)
+            f = faults.get(n) if faults else None
             if f is None or not f.active:
                 out[n] = r.sensor.raw() if r.sensor is not None else r.y_add + r.sim.y
             else:
@@ -276,11 +280,12 @@ class PlantDevice:
     def write(self, values: dict[str, float]) -> None:
         """Raw actuator commands (unknown names are ignored, as a card ignores an unused
         channel)."""
+        u, acts, stuck = self._u, self._acts, self._stuck
         for name, v in values.items():
-            if name in self._u:
+            if name in u:
                 v = float(v)
-                self._u[name] = v
-                if name not in self._acts and name not in self._stuck:
+                u[name] = v
+                if name not in acts and name not in stuck:
                     self._pos[name] = v
 
     def actuator(self, name: str) -> float:

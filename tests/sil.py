@@ -28,7 +28,8 @@ class FaultyDevice:
 
     def read(self, names):
         v = self.device.read(names)
-        v.update({k: o for k, o in self.override.items() if k in v})
+        if self.override:
+            v.update({k: o for k, o in self.override.items() if k in v})
         return v
 
     def write(self, values):
