@@ -387,6 +387,8 @@ class Executive:
         # the tasks due at period index k repeat with the divisors' least common multiple
         self._due_cycle = math.lcm(*(t.divisor for t in self.tasks.values()))
         self._due_cache: dict[int, tuple[frozenset[str], tuple[TaskStats, ...]]] = {}
+        #: every task due at every scan (each divisor 1): the due tasks, without a call
+        self._due_fixed = self._due(0) if self._due_cycle == 1 else None
         self.io_budget = io_budget * self.period
         self.housekeeping = list(housekeeping)
         self.image: dict[str, Sample] = {}
@@ -436,6 +438,10 @@ class Executive:
         self.alarms = AlarmSet("runtime", self.events)
         #: link state per driver (runtime alarms ``comms:<driver>``), judged by each scan's I/O
         self.links = LinkMonitor(self.drivers, self.alarms)
+        #: the drivers whose service() does something (the base's does nothing)
+        self._serviced = [d for d in self.drivers.values()
+                          if getattr(type(d), "service", None) is not Driver.service
+                          or "service" in getattr(d, "__dict__", ())]
         self._commands: deque[Command] = deque()
         self._stop = threading.Event()
         self._tripped = threading.Event()
@@ -636,7 +642,7 @@ class Executive:
                     self.links.update(dname, results, t)
         for hb, _ in self._beats:
             hb.observe(self.write_results.get(hb.point), t)
-        for drv in self.drivers.values():
+        for drv in self._serviced:
             try:
                 drv.service()
             except Exception:       # a driver must not, but the scan survives one that does
@@ -666,7 +672,7 @@ class Executive:
         for block, signal in self._ffs:
             d = image.get(signal, _MISSING)
             block.ff_sample = (d.value, d.quality)
-        due, due_stats = self._due(k)
+        due, due_stats = self._due_fixed or self._due(k)
         # per-loop CPU time is sampled on one scan in 16 (two clock reads per loop otherwise)
         timed = (k & 15) == 0
         wall = self.clock.wall_ns
@@ -749,7 +755,7 @@ class Executive:
                 start = clock.now_ns()
                 lateness = start - deadline
                 self.scan_stats.latency_ns.push(lateness)
-                for st in self._due(self.k)[1]:
+                for st in (self._due_fixed or self._due(self.k))[1]:
                     st.latency_ns.push(lateness)
                 self.scan_once()
                 end = clock.now_ns()

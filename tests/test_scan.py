@@ -333,3 +333,56 @@ def test_a_hung_driver_call_trips_the_watchdog():
     r.executive.run(scans=50, open_drivers=False)
     assert r.executive.watchdog.trips >= 1
     assert "watchdog" in r.block.alarms.active_names()
+
+
+def test_ring_cleared_then_wrapped_holds_the_newest_samples():
+    r = Ring(4)
+    for v in range(1, 7):
+        r.push(v)
+    r.clear()
+    assert len(r) == 0 and r.max == 0 and r.pushed == 6 and r.since(0) == (b"", 6)
+    for v in (10, 20, 30):
+        r.push(v)
+    assert len(r) == 3 and sorted(r.snapshot().samples) == [10, 20, 30]
+    for v in (40, 50, 60):                # wraps: the newest 4 only
+        r.push(v)
+    assert len(r) == 4 and sorted(r.snapshot().samples) == [30, 40, 50, 60] and r.max == 60
+    data, count = r.since(9)              # the 3 pushed after the ninth
+    assert count == 12 and list(memoryview(data).cast("q")) == [40, 50, 60]
+
+
+def test_multirate_tasks_counted_at_their_own_phases():
+    """The due tasks, cached per phase of the divisors' cycle (2 x 3 = 6), are the tasks whose
+    ``k % divisor == phase`` at every scan, over several cycles."""
+    r = rig(period=0.1)
+    ex = Executive(0.1, {"sim": r.driver}, [LoopBinding(r.block, "y", "u")],
+                   tasks=(Task(), Task("slow", 2, 1), Task("slower", 3, 0)),
+                   clock=r.executive.clock)
+    ex.run(scans=25, open_drivers=False, report=False)
+    assert ex.stats["main"].executions == 25
+    assert ex.stats["slow"].executions == len([k for k in range(25) if k % 2 == 1])
+    assert ex.stats["slower"].executions == len([k for k in range(25) if k % 3 == 0])
+    assert len(ex.stats["slower"].latency_ns) == ex.stats["slower"].executions
+
+
+def test_drivers_with_a_service_of_their_own_are_serviced_every_scan():
+    class Serviced(SimDriver):
+        calls = 0
+
+        def service(self):
+            type(self).calls += 1
+
+    r = rig(period=0.1)
+    plant3 = PlantDevice([Channel(PAPER_PLANTS["eq36"], "u3", "y3")], 0.1)
+    drv = Serviced(plant3, [AnalogInput("y3")], [AnalogOutput("u3")], clock=r.driver.clock)
+    drv.open()
+    patched = []
+    r.driver.service = lambda: patched.append(1)         # set on the instance: serviced too
+    plant2 = PlantDevice([Channel(PAPER_PLANTS["eq36"], "u2", "y2")], 0.1)
+    plain = SimDriver(plant2, [AnalogInput("y2")], [AnalogOutput("u2")], clock=r.driver.clock)
+    plain.open()
+    ex = Executive(0.1, {"a": drv, "b": r.driver, "c": plain},
+                   [LoopBinding(r.block, "y", "u")], clock=r.executive.clock)
+    ex.run(scans=7, open_drivers=False, report=False)
+    assert Serviced.calls == 7 and len(patched) == 7
+    assert ex._serviced == [drv, r.driver]
