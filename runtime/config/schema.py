@@ -51,7 +51,7 @@ class RealtimeSchema(_Model):
     priority: Annotated[int, Field(ge=1, le=99)] | None = None
     cpus: list[Annotated[int, Field(ge=0)]] | None = None
     lock_memory: bool = False
-    freeze_gc: bool = False
+    freeze_gc: bool = True      # smcrt run: start-up objects out of the collector (issue 17)
     required: bool = False
 
 

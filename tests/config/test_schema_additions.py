@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import inspect
 import json
+from pathlib import Path
 
 import pytest
 
@@ -221,3 +222,12 @@ def test_trend_backups_zero_is_refused_at_its_position():
     found = issues(root / "config/examples/paper-4.1-imsmc.yaml",
                    ["trend.path=t.csv", "trend.backups=0"])
     assert len(found) == 1 and "trend.backups" in found[0] and ">= 1" in found[0]
+
+
+def test_smcrt_run_freezes_the_collector_unless_told_not_to():
+    """``scan.realtime.freeze_gc`` defaults to true (``gc.freeze()`` after start-up, for
+    ``smcrt run``); ``false`` keeps the collector as it is."""
+    example = Path(__file__).resolve().parents[2] / "config/examples/paper-4.1-imsmc.yaml"
+    assert load_config(example).schema.scan.realtime.freeze_gc is True
+    off = load_config(example, ["scan.realtime.freeze_gc=false"])
+    assert off.schema.scan.realtime.freeze_gc is False
