@@ -164,10 +164,13 @@ def handoff(rounds: int = 5000, frame_class=None) -> dict:
     return {"round_trip_us": wall / rounds * 1e6, "rounds": rounds}
 
 
-def scaling(counts: list[int], scans: int, repeat: int) -> dict:
+def scaling(counts: list[int], scans: int, repeat: int, freeze_gc: bool = False) -> dict:
     """Process CPU per lockstep scan with ``n`` loops for each ``n`` in ``counts`` (best of
     ``repeat`` runs of ``scans`` scans after 10 warm-up scans; us), and the marginal cost per
-    loop from each count to the next."""
+    loop from each count to the next. ``freeze_gc``: ``gc.freeze()`` after the build (what
+    ``smcrt run`` does by default), undone after the run."""
+    import gc
+
     from bench.scan import build
     from runtime.clock import VirtualClock
 
@@ -177,13 +180,20 @@ def scaling(counts: list[int], scans: int, repeat: int) -> dict:
         for _ in range(repeat):
             ex, _, drv = build(n, PERIOD, VirtualClock(), "fast")
             ex.run(scans=10, open_drivers=False, report=False)
-            c0 = time.process_time_ns()
-            ex.run(scans=scans, open_drivers=False, report=False)
-            best = min(best, (time.process_time_ns() - c0) / scans / 1e3)
+            if freeze_gc:
+                gc.collect()
+                gc.freeze()
+            try:
+                c0 = time.process_time_ns()
+                ex.run(scans=scans, open_drivers=False, report=False)
+                best = min(best, (time.process_time_ns() - c0) / scans / 1e3)
+            finally:
+                gc.unfreeze()
             drv.close()
         cpu[n] = best
     marginal = {f"{a}-{b}": (cpu[b] - cpu[a]) / (b - a) for a, b in zip(counts, counts[1:])}
-    out = {"scans": scans, "cpu_per_scan_us": cpu, "marginal_per_loop_us": marginal}
+    out = {"scans": scans, "freeze_gc": freeze_gc, "cpu_per_scan_us": cpu,
+           "marginal_per_loop_us": marginal}
     to_100 = next((v for k, v in marginal.items() if k.endswith("-100")), None)
     if to_100 is not None and counts[-1] > 100:
         ratio = list(marginal.values())[-1] / to_100
@@ -265,6 +275,7 @@ def main(argv=None) -> int:
            "machine": machine_facts()}
     if counts:
         out["scaling"] = scaling(counts, args.scaling_scans, args.repeat)
+        out["scaling_gc_frozen"] = scaling(counts, args.scaling_scans, args.repeat, freeze_gc=True)
     if args.handoff:
         from drivers.can import _Msg
 
@@ -283,10 +294,12 @@ def main(argv=None) -> int:
         print(f"{name:<17} {r['speed_x_real_time']:>12.0f} {r['best_x']:>9.0f} {r['worst_x']:>9.0f} "
               f"{r['wall_per_scan_us']:>9.1f} {r['cpu_per_scan_us']:>9.1f} {r['goal_x']:>6.0f}x  "
               f"{r['identical_to_in_process']}  ({mark})")
-    sc = out.get("scaling")
-    if sc:
-        print(f"in-process lockstep, N loops on plain-float plants, process CPU per scan (best of "
-              f"{args.repeat} x {sc['scans']} scans):")
+    for key, how in (("scaling", "collector as is"), ("scaling_gc_frozen", "gc.freeze() after the build")):
+        sc = out.get(key)
+        if not sc:
+            continue
+        print(f"in-process lockstep, N loops on plain-float plants, {how}, process CPU per scan "
+              f"(best of {args.repeat} x {sc['scans']} scans):")
         print("  " + ", ".join(f"{n} loops {v:.1f} us" for n, v in sc["cpu_per_scan_us"].items()))
         print("  marginal per loop: " + ", ".join(f"{k}: {v:.2f} us"
                                                   for k, v in sc["marginal_per_loop_us"].items()))

@@ -25,6 +25,7 @@ Results go to stdout (a table, or JSON with ``--json``); logs and progress to st
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import math
@@ -349,6 +350,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
         rt.shutdown()
         return 1
     progress = _Progress(f"sim {Path(args.config).name}")
+    # as smcrt run: the objects built so far out of the collector's generations (its full
+    # collections otherwise traverse them all, and grow with the loops; scan.realtime.freeze_gc)
+    frozen = cfg.schema.scan.realtime.freeze_gc
+    if frozen:
+        gc.collect()
+        gc.freeze()
     try:
         result = run_scenario(rt, scenario, duration, progress=progress)
     except KeyboardInterrupt:
@@ -356,6 +363,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
         rt.shutdown()
         print("interrupted", file=sys.stderr)
         return 130
+    finally:
+        if frozen:
+            gc.unfreeze()
     progress.close()
     rt.shutdown()
     if args.json:
