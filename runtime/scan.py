@@ -748,17 +748,19 @@ class Executive:
         t0, T = self.t0_ns, self.period_ns
         if self.watchdog:
             self.watchdog.start()
+        stopped, sleep_until, now_ns = self._stop.is_set, clock.sleep_until, clock.now_ns
+        push_latency = self.scan_stats.latency_ns.push
         try:
-            while not self._stop.is_set() and (limit_k is None or self.k < limit_k):
+            while not stopped() and (limit_k is None or self.k < limit_k):
                 deadline = t0 + self.k * T
-                clock.sleep_until(deadline)
-                start = clock.now_ns()
+                sleep_until(deadline)
+                start = now_ns()
                 lateness = start - deadline
-                self.scan_stats.latency_ns.push(lateness)
+                push_latency(lateness)
                 for st in (self._due_fixed or self._due(self.k))[1]:
                     st.latency_ns.push(lateness)
                 self.scan_once()
-                end = clock.now_ns()
+                end = now_ns()
                 next_deadline = t0 + self.k * T
                 if end > next_deadline:
                     # overrun: skip the periods this scan overlapped, never catch up in a burst

@@ -184,7 +184,7 @@ class SimDriver(Driver):
         return out
 
     def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> Mapping[str, PointFault]:
-        self.device.write(dict(raws))
+        self.device.write(raws)             # the base builds it for this call alone
         self.stats.requests += 1
         return {}
 
