@@ -65,7 +65,9 @@ def rig(config: LoopConfig | None = None, law: LawSpec = IMSMC_41, period: float
 
     def record(ex, t):
         b = block
-        trend.append((t, b.sp, b.pv, b.op, b.mode.value, b.pv_quality.value, b.limited))
+        # the members' values (``_value_``: an attribute; ``.value`` is a property, about
+        # 0.16 us each per scan in bench/sil.py's figures)
+        trend.append((t, b.sp, b.pv, b.op, b.mode._value_, b.pv_quality._value_, b.limited))
 
     ex = Executive(period, {"sim": drv}, [LoopBinding(block, "y", "u")], clock=clock,
                    housekeeping=[record], **exec_kw)

@@ -110,7 +110,9 @@ def runtime(make_driver: Callable[[Callable[[], float]], Driver], law: LawSpec =
 
     def record(ex: Executive, t: float) -> None:
         b = block
-        trend.append((t, b.sp, b.pv, b.op, b.mode.value, b.pv_quality.value, b.limited))
+        # the members' values (``_value_``: an attribute; ``.value`` is a property, about
+        # 0.16 us each per scan in bench/sil.py's figures)
+        trend.append((t, b.sp, b.pv, b.op, b.mode._value_, b.pv_quality._value_, b.limited))
 
     ex = Executive(period, {"io": driver}, [LoopBinding(block, "y", "u")], clock=clock,
                    housekeeping=[record])
