@@ -21,7 +21,7 @@ and ``virtual_can_v1`` are reported against the CAN goal too). Each figure is th
 worst printed too); the wall time covers the scans only (not process start-up); ``cpu/scan``
 is the process CPU time per scan (all threads: on a loaded machine the wall figure moves with
 the load, the CPU figure much less). Every wire trend is compared with the in-process one
-(``identical``).
+(``identical``; ``None`` when ``in_process`` is not among ``--setups``).
 
 ``--loops 1,10,100,1000`` adds the growth of the in-process lockstep cost with the number of
 loops: ``bench/scan.py``'s rig (one IM-SMC loop per plain-float FOPTD plant,
