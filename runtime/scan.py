@@ -134,13 +134,15 @@ class Ring:
         """The samples pushed after the count ``pushed`` that the ring still holds (the
         newest ``limit`` of them at most), as native int64 bytes, and the count now: the
         increments a publisher sends (one copy of at most ``limit`` samples, no sort)."""
-        new = min(self.pushed - pushed, self._n, limit)
+        now = self.pushed                   # read once: the count, fill and position agree
+        filled = now - self._base
+        new = min(now - pushed, filled, self._size, limit)
         if new <= 0:
-            return b"", self.pushed
-        a, i = self._a, self._i
+            return b"", now
+        a, i = self._a, filled % self._size
         start = (i - new) % len(a)
         chunk = a[start:i] if start < i else a[start:] + a[:i]
-        return chunk.tobytes(), self.pushed
+        return chunk.tobytes(), now
 
     def snapshot(self) -> RingSnapshot:
         """The samples held now (a copy: one memcpy, about 30 us for 65536 samples) and the
