@@ -125,11 +125,6 @@ class Ring:
         """Samples held."""
         return min(self.pushed - self._base, self._size)
 
-    @property
-    def _i(self) -> int:
-        """Index of the next push."""
-        return (self.pushed - self._base) % self._size
-
     def since(self, pushed: int, limit: int = 4096) -> tuple[bytes, int]:
         """The samples pushed after the count ``pushed`` that the ring still holds (the
         newest ``limit`` of them at most), as native int64 bytes, and the count now: the
