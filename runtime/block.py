@@ -271,9 +271,9 @@ class LoopBlock:
         period: execution period in seconds (the law's sample period ``Ts``).
     """
 
-    # One block per loop, read and written on every execution: its state in slots (a fixed
-    # record of 8-byte references instead of a dict per block; bench/sil.py --loops shows the
-    # gain at 1,000 loops). ``__dict__`` stays, for any attribute not listed here.
+    # One block per loop, read and written on every execution: its state in slots, a fixed
+    # record of references (past 30 attributes CPython 3.11 gives each instance a dict of its
+    # own; docs/benchmarks.md, issue 17). ``__dict__`` stays, for any attribute not listed.
     __slots__ = (
         "config", "name", "period", "law_spec", "_configured_law", "_configured_fp", "law",
         "alarms", "mode", "sp_target", "sp", "op", "manual_op", "pv", "pv_raw", "pv_time",
