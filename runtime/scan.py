@@ -102,51 +102,56 @@ class LoopBinding:
 
 class Ring:
     """Bounded ring of int64 samples (no allocation per push); percentiles from a
-    :meth:`snapshot`."""
+    :meth:`snapshot`. The write position and the fill follow from :attr:`pushed` (counted
+    since :meth:`clear`), so a push is one store and two counters."""
 
-    __slots__ = ("_a", "_n", "_i", "max", "pushed")
+    __slots__ = ("_a", "_size", "_base", "max", "pushed")
 
     def __init__(self, size: int = 65536):
         self._a = array("q", bytes(8 * size))
-        self._n = 0
-        self._i = 0
+        self._size = size
+        self._base = 0          # ``pushed`` at the last clear
         self.max = 0
         self.pushed = 0
 
     def push(self, v: int) -> None:
-        a = self._a
-        a[self._i] = v
-        self._i = (self._i + 1) % len(a)
-        if self._n < len(a):
-            self._n += 1
+        p = self.pushed
+        self._a[(p - self._base) % self._size] = v
+        self.pushed = p + 1
         if v > self.max:
             self.max = v
-        self.pushed += 1
+
+    @property
+    def _n(self) -> int:
+        """Samples held."""
+        return min(self.pushed - self._base, self._size)
 
     def since(self, pushed: int, limit: int = 4096) -> tuple[bytes, int]:
         """The samples pushed after the count ``pushed`` that the ring still holds (the
         newest ``limit`` of them at most), as native int64 bytes, and the count now: the
         increments a publisher sends (one copy of at most ``limit`` samples, no sort)."""
-        new = min(self.pushed - pushed, self._n, limit)
+        now = self.pushed                   # read once: the count, fill and position agree
+        filled = now - self._base
+        new = min(now - pushed, filled, self._size, limit)
         if new <= 0:
-            return b"", self.pushed
-        a, i = self._a, self._i
+            return b"", now
+        a, i = self._a, filled % self._size
         start = (i - new) % len(a)
         chunk = a[start:i] if start < i else a[start:] + a[:i]
-        return chunk.tobytes(), self.pushed
+        return chunk.tobytes(), now
 
     def snapshot(self) -> RingSnapshot:
         """The samples held now (a copy: one memcpy, about 30 us for 65536 samples) and the
         maximum ever pushed."""
-        a = self._a
-        return RingSnapshot(a[: self._n] if self._n < len(a) else a[:], self.max)
+        a, n = self._a, self._n
+        return RingSnapshot(a[:n] if n < len(a) else a[:], self.max)
 
     def percentiles(self, qs: Iterable[float]) -> list[float]:
         return self.snapshot().percentiles(qs)
 
     def clear(self) -> None:
         """Forget every sample and the maximum (O(1)); :attr:`pushed` counts on."""
-        self._n = self._i = 0
+        self._base = self.pushed
         self.max = 0
 
     def __len__(self) -> int:
@@ -378,6 +383,11 @@ class Executive:
         self._check_wiring()
         self.stats = {name: TaskStats() for name in self.tasks}
         self.scan_stats = TaskStats()
+        # the tasks due at period index k repeat with the divisors' least common multiple
+        self._due_cycle = math.lcm(*(t.divisor for t in self.tasks.values()))
+        self._due_cache: dict[int, tuple[frozenset[str], tuple[TaskStats, ...]]] = {}
+        #: every task due at every scan (each divisor 1): the due tasks, without a call
+        self._due_fixed = self._due(0) if self._due_cycle == 1 else None
         self.io_budget = io_budget * self.period
         self.housekeeping = list(housekeeping)
         self.image: dict[str, Sample] = {}
@@ -434,6 +444,10 @@ class Executive:
         self.alarms = AlarmSet("runtime", self.events)
         #: link state per driver (runtime alarms ``comms:<driver>``), judged by each scan's I/O
         self.links = LinkMonitor(self.drivers, self.alarms)
+        #: the drivers whose service() does something (the base's does nothing)
+        self._serviced = [d for d in self.drivers.values()
+                          if getattr(type(d), "service", None) is not Driver.service
+                          or "service" in getattr(d, "__dict__", ())]
         self._commands: deque[Command] = deque()
         self._stop = threading.Event()
         self._tripped = threading.Event()
@@ -498,6 +512,18 @@ class Executive:
                         raise ValueError(f"loop {n}: cascade source is the loop itself")
                 elif src not in inputs:
                     raise ValueError(f"loop {n}: cascade source {src!r} is not an input")
+
+    def _due(self, k: int) -> tuple[frozenset[str], tuple[TaskStats, ...]]:
+        """The names of the tasks due at period index ``k`` and their statistics (in task
+        order), computed once per phase of the divisors' cycle (at most 4096 kept)."""
+        key = k % self._due_cycle
+        due = self._due_cache.get(key)
+        if due is None:
+            names = [n for n, t in self.tasks.items() if k % t.divisor == t.phase]
+            due = (frozenset(names), tuple(self.stats[n] for n in names))
+            if len(self._due_cache) < 4096:
+                self._due_cache[key] = due
+        return due
 
     # -- hooks added while running -------------------------------------------------------------
     def add_housekeeping(self, hook: Callable[[Executive, float], None]) -> None:
@@ -632,7 +658,7 @@ class Executive:
                     self.links.update(dname, results, t)
         for hb, _ in self._beats:
             hb.observe(self.write_results.get(hb.point), t)
-        for drv in self.drivers.values():
+        for drv in self._serviced:
             try:
                 drv.service()
             except Exception:       # a driver must not, but the scan survives one that does
@@ -649,11 +675,13 @@ class Executive:
             self.watchdog.scan_started(wall0, k)
         if self._tripped.is_set():
             self._enter_safe_state(t)
-        self._apply_commands(t)
+        if self._commands:
+            self._apply_commands(t)
         self._read(t)
         if self._tripped.is_set():      # the watchdog tripped while the read hung
             self._enter_safe_state(t)
-        self._cascade_tracking()
+        if self._cascades:
+            self._cascade_tracking()
         image = self.image
         for tr in self._tracks:         # after the cascades: another controller's output wins
             tr.apply(image, t)
@@ -666,7 +694,7 @@ class Executive:
         for block, signal in self._sched:
             v = image.get(signal, _MISSING)
             block.schedule_sample = (v.value, v.quality)
-        due = {name for name, task in self.tasks.items() if k % task.divisor == task.phase}
+        due, due_stats = self._due_fixed or self._due(k)
         # per-loop CPU time is sampled on one scan in 16 (two clock reads per loop otherwise)
         timed = (k & 15) == 0
         wall = self.clock.wall_ns
@@ -701,8 +729,7 @@ class Executive:
         wall1 = self.clock.wall_ns()
         if self.watchdog:
             self.watchdog.scan_ended()
-        for name in due:
-            st = self.stats[name]
+        for st in due_stats:
             st.executions += 1
             st.exec_ns.push(wall1 - wall0)
         self.scans += 1
@@ -743,18 +770,19 @@ class Executive:
         t0, T = self.t0_ns, self.period_ns
         if self.watchdog:
             self.watchdog.start()
+        stopped, sleep_until, now_ns = self._stop.is_set, clock.sleep_until, clock.now_ns
+        push_latency = self.scan_stats.latency_ns.push
         try:
-            while not self._stop.is_set() and (limit_k is None or self.k < limit_k):
+            while not stopped() and (limit_k is None or self.k < limit_k):
                 deadline = t0 + self.k * T
-                clock.sleep_until(deadline)
-                start = clock.now_ns()
+                sleep_until(deadline)
+                start = now_ns()
                 lateness = start - deadline
-                self.scan_stats.latency_ns.push(lateness)
-                for name, task in self.tasks.items():
-                    if self.k % task.divisor == task.phase:
-                        self.stats[name].latency_ns.push(lateness)
+                push_latency(lateness)
+                for st in (self._due_fixed or self._due(self.k))[1]:
+                    st.latency_ns.push(lateness)
                 self.scan_once()
-                end = clock.now_ns()
+                end = now_ns()
                 next_deadline = t0 + self.k * T
                 if end > next_deadline:
                     # overrun: skip the periods this scan overlapped, never catch up in a burst
