@@ -190,6 +190,8 @@ class LoopConfig:
         gap: control gap (PV units, 0: none): in AUTO/CASCADE, while ``|SP - PV| <= gap`` the
             law's share of the output is held (the law is told the held output, so nothing
             integrates inside the gap); a feedforward term still acts.
+        split: split-range outputs (:class:`runtime.split_range.SplitOutput`; ``()``: the
+            loop writes one output point); the OP limits are then the split's combined range.
     """
 
     name: str
@@ -215,6 +217,7 @@ class LoopConfig:
     pv_range: tuple[float, float] | None = None
     ff: FeedforwardConfig | None = None
     gap: float = 0.0
+    split: tuple = ()
     description: str = ""
 
     def __post_init__(self) -> None:
@@ -719,8 +722,12 @@ class LoopBlock:
         """Plain data: the loop's state; ``alarms`` the active alarm names, ``alarm_states``
         every alarm raised since start (name -> active, acknowledged, since (scan s),
         message of its last activation); ``ff`` (a loop with feedforward only): its input,
-        the term in the output (OP units) and whether the input is good."""
+        the term in the output (OP units) and whether the input is good; ``split`` (a split
+        loop only): each output point and its value for the loop output ``op``."""
         st = self._status()
+        if self.config.split:
+            st["split"] = [{"output": s.output, "value": s.value(self.op)}
+                           for s in self.config.split]
         if self._ff is not None:
             st["ff"] = {"input": self.config.ff.input, "term": self.ff_term,  # type: ignore[union-attr]
                         "good": self._ff_running}

@@ -51,6 +51,7 @@ from runtime.alarms import AlarmSet
 from runtime.block import LoopBlock, Mode
 from runtime.clock import Clock, RealTimeClock, VirtualClock
 from runtime.link_state import LinkMonitor
+from runtime.split_range import SplitWriter
 from runtime.track import TrackInput
 
 log = logging.getLogger("runtime.scan")
@@ -81,7 +82,9 @@ class LoopBinding:
     Attributes:
         block: the loop block; its ``period`` must equal the task's period.
         pv: name of the input signal used as PV.
-        op: name of the output signal the block writes (exactly one writer per signal).
+        op: name of the output signal the block writes (exactly one writer per signal);
+            ``None`` for a split-range loop (``block.config.split``: the points it writes,
+            :mod:`runtime.split_range`).
         sp_source: for CASCADE, the set-point signal: an input name, or ``loop:NAME`` for
             another loop's output.
         task: name of the task the loop runs in.
@@ -92,11 +95,16 @@ class LoopBinding:
 
     block: LoopBlock
     pv: str
-    op: str
+    op: str | None
     sp_source: str | None = None
     task: str = "main"
     track: str | None = None
     track_active: str | None = None
+
+    @property
+    def outputs(self) -> list[str]:
+        """The output signals the loop writes: ``op``, or its split-range outputs."""
+        return [self.op] if self.op is not None else [s.output for s in self.block.config.split]
 
 
 class Ring:
@@ -382,8 +390,11 @@ class Executive:
         # output image, one dict per driver (filled in place by the blocks each scan)
         self._out_by_driver: dict[str, dict[str, float]] = {}
         for b in self.loops:
-            self._out_by_driver.setdefault(self._op_driver[b.op], {})
+            for o in b.outputs:
+                self._out_by_driver.setdefault(self._op_driver[o], {})
         self._out_of = {b.block.name: self._out_by_driver[self._op_driver[b.op]]
+                        if b.op is not None else SplitWriter(b.block.config.split, {
+                            o: self._out_by_driver[self._op_driver[o]] for o in b.outputs})
                         for b in self.loops}
         self._tracks = [TrackInput(b.block, b.track, b.track_active) for b in self.loops
                         if b.track is not None and b.track_active is not None]
@@ -397,7 +408,7 @@ class Executive:
             if self._op_driver.get(hb.point) != hb.driver:
                 raise ValueError(f"heartbeat {hb.point!r} is not an output of driver "
                                  f"{hb.driver!r}")
-            if any(b.op == hb.point for b in self.loops):
+            if any(hb.point in b.outputs for b in self.loops):
                 raise ValueError(f"heartbeat {hb.point!r} is a loop's output")
         self._beats = [(hb, self._out_by_driver.setdefault(hb.driver, {}))
                        for hb in self.heartbeats]
@@ -467,12 +478,15 @@ class Executive:
                 if sig is not None and sig not in inputs:
                     raise ValueError(f"loop {n}: {what} signal {sig!r} is not an input of "
                                      "any driver")
-            if b.op not in self._op_driver:
-                raise ValueError(f"loop {n}: OP signal {b.op!r} is not an output of any driver")
-            if b.op in out_owner:
-                raise ValueError(f"output {b.op!r} is written by loops {out_owner[b.op]!r} and "
-                                 f"{n!r}: one writer per signal")
-            out_owner[b.op] = n
+            if not b.outputs:
+                raise ValueError(f"loop {n}: no OP signal (op or a split)")
+            for op in b.outputs:
+                if op not in self._op_driver:
+                    raise ValueError(f"loop {n}: OP signal {op!r} is not an output of any driver")
+                if op in out_owner:
+                    raise ValueError(f"output {op!r} is written by loops {out_owner[op]!r} and "
+                                     f"{n!r}: one writer per signal")
+                out_owner[op] = n
             if b.sp_source is not None:
                 src = b.sp_source
                 if src.startswith("loop:"):

@@ -341,7 +341,7 @@ def _loads(spec: Any) -> StepLoads:
 
 
 CHANNEL_KEYS = ("plant", "actuator", "sensor", "u0", "y0", "actuator_model", "sensor_model",
-                "loads", "load_sensor")
+                "loads", "load_sensor", "adds_to")
 
 
 def channel(spec: Any) -> Channel:
@@ -349,7 +349,8 @@ def channel(spec: Any) -> Channel:
     y0, actuator_model: {...}, sensor_model: {...}, loads: [[t, value], ...], load_sensor:
     <signal name>}`` (``u0``, ``y0``, loads: EU; ``loads``: load steps at the plant input,
     summed from their time on; ``load_sensor``: a signal that measures the load, for a
-    feedforward)."""
+    feedforward; ``adds_to``: another channel's sensor to which this linear plant's response
+    is added, a second input of that process)."""
     _keys(_mapping(spec, "a channel"), "a channel", CHANNEL_KEYS, ("plant", "actuator", "sensor"))
     for k in ("actuator", "sensor"):
         if not isinstance(spec[k], str) or not spec[k]:
@@ -363,6 +364,11 @@ def channel(spec: Any) -> Channel:
         if load_sensor in (spec["actuator"], spec["sensor"]):
             raise ConfigKeyError(("load_sensor",), "must differ from the channel's sensor and "
                                                    "actuator")
+    adds_to = spec.get("adds_to")
+    if adds_to is not None and (not isinstance(adds_to, str) or not adds_to
+                                or adds_to == spec["sensor"]):
+        raise ConfigKeyError(("adds_to",), "must be another channel's sensor signal (got "
+                                           f"{_show(adds_to)})")
     parts: dict[str, Any] = {}
     for key, make in (("plant", plant), ("actuator_model", actuator),
                       ("sensor_model", sensor), ("loads", _loads)):
@@ -374,7 +380,7 @@ def channel(spec: Any) -> Channel:
     return Channel(parts["plant"], spec["actuator"], spec["sensor"],
                    None if u0 is None else _num(u0, "u0"), _num(spec.get("y0", 0.0), "y0"),
                    parts["loads"], actuator=parts["actuator_model"], sensor=parts["sensor_model"],
-                   load_sensor=load_sensor)
+                   load_sensor=load_sensor, adds_to=adds_to)
 
 
 def _simulate_once(ch: Channel, dt: float) -> None:

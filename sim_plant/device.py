@@ -63,7 +63,10 @@ class Channel:
     ``actuator``/``sensor``: optional models of the final element and the measuring chain.
     ``load_sensor``: a signal that measures the load at the plant input (the scenario's
     ``load`` level plus ``load(t)``, actuator units, ideal: no lag, no noise), for a
-    feedforward.
+    feedforward. ``adds_to``: another channel's sensor signal to which this plant's response
+    (its output less its operating point ``y0``) is added: a second input of that process
+    (heating and cooling of one temperature, two valves on one flow); the channel's own
+    sensor ``y`` still reads this plant alone.
     """
 
     plant: Any
@@ -75,6 +78,7 @@ class Channel:
     actuator: Actuator | None = None
     sensor: Sensor | None = None
     load_sensor: str | None = None
+    adds_to: str | None = None
 
 
 class StepLoads:
@@ -95,7 +99,7 @@ class StepLoads:
 class _Row:
     """Per-channel simulation state (internal)."""
 
-    __slots__ = ("channel", "sim", "u_sub", "y_add", "sensor", "level", "load")
+    __slots__ = ("channel", "sim", "u_sub", "y_add", "sensor", "level", "load", "addends")
 
     def __init__(self, channel, sim, u_sub, y_add, sensor):
         self.channel = channel
@@ -105,9 +109,13 @@ class _Row:
         self.sensor: SensorState | None = sensor
         self.level = 0.0          # scenario load level (actuator units)
         self.load = channel.load
+        self.addends: list[_Row] = []       # channels whose response adds to this output
 
     def y(self) -> float:
-        return self.y_add + self.sim.y
+        y = self.y_add + self.sim.y
+        for a in self.addends:          # linear plants: sim.y is the response (deviation)
+            y += a.sim.y
+        return y
 
 
 class PlantDevice:
@@ -168,6 +176,19 @@ class PlantDevice:
             act = self._act_models.get(name)
             self._u[name] = act.scaling.to_raw(p)[0] if act is not None and act.scaling else p
         self._by_y = {r.channel.y: r for r in self._rows}
+        for r in self._rows:
+            target = r.channel.adds_to
+            if target is not None:
+                if target not in self._by_y or target == r.channel.y:
+                    raise ValueError(f"channel {r.channel.y!r}: adds_to {target!r} is not "
+                                     "another channel's sensor")
+                if not isinstance(r.channel.plant, TransferFunction):
+                    raise ValueError(f"channel {r.channel.y!r}: adds_to needs a linear plant")
+                if self._by_y[target].channel.adds_to is not None:
+                    raise ValueError(f"channel {r.channel.y!r}: adds_to {target!r}, a channel "
+                                     "that adds to another itself")
+                self._by_y[target].addends.append(r)
+        self._miso = any(r.addends for r in self._rows)
         self._by_load = {r.channel.load_sensor: r for r in self._rows
                          if r.channel.load_sensor is not None}
         self._faults: dict[str, SensorFaults] = {}
@@ -217,8 +238,12 @@ class PlantDevice:
             if r.load is not None:
                 load += r.load(t_step)
             r.sim.step(pos[r.channel.u] - r.u_sub, load)
-            if r.sensor is not None:
+            if r.sensor is not None and not self._miso:
                 r.sensor.step(r.y_add + r.sim.y)
+        if self._miso:                  # every plant stepped first: sums of this step
+            for r in self._rows:
+                if r.sensor is not None:
+                    r.sensor.step(r.y())
 
     # -- I/O -------------------------------------------------------------------------------
     def units(self) -> dict[str, str]:
@@ -247,7 +272,7 @@ class PlantDevice:
                 continue
             f = faults.get(n)
             if f is None or not f.active:
-                out[n] = r.sensor.raw() if r.sensor is not None else r.y_add + r.sim.y
+                out[n] = r.sensor.raw() if r.sensor is not None else r.y()
             else:
                 out[n] = self._faulted(r, f)
         return out
@@ -255,7 +280,7 @@ class PlantDevice:
     def _raw(self, r: _Row, offset: float) -> float:
         if r.sensor is not None:
             return r.sensor.raw(offset)
-        return r.y_add + r.sim.y + offset
+        return r.y() + offset
 
     def _faulted(self, r: _Row, f: SensorFaults):
         o = f.output

@@ -43,6 +43,7 @@ from runtime.housekeeping import (RetainHook, TrendHook, retained_loops_of, reta
                                   warm_start)
 from runtime.retain import RetainStore
 from runtime.scan import Executive, LoopBinding, Task
+from runtime.split_range import SplitOutput, live_op_range
 from runtime.trend import TrendRecorder
 
 log = logging.getLogger("runtime.config")
@@ -161,7 +162,7 @@ class Runtime:
                     d = self.drivers[tdrv]
                     inputs[tdrv] = d.read_inputs(budget=None) if d.is_open else {}
                 track = inputs[tdrv].get(b.track)
-            facts.append(StartFacts(b.block.name, b.op, drv, b.block.config,
+            facts.append(StartFacts(b.block.name, b.op or "+".join(b.outputs), drv, b.block.config,
                                     (retained or {}).get(b.block.name),
                                     reads.get(drv, {}).get(b.op), track))
         return facts
@@ -248,14 +249,23 @@ def _point_facts(drivers: dict[str, Driver], pv: str, op: str) -> dict:
     return facts
 
 
+def _split_of(schema) -> tuple[SplitOutput, ...]:
+    """A loop's split-range outputs (``()``: none)."""
+    return tuple(SplitOutput(e.output, e.op_range, e.out_range, e.out_limits)
+                 for e in schema.split or ())
+
+
 def _loop_config(spec, drivers: dict[str, Driver]) -> LoopConfig:
     s = spec.schema
     inf = math.inf
     a = s.alarms
+    split = _split_of(s)
+    op_low, op_high = live_op_range(split) if split else (
+        -inf if s.op_low is None else s.op_low, inf if s.op_high is None else s.op_high)
     return LoopConfig(
         name=spec.name,
-        op_low=-inf if s.op_low is None else s.op_low,
-        op_high=inf if s.op_high is None else s.op_high,
+        op_low=op_low,
+        op_high=op_high,
         op_rate=s.op_rate,
         sp_low=-inf if s.sp_low is None else s.sp_low,
         sp_high=inf if s.sp_high is None else s.sp_high,
@@ -278,6 +288,7 @@ def _loop_config(spec, drivers: dict[str, Driver]) -> LoopConfig:
                            suppress_in_manual=tuple(a.suppress_in_manual),
                            max_shelve=a.max_shelve),
         gap=s.gap,
+        split=split,
         description=s.description,
         ff=(FeedforwardConfig(s.ff.input, s.ff.gain, s.ff.lead, s.ff.lag, s.ff.dead_time)
             if s.ff is not None else None),
@@ -322,7 +333,10 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
         return clock.now_ns() / 1e9
 
     safe = {s.schema.op: s.schema.safe_output for s in config.loops.values()
-            if s.schema.safe_output is not None}
+            if s.schema.safe_output is not None and s.schema.op is not None}
+    for s in config.loops.values():     # a split loop's safe output, mapped to each output
+        if s.schema.safe_output is not None:
+            safe.update((e.output, e.value(s.schema.safe_output)) for e in _split_of(s.schema))
     drivers: dict[str, Driver] = {}
     devices: dict[str, object] = {}
     loads: dict[str, _LoadHandle] = {}

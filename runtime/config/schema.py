@@ -126,6 +126,21 @@ class FeedforwardSchema(_Model):
     dead_time: NonNeg = 0.0
 
 
+Pair = Annotated[list[Num], Field(min_length=2, max_length=2)]
+"""``[a, b]``: two finite numbers."""
+
+
+class SplitSchema(_Model):
+    """One split-range output (:mod:`runtime.split_range`): ``output`` point, ``op_range``
+    ``[low, high]`` of the loop output, ``out_range`` the output's values at its two ends,
+    ``out_limits`` ``[low, high]`` (default the span of ``out_range``)."""
+
+    output: Name
+    op_range: Pair
+    out_range: Pair
+    out_limits: Pair | None = None
+
+
 class LoopSchema(_Model):
     description: str = ""
     law: str
@@ -133,7 +148,8 @@ class LoopSchema(_Model):
     tuning: Any = "auto"
     tuner_options: dict[str, Num | str] = {}
     pv: Name
-    op: Name
+    op: Name | None = None
+    split: Annotated[list[SplitSchema], Field(min_length=2)] | None = None
     sp_source: str | None = None
     task: Name = "main"
     op_low: Num | None = None

@@ -116,7 +116,8 @@ class Config:
             "drivers": {n: d.kind for n, d in self.drivers.items()},
             "points": {"inputs": n_in, "outputs": n_out},
             "loops": {n: {"law": s.schema.law, "task": s.task, "period": s.period,
-                          "pv": s.schema.pv, "op": s.schema.op}
+                          "pv": s.schema.pv,
+                          "op": s.schema.op or [e.output for e in s.schema.split or ()]}
                       for n, s in self.loops.items()},
             "tasks": {n: {"divisor": d, "phase": p, "period": d * self.period}
                       for n, (d, p) in self.tasks.items()},
@@ -624,14 +625,17 @@ class _Validator:
             else:
                 period = tasks[s.task][0] * scan.period
             # signals
+            split_limits = self.split(p, s) if s.split is not None else None
+            ok &= s.split is None or split_limits is not None
             if drivers is not None:
                 ok &= self.signal(p + ("pv",), s.pv, inputs, outputs, want="input")
-                ok &= self.signal(p + ("op",), s.op, outputs, inputs, want="output")
-                if s.op in writers:
-                    self.err(p + ("op",), f"output {s.op!r} is already written by loop "
-                                          f"{writers[s.op]!r}: one writer per signal")
-                    ok = False
-                writers.setdefault(s.op, name)
+                for where, out in self.loop_outputs(p, s):
+                    ok &= self.signal(where, out, outputs, inputs, want="output")
+                    if out in writers and writers[out] != f"loop {name!r}":
+                        self.err(where, f"output {out!r} is already written by "
+                                        f"{writers[out]}: one writer per signal")
+                        ok = False
+                    writers.setdefault(out, f"loop {name!r}")
                 if s.sp_source is not None:
                     src = s.sp_source
                     if src.startswith("loop:"):
@@ -667,7 +671,7 @@ class _Validator:
                 self.err(p + ("initial_mode",), "cascade needs sp_source (an input or "
                                                 "loop:NAME)")
                 ok = False
-            ok &= self.limits(p, s)
+            ok &= self.limits(p, s, split_limits)
             # tuning and the law itself
             tuning, sources = self.tuning(p, s, cls) if cls is not None else (None, None)
             if tuning is None:
@@ -700,11 +704,58 @@ class _Validator:
                      + hint)
         return False
 
-    def limits(self, p: Path_, s: LoopSchema) -> bool:
+    def loop_outputs(self, p: Path_, s: LoopSchema) -> list[tuple[Path_, str]]:
+        """The output points a loop writes, each with the key path where it is named: its
+        ``op``, or each ``split`` entry's ``output``; none (and an issue) when it has
+        neither or both."""
+        if s.split is None:
+            if s.op is None:
+                self.err(p, "a loop needs op (its output point) or split (several outputs "
+                            "over ranges of its output)", key=True)
+                return []
+            return [(p + ("op",), s.op)]
+        if s.op is not None:
+            self.err(p + ("op",), "give op or split, not both (with split the loop output "
+                                  "drives the split entries' outputs)")
+            return []
+        return [(p + ("split", i, "output"), e.output) for i, e in enumerate(s.split)]
+
+    def split(self, p: Path_, s: LoopSchema) -> tuple[float, float] | None:
+        """A loop's ``split`` entries (:mod:`runtime.split_range`) checked; the loop's derived
+        OP limits, or ``None`` with the issues reported."""
+        from runtime.split_range import SplitOutput, live_op_range
+
+        ok = True
+        entries = []
+        seen: dict[str, int] = {}
+        for i, e in enumerate(s.split or ()):
+            if e.output in seen:
+                self.err(p + ("split", i, "output"), f"output {e.output!r} is already split "
+                                                     f"entry {seen[e.output]}")
+                ok = False
+            seen.setdefault(e.output, i)
+            try:
+                entries.append(SplitOutput(e.output, e.op_range, e.out_range, e.out_limits))
+            except ValueError as exc:
+                key = ("out_limits" if "out_limits" in str(exc) else
+                       "out_range" if "out_range" in str(exc) else "op_range")
+                self.err(p + ("split", i, key), str(exc).split(": ", 1)[-1])
+                ok = False
+        for key in ("op_low", "op_high"):
+            if getattr(s, key) is not None:
+                self.err(p + (key,), "not given with split: the loop's OP limits are the "
+                                     "split outputs' combined range")
+                ok = False
+        return live_op_range(tuple(entries)) if ok else None
+
+    def limits(self, p: Path_, s: LoopSchema,
+               op_limits: tuple[float, float] | None = None) -> bool:
         ok = True
         inf = math.inf
         op_lo = -inf if s.op_low is None else s.op_low
         op_hi = inf if s.op_high is None else s.op_high
+        if op_limits is not None:
+            op_lo, op_hi = op_limits
         sp_lo = -inf if s.sp_low is None else s.sp_low
         sp_hi = inf if s.sp_high is None else s.sp_high
         if not op_lo < op_hi:
