@@ -298,6 +298,8 @@ class LoopBlock:
         self.fallback: BadPVAction | None = None
         self.tracking: float | None = None    # output tracking (cascade primary), set per scan
         self.track_output: float | None = None  # external tracking (runtime.track), set per scan
+        #: a selector's member (runtime.selector): the law's sample is closed by reset_from
+        self.external_reset = False
         # feedforward (runtime.feedforward): the disturbance sample, set per scan by the
         # executive; the term in the output (OP units); whether the filter runs on good input
         self.ff_sample: tuple[float, Quality] = (math.nan, Quality.BAD)
@@ -652,7 +654,8 @@ class LoopBlock:
                 limited = op != u
         if op - op != 0.0:       # defensive: never a non-finite output
             op = op_prev if op_prev - op_prev == 0.0 else (c.safe_output or 0.0)
-        self.law.track(op if ff is None else op - term)   # the law's share of what was applied
+        if not self.external_reset:
+            self.law.track(op if ff is None else op - term)   # the law's share of what was applied
         self._term_prev = term
         self.in_gap = in_gap
         self.op = op
@@ -686,6 +689,12 @@ class LoopBlock:
             alarms.set("output_limited", limited, now, f"output held at {op:.6g}")
         alarms.tick(now, self.mode is _MANUAL)
         return op
+
+    def reset_from(self, applied: float) -> None:
+        """External reset feedback (:mod:`runtime.selector`, after this execution): close the
+        law's sample with ``applied``, the output the final element got (OP units), instead
+        of this block's own; the law's share of it without a feedforward term."""
+        self.law.track(applied if self._ff is None else applied - self._term_prev)
 
     def _feedforward(self, ff: LeadLag, now: float) -> float:
         """This execution's feedforward term: the filter's output for a GOOD finite

@@ -40,12 +40,14 @@ def utc_now() -> str:
 
 
 class TrendHook:
-    """One :class:`~runtime.trend.TrendRecorder` row per loop execution; :meth:`close`
-    flushes and closes the file."""
+    """One :class:`~runtime.trend.TrendRecorder` row per loop execution, and per execution of
+    an override selector (:mod:`runtime.selector`) one row under the selector's name: ``op``
+    its output, ``mode`` the selected loop's name (``NONE``: none eligible, quality ``BAD``),
+    SP and PV empty (NaN); :meth:`close` flushes and closes the file."""
 
     def __init__(self, recorder: TrendRecorder):
         self.recorder = recorder
-        self._seen: dict[str, int] = {}
+        self._seen: dict = {}           # loop name or ("selector", name) -> executions
 
     def __call__(self, ex: Executive, t: float) -> None:
         rec = self.recorder.record
@@ -60,6 +62,16 @@ class TrendHook:
                 c = b.config
                 rec(t, name, b.sp, b.pv, b.op, b.mode.name, b.pv_quality.name, b.limited,
                     utc=utc, fallback=b.fallback_state, pv_unit=c.pv_unit, op_unit=c.op_unit)
+        for name, sel in ex.selectors.items():
+            n = sel.blocks[0].executions         # it runs with its loops
+            if seen.get(("selector", name), 0) != n:
+                seen[("selector", name)] = n
+                if utc is None:
+                    utc = "" if ex.clock.virtual else utc_now()
+                chosen = sel.selected
+                rec(t, name, math.nan, math.nan, sel.value, chosen or "NONE",
+                    "GOOD" if chosen else "BAD", False, utc=utc,
+                    op_unit=sel.blocks[0].config.op_unit)
 
     def close(self) -> None:
         self.recorder.close()

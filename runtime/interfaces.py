@@ -245,7 +245,9 @@ def light_status(ex: Executive, t: float) -> dict:
     ``t``: the scan time (s; virtual in lockstep); ``wall_time``: the wall clock
     (``time.time()``, s since the epoch) read at the end of the scan whose values these are,
     in lockstep too (the real time at which the virtual scan ran), for the interfaces' source
-    timestamps. ``loops``: :meth:`LoopBlock.status` of each loop plus its ``manual_op``;
+    timestamps. ``loops``: :meth:`LoopBlock.status` of each loop plus its ``manual_op`` (and,
+    for a selector's loop, ``selector`` and ``selected``); ``selectors``: each override
+    selector's :meth:`~runtime.selector.Selector.status`;
     ``scan``: counters of the base scan and of every task (executions, overruns, skipped
     periods, maximum start latency and execution time in microseconds; ``commands``: the
     entries of the bounded command log, ``command_counts``: commands since start by verdict,
@@ -269,7 +271,9 @@ def light_status(ex: Executive, t: float) -> dict:
                  "watchdog_trips": ex.watchdog.trips if ex.watchdog else 0,
                  "commands": len(ex.command_log),
                  "command_counts": dict(ex.command_counts), "tasks": tasks},
-        "loops": {n: {**b.status(), "manual_op": b.manual_op} for n, b in ex.blocks.items()},
+        "loops": {n: {**b.status(), "manual_op": b.manual_op, **ex.selection_of(n)}
+                  for n, b in ex.blocks.items()},
+        "selectors": {n: s.status() for n, s in ex.selectors.items()},
         "alarms": ex.alarms.to_dict(),
         "bumptest": ex.bumptest.progress() if ex.bumptest is not None else None,
     }

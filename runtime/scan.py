@@ -51,6 +51,7 @@ from runtime.alarms import AlarmSet
 from runtime.block import LoopBlock, Mode
 from runtime.clock import Clock, RealTimeClock, VirtualClock
 from runtime.link_state import LinkMonitor
+from runtime.selector import Selector
 from runtime.split_range import SplitWriter
 from runtime.track import TrackInput
 
@@ -360,13 +361,16 @@ class Executive:
         housekeeping: callables ``f(executive, t_s)`` run at the end of each scan.
         heartbeats: :class:`runtime.heartbeat.Heartbeat` objects, written with the outputs
             of their driver every scan (in the same driver call).
+        selectors: :class:`runtime.selector.SelectorConfig` objects: each writes its output
+            from its member loops (which have no ``op``), after them, in their task.
     """
 
     def __init__(self, period: float, drivers: Mapping[str, Driver], loops: list[LoopBinding],
                  tasks: Iterable[Task] = (Task(),), clock: Clock | None = None,
                  watchdog_factor: float | None = None, io_budget: float = 0.4,
                  housekeeping: Iterable[Callable[[Executive, float], None]] = (),
-                 heartbeats: Iterable = (), events: deque | None = None):
+                 heartbeats: Iterable = (), events: deque | None = None,
+                 selectors: Iterable = ()):
         if not (period > 0 and math.isfinite(period)):
             raise ValueError(f"period must be > 0 s, got {period!r}")
         self.period_ns = int(round(period * 1e9))
@@ -381,6 +385,7 @@ class Executive:
         self._pv_of = {b.block.name: b.pv for b in self.loops}
         if len(self.blocks) != len(self.loops):
             raise ValueError("loop names must be unique")
+        self._selector_configs = list(selectors)
         self._check_wiring()
         self.stats = {name: TaskStats() for name in self.tasks}
         self.scan_stats = TaskStats()
@@ -389,9 +394,9 @@ class Executive:
         self.image: dict[str, Sample] = {}
         # output image, one dict per driver (filled in place by the blocks each scan)
         self._out_by_driver: dict[str, dict[str, float]] = {}
-        for b in self.loops:
-            for o in b.outputs:
-                self._out_by_driver.setdefault(self._op_driver[o], {})
+        for o in [o for b in self.loops for o in b.outputs] + [
+                s.output for s in self._selector_configs]:
+            self._out_by_driver.setdefault(self._op_driver[o], {})
         self._out_of = {b.block.name: self._out_by_driver[self._op_driver[b.op]]
                         if b.op is not None else SplitWriter(b.block.config.split, {
                             o: self._out_by_driver[self._op_driver[o]] for o in b.outputs})
@@ -408,7 +413,8 @@ class Executive:
             if self._op_driver.get(hb.point) != hb.driver:
                 raise ValueError(f"heartbeat {hb.point!r} is not an output of driver "
                                  f"{hb.driver!r}")
-            if any(hb.point in b.outputs for b in self.loops):
+            if any(hb.point in b.outputs for b in self.loops) or any(
+                    hb.point == s.output for s in self._selector_configs):
                 raise ValueError(f"heartbeat {hb.point!r} is a loop's output")
         self._beats = [(hb, self._out_by_driver.setdefault(hb.driver, {}))
                        for hb in self.heartbeats]
@@ -434,6 +440,14 @@ class Executive:
             b.block.alarms.events = self.events
         #: runtime-level alarms (not a loop's: ``interface_process``), set by the scan thread
         self.alarms = AlarmSet("runtime", self.events)
+        #: override selectors (runtime.selector), each with its members' task
+        self.selectors = {c.name: Selector(c, [self.blocks[n] for n in c.loops],
+                                           self._out_by_driver[self._op_driver[c.output]],
+                                           self.alarms, self.blocks[c.loops[0]].op)
+                          for c in self._selector_configs}
+        task_of = {b.block.name: b.task for b in self.loops}
+        self._selectors = [(task_of[s.config.loops[0]], s) for s in self.selectors.values()]
+        self._selector_of = {n: s for s in self.selectors.values() for n in s.config.loops}
         #: link state per driver (runtime alarms ``comms:<driver>``), judged by each scan's I/O
         self.links = LinkMonitor(self.drivers, self.alarms)
         self._commands: deque[Command] = deque()
@@ -461,6 +475,7 @@ class Executive:
                                      f"{self._op_driver[point]!r} and {name!r}")
                 self._op_driver[point] = name
         inputs = {p for d in self.drivers.values() for p in d.inputs}
+        members = {m: s for s in self._selector_configs for m in s.loops}
         for b in self.loops:
             n = b.block.name
             if b.task not in self.tasks:
@@ -478,8 +493,11 @@ class Executive:
                 if sig is not None and sig not in inputs:
                     raise ValueError(f"loop {n}: {what} signal {sig!r} is not an input of "
                                      "any driver")
-            if not b.outputs:
-                raise ValueError(f"loop {n}: no OP signal (op or a split)")
+            if not b.outputs and n not in members:
+                raise ValueError(f"loop {n}: no OP signal (op, a split or a selector)")
+            if b.outputs and n in members:
+                raise ValueError(f"loop {n}: in selector {members[n].name}, it has no op of "
+                                 "its own")
             for op in b.outputs:
                 if op not in self._op_driver:
                     raise ValueError(f"loop {n}: OP signal {op!r} is not an output of any driver")
@@ -496,6 +514,15 @@ class Executive:
                         raise ValueError(f"loop {n}: cascade source is the loop itself")
                 elif src not in inputs:
                     raise ValueError(f"loop {n}: cascade source {src!r} is not an input")
+        tasks = {b.block.name: b.task for b in self.loops}
+        for sel in self._selector_configs:
+            if sel.output not in self._op_driver or sel.output in out_owner:
+                raise ValueError(f"selector {sel.name}: output {sel.output!r} is not a driver "
+                                 "output, or a loop writes it")
+            out_owner[sel.output] = sel.name
+            if any(n not in tasks for n in sel.loops) or len({tasks[n] for n in sel.loops}) != 1:
+                raise ValueError(f"selector {sel.name}: its loops {list(sel.loops)} must be "
+                                 "loops of one task")
 
     # -- hooks added while running -------------------------------------------------------------
     def add_housekeeping(self, hook: Callable[[Executive, float], None]) -> None:
@@ -679,6 +706,9 @@ class Executive:
                 self._block_timed[block.name] += 1
             else:
                 out[op] = block.execute(t, s.value, s.quality, c_sp, c_q)
+        for task, sel in self._selectors:
+            if task in due:
+                sel.apply(t)
         if self._tripped.is_set():      # tripped during this scan: never overwrite safe values
             self._enter_safe_state(t)
         self._write(t)
@@ -709,6 +739,8 @@ class Executive:
                 block.trip_watchdog(t)
                 op_name = next(b.op for b in self.loops if b.block is block)
                 self._out_of[block.name][op_name] = block.op
+        for sel in self.selectors.values():
+            sel.trip()
 
     def run(self, scans: int | None = None, duration: float | None = None,
             open_drivers: bool = True, report: bool = True) -> dict | None:
@@ -807,6 +839,7 @@ class Executive:
             "drivers": {n: d.stats.snapshot() for n, d in self.drivers.items()},
             "links": self.links.to_dict(),
             "heartbeats": {hb.point: hb.status() for hb in self.heartbeats},
+            "selectors": {n: s.status() for n, s in self.selectors.items()},
         }
 
 
@@ -819,7 +852,14 @@ class Executive:
         st["pv_reason"] = s.reason.value if s is not None else "no_data"
         age = t - block.pv_time
         st["pv_age"] = age if age == age else None
+        st.update(self.selection_of(block.name))
         return st
+
+    def selection_of(self, loop: str) -> dict:
+        """For a selector's loop (:mod:`runtime.selector`): ``selector`` (its name) and
+        ``selected`` (whether the loop's output is the one applied); ``{}`` for other loops."""
+        sel = self._selector_of.get(loop)
+        return {} if sel is None else {"selector": sel.name, "selected": sel.selected == loop}
 
     def reset_statistics(self) -> None:
         """Start every task's statistics (rings, maxima, executions, overruns, skipped

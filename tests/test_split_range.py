@@ -16,7 +16,7 @@ from runtime.config import load_config
 from runtime.config.build import build
 from runtime.laws import known_kinds
 from runtime.split_range import SplitOutput, live_op_range
-from tests.config.cli import EXAMPLES, run_inprocess
+from tests.config.cli import EXAMPLES, line_of, run_inprocess, validate_edited
 
 COOL = SplitOutput("cool", (0.0, 49.0), (100.0, 0.0))
 HEAT = SplitOutput("heat", (51.0, 100.0), (0.0, 100.0), out_limits=(0.0, 80.0))
@@ -190,25 +190,13 @@ def test_the_shipped_example_holds_sp_under_a_load_the_heater_alone_cannot(capsy
 
 # ---------------------------------------------------------------------------- the config
 def _validate(capsys, tmp_path, old: str, new: str) -> str:
-    text = (EXAMPLES / "split-range.yaml").read_text()
-    assert old in text
-    cfg = tmp_path / "bad.yaml"
-    cfg.write_text(text.replace(old, new).replace(
-        "scenario: split-range.scenario.yaml", f"scenario: {EXAMPLES / 'split-range.scenario.yaml'}"))
-    rc, out, err = run_inprocess(capsys, "validate", str(cfg))
-    assert rc == 2, out
-    return err
-
-
-def _line(old: str) -> int:
-    return next(i for i, line in enumerate((EXAMPLES / "split-range.yaml").read_text()
-                                           .splitlines(), 1) if old in line)
+    return validate_edited(capsys, tmp_path, "split-range", [(old, new)])
 
 
 def test_an_output_claimed_by_another_loop_is_refused_at_its_line(capsys, tmp_path):
     old = "{output: heat2, op_range"
     err = _validate(capsys, tmp_path, old, "{output: heat1, op_range")
-    assert (f"bad.yaml:{_line(old)}:" in err and "loops.TIC2.split[1].output: output "
+    assert (f"bad.yaml:{line_of('split-range', old)}:" in err and "loops.TIC2.split[1].output: output "
             "'heat1' is already written by loop 'TIC1': one writer per signal" in err), err
 
 

@@ -43,6 +43,7 @@ from runtime.housekeeping import (RetainHook, TrendHook, retained_loops_of, reta
                                   warm_start)
 from runtime.retain import RetainStore
 from runtime.scan import Executive, LoopBinding, Task
+from runtime.selector import SelectorConfig
 from runtime.split_range import SplitOutput, live_op_range
 from runtime.trend import TrendRecorder
 
@@ -337,6 +338,10 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
     for s in config.loops.values():     # a split loop's safe output, mapped to each output
         if s.schema.safe_output is not None:
             safe.update((e.output, e.value(s.schema.safe_output)) for e in _split_of(s.schema))
+    selectors = [SelectorConfig(n, sel.select, tuple(sel.loops), sel.output, sel.safe_output)
+                 for n, sel in (schema.selectors or {}).items()]
+    safe.update((sel.output, sel.safe_output) for sel in selectors
+                if sel.safe_output is not None)
     drivers: dict[str, Driver] = {}
     devices: dict[str, object] = {}
     loads: dict[str, _LoadHandle] = {}
@@ -413,7 +418,7 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
                    watchdog_factor=schema.scan.watchdog_factor,
                    io_budget=schema.scan.io_budget, housekeeping=hooks,
                    heartbeats=heartbeats_from_config(schema.heartbeat, config.drivers),
-                   events=events)
+                   events=events, selectors=selectors)
     if lockstep and not isinstance(clock, VirtualClock):
         rt_notes.append(f"lockstep driver(s) {', '.join(lockstep)} on a "
                         f"{type(clock).__name__}: the simulator still advances one period per "

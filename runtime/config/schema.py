@@ -174,6 +174,17 @@ class LoopSchema(_Model):
     gap: NonNeg = 0.0
 
 
+class SelectorSchema(_Model):
+    """An override selector (:mod:`runtime.selector`): the ``low`` or ``high`` ``select`` of
+    the outputs of ``loops`` (two or more, without ``op``) written to ``output``;
+    ``safe_output`` (OP units) when no loop can be selected (none: hold)."""
+
+    select: Literal["low", "high"]
+    loops: Annotated[list[Name], Field(min_length=2)]
+    output: Name
+    safe_output: Num | None = None
+
+
 # ------------------------------------------------------------------- retain and trend
 class RetainSchema(_Model):
     """Retained state (:class:`runtime.housekeeping.RetainHook`): ``period`` (s) between
@@ -232,6 +243,8 @@ class ConfigSchema(_Model):
     scan: ScanSchema
     drivers: Annotated[dict[Name, Any], Field(min_length=1)]
     loops: dict[Name, LoopSchema] = {}
+    selectors: dict[Name, SelectorSchema] | None = None
+    """Override selectors (:mod:`runtime.selector`), executed after their loops."""
     retain: RetainSchema | None = None
     trend: TrendSchema | None = None
     alarm_journal: AlarmJournalSchema | None = None

@@ -48,8 +48,8 @@ from drivers.base import DriverContext
 from drivers.point_config import suggest
 from runtime.config.loader import ConfigError, Document, Issue, Path_, apply_overrides, load_yaml
 from runtime.config.schema import (
-    NAME_RE, AlarmJournalSchema, ConfigSchema, LoopSchema, RetainSchema, ScanSchema, SimSchema,
-    TrendSchema,
+    NAME_RE, AlarmJournalSchema, ConfigSchema, LoopSchema, RetainSchema, ScanSchema,
+    SelectorSchema, SimSchema, TrendSchema,
 )
 from runtime.models import MAX_DEAD_TIME_SAMPLES, ProcessModel
 
@@ -315,6 +315,8 @@ class _Validator:
         self.doc = doc
         self.issues: list[Issue] = []
         self.bad_tasks: set[str] = set()
+        self.members: dict[str, str] = {}     # loop -> its selector
+        self.writers: dict[str, str] = {}     # output point -> who writes it
 
     def err(self, path: Path_, message: str, *, key: bool = False) -> None:
         self.issues.append(Issue(tuple(path), message, self.doc.mark(path, key=key)))
@@ -353,9 +355,12 @@ class _Validator:
             s = validate_model(LoopSchema, body, ("loops", name), self.doc, self.issues)
             if s is not None:
                 loop_schemas[name] = s
+        selectors = self.selector_schemas(data)
+        self.members = {m: n for n, sel in selectors.items() for m in sel.loops}
         specs = {}
         if scan is not None and tasks is not None:
             specs = self.loops(loop_schemas, scan, tasks, drivers)
+        self.selectors(selectors, loop_schemas, loops, drivers)
         retain = self.file_section("retain", RetainSchema, data)
         trend = self.file_section("trend", TrendSchema, data)
         journal = self.file_section("alarm_journal", AlarmJournalSchema, data)
@@ -374,10 +379,70 @@ class _Validator:
             return None
         schema = ConfigSchema.model_construct(
             description=data.get("description", ""), scan=scan, drivers=dict(data["drivers"]),
-            loops=loop_schemas, retain=retain, trend=trend, alarm_journal=journal, sim=sim,
+            loops=loop_schemas, selectors=selectors or None, retain=retain, trend=trend, alarm_journal=journal, sim=sim,
             heartbeat=heartbeat,
             interfaces=interfaces)
         return Config(self.doc.file, self.doc, schema, drivers or {}, specs, tasks or {})
+
+    def selector_schemas(self, data: dict) -> dict[str, SelectorSchema]:
+        """The ``selectors`` section, each selector against :class:`SelectorSchema`."""
+        body = data.get("selectors")
+        if body is None:
+            return {}
+        if not isinstance(body, dict):
+            self.err(("selectors",), "must be a mapping of selector names to {select, loops, "
+                                     f"output}} (got {_show(body)})")
+            return {}
+        out = {}
+        for name, sel in body.items():
+            s = validate_model(SelectorSchema, sel, ("selectors", name), self.doc, self.issues)
+            if s is not None:
+                out[name] = s
+        return out
+
+    def selectors(self, selectors: dict[str, SelectorSchema], schemas: dict[str, LoopSchema],
+                  written: dict, drivers: dict[str, DriverSpec] | None) -> None:
+        """Each selector (:mod:`runtime.selector`): its loops exist, are in no other selector,
+        have no ``op``/``split``/``track`` and share a task; its output is an output point no
+        loop writes."""
+        owner: dict[str, str] = {}
+        outputs = {o: d.name for d in (drivers or {}).values() for o in d.outputs}
+        inputs = {i: d.name for d in (drivers or {}).values() for i in d.inputs}
+        for name, sel in selectors.items():
+            p = ("selectors", name)
+            tasks = set()
+            if name in written:
+                self.err(p, f"selector name {name!r} is a loop's name (the trend and the "
+                            "status name both)", key=True)
+            for i, loop in enumerate(sel.loops):
+                where = p + ("loops", i)
+                if loop not in written:
+                    self.err(where, f"unknown loop {loop!r}" + suggest(loop, written)
+                             + (f"; loops: {', '.join(written)}" if written else "; no loops"))
+                    continue
+                if loop in owner:
+                    self.err(where, f"loop {loop!r} is already in selector {owner[loop]!r}")
+                    continue
+                owner[loop] = name
+                s = schemas.get(loop)
+                if s is None:
+                    continue
+                for key in ("op", "split", "track"):
+                    if getattr(s, key) is not None:
+                        self.err(("loops", loop, key), f"not given for a loop of selector "
+                                 f"{name!r}: the selector writes {sel.output!r} from its "
+                                 "loops' outputs" + (" and tracks them" if key == "track"
+                                                     else ""))
+                tasks.add(s.task)
+            if len(tasks) > 1:
+                self.err(p + ("loops",), f"the loops of a selector run in one task (got "
+                                         f"{', '.join(sorted(tasks))})")
+            if drivers is not None:
+                if self.signal(p + ("output",), sel.output, outputs, inputs, want="output"):
+                    if sel.output in self.writers:
+                        self.err(p + ("output",), f"output {sel.output!r} is already written "
+                                 f"by {self.writers[sel.output]}: one writer per signal")
+                    self.writers.setdefault(sel.output, f"selector {name!r}")
 
     def heartbeat(self, data: dict, drivers: dict[str, DriverSpec] | None,
                   loops: dict[str, LoopSchema]) -> dict | None:
@@ -591,6 +656,7 @@ class _Validator:
             inputs.update(dict.fromkeys(d.inputs, d.name))
             outputs.update(dict.fromkeys(d.outputs, d.name))
         writers: dict[str, str] = {}
+        self.writers = writers          # output point -> "loop 'NAME'" (selectors add theirs)
         specs = {}
         for name, s in schemas.items():
             p = ("loops", name)
@@ -709,6 +775,8 @@ class _Validator:
         ``op``, or each ``split`` entry's ``output``; none (and an issue) when it has
         neither or both."""
         if s.split is None:
+            if s.op is None and p[-1] in self.members:
+                return []           # its selector writes the output (checked there)
             if s.op is None:
                 self.err(p, "a loop needs op (its output point) or split (several outputs "
                             "over ranges of its output)", key=True)

@@ -40,3 +40,26 @@ def run_inprocess(capsys, *args: str) -> tuple[int, str, str]:
         os.chdir(cwd)
     out = capsys.readouterr()
     return rc, out.out, out.err
+
+
+def validate_edited(capsys, tmp_path, example: str, edits) -> str:
+    """``smcrt validate`` of ``config/examples/EXAMPLE.yaml`` with each ``(old, new)`` of
+    ``edits`` replaced once (each ``old`` must be there) and its ``sim.scenario`` made
+    absolute, written as ``bad.yaml`` in ``tmp_path``; asserts that it is refused (exit 2)
+    and returns the errors."""
+    text = (EXAMPLES / f"{example}.yaml").read_text()
+    for old, new in edits:
+        assert old in text, old
+        text = text.replace(old, new, 1)
+    scenario = f"scenario: {example}.scenario.yaml"
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text(text.replace(scenario, f"scenario: {EXAMPLES / scenario[10:]}"))
+    rc, out, err = run_inprocess(capsys, "validate", str(cfg))
+    assert rc == 2, out
+    return err
+
+
+def line_of(example: str, text: str) -> int:
+    """The first line (1-based) of ``config/examples/EXAMPLE.yaml`` holding ``text``."""
+    lines = (EXAMPLES / f"{example}.yaml").read_text().splitlines()
+    return next(i for i, line in enumerate(lines, 1) if text in line)
