@@ -299,3 +299,31 @@ def test_the_selection_is_in_the_trend_and_the_interfaces_snapshot(tmp_path):
     assert float(rows[-1][5]) == ex.selectors["FV1"].value
     back = read_trend(tmp_path / "t.csv")["FV1"]
     assert back["mode"][-1] == "PIC1" and math.isnan(back["sp"][-1])
+
+
+def test_the_control_sockets_status_shows_the_selection(tmp_path):
+    """The control socket's status (ControlServer.snapshot: what ``smcrt status`` gets),
+    taken while the example runs in lockstep: ``selectors`` and each member's ``selected``."""
+    import threading
+
+    from runtime.control import ControlServer
+
+    rt = build(load_config(EXAMPLES / "override.yaml"), clock=VirtualClock(), use_retain=False,
+               use_config_trend=False, use_journal=False)
+    ex = rt.executive
+    got = {}
+    rt.open()
+    try:
+        with ControlServer(ex, tmp_path / "control.sock") as server:
+            ex.run(duration=10.0, open_drivers=False, report=False)
+            reader = threading.Thread(target=lambda: got.update(server.snapshot(timeout=30.0)))
+            reader.start()
+            while reader.is_alive():
+                ex.run(scans=1, open_drivers=False, report=False)
+            reader.join()
+    finally:
+        for d in rt.drivers.values():
+            d.close()
+    assert got["loops"]["FIC1"]["quality"] == "good"
+    assert got["selectors"]["FV1"]["selected"] == "FIC1"
+    assert got["loops"]["FIC1"]["selected"] is True and got["loops"]["PIC1"]["selector"] == "FV1"
