@@ -327,3 +327,16 @@ def test_the_control_sockets_status_shows_the_selection(tmp_path):
     assert got["loops"]["FIC1"]["quality"] == "good"
     assert got["selectors"]["FV1"]["selected"] == "FIC1"
     assert got["loops"]["FIC1"]["selected"] is True and got["loops"]["PIC1"]["selector"] == "FV1"
+
+
+def test_the_status_table_shows_the_selection(capsys):
+    import json
+
+    from runtime.cli.control_cmds import _print_status
+
+    rt, _ = _run_example()
+    capsys.readouterr()
+    _print_status(json.loads(json.dumps(rt.executive.status(), default=str)))
+    out = capsys.readouterr().out
+    assert "selector FV1 (low select of FIC1, PIC1): FIC1 selected, fv1 = 55" in out
+    assert "55 (selected)" in out and "(deselected)" in out

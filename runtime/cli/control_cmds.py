@@ -51,7 +51,9 @@ def _print_status(st: dict) -> None:
     cols = ["loop", "mode", "sp", "pv", "pv age s", "op", "quality", "limited", "alarms"]
     rows = [[name, lp["mode"] + (f" ({lp['fallback']})" if lp.get("fallback") else "")
              + (" (awaiting PV)" if lp.get("awaiting_pv") else ""),
-             _fmt(lp["sp"]), _fmt(lp["pv"]), _fmt(lp.get("pv_age")), _fmt(lp["op"]),
+             _fmt(lp["sp"]), _fmt(lp["pv"]), _fmt(lp.get("pv_age")),
+             _fmt(lp["op"]) + ("" if "selected" not in lp else
+                               " (selected)" if lp["selected"] else " (deselected)"),
              lp["quality"] + (f" ({lp['pv_reason']})"
                               if lp.get("pv_reason") not in (None, "none") else ""),
              "yes" if lp["limited"] else "", ",".join(lp["alarms"])]
@@ -61,6 +63,9 @@ def _print_status(st: dict) -> None:
     print("  ".join(c.ljust(w) for c, w in zip(cols, widths)))
     for r in rows:
         print("  ".join(v.ljust(w) for v, w in zip(r, widths)))
+    for name, sel in st.get("selectors", {}).items():
+        print(f"selector {name} ({sel['select']} select of {', '.join(sel['loops'])}): "
+              f"{sel['selected'] or 'NO LOOP'} selected, {sel['output']} = {_fmt(sel['value'])}")
     for name, t in st["tasks"].items():
         lat, ex = t["start_latency"], t["execution_time"]
         print(f"task {name} (every {t['divisor']} scan(s)): executions {t['executions']}, "
