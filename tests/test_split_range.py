@@ -2,7 +2,8 @@
 outputs; the derived OP limits (anti-windup sees the combined range); in the executive, every
 output written from the loop output every scan, the status, safe values; every law behind a
 heat/cool split on a simulated two-input process (no windup while every output is
-saturated); determinism; the shipped example; the configuration's errors at their lines."""
+saturated), bumpless MANUAL -> AUTO; a bad PV's safe output mapped to every output;
+determinism; the shipped example; the configuration's errors at their lines."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from runtime.clock import VirtualClock
 from runtime.config import load_config
 from runtime.config.build import build
 from runtime.laws import known_kinds
+from runtime.scan import Command
 from runtime.split_range import SplitOutput, live_op_range
 from tests.config.cli import EXAMPLES, line_of, run_inprocess, validate_edited
 
@@ -225,3 +227,46 @@ def test_the_same_output_twice_in_a_split_is_refused(capsys, tmp_path):
 ])
 def test_bad_split_settings_are_refused_at_their_key(capsys, tmp_path, old, new, message):
     assert message in _validate(capsys, tmp_path, old, new)
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_manual_to_auto_is_bumpless_on_every_output(tmp_path, law):
+    """MANUAL at 30 % of the loop output (the cooler at 40 %), then AUTO: the first automatic
+    scan writes the same outputs (the law starts from the loop output)."""
+    kind = "ifoptd" if law in ("spsmc", "mm99") else "foptd"
+    rt = build(load_config(_config(tmp_path, law, kind=kind)), clock=VirtualClock(),
+               use_retain=False, use_config_trend=False, use_journal=False)
+    ex, block = rt.executive, rt.blocks["TIC"]
+    ex.run(duration=20.0, report=False)
+    ex.submit(Command("TIC", "mode", "manual"))
+    ex.submit(Command("TIC", "output", 30.0))
+    ex.run(duration=20.0, report=False)
+    assert (ex.outputs["cool"], ex.outputs["heat"]) == (40.0, 0.0)
+    ex.submit(Command("TIC", "mode", "auto"))
+    ex.run(scans=1, report=False)
+    assert block.mode.value == "auto"
+    assert block.op == pytest.approx(30.0, abs=1e-6)
+    assert ex.outputs["cool"] == pytest.approx(40.0, abs=1e-5) and ex.outputs["heat"] == 0.0
+
+
+def test_a_bad_pv_takes_every_output_to_its_mapped_safe_value(tmp_path):
+    """bad_pv_action safe: a NaN from the temperature sensor (a sim fault at 10 s) takes the
+    loop output to safe_output 50 (in the middle: both shut); each output written is its
+    mapping of it, with the loop's fallback alarm."""
+    from runtime.scenario_format import ScenarioEvent
+
+    path = _config(tmp_path)
+    text = open(path).read().replace("    safe_output: 50.0", "    safe_output: 50.0\n"
+                                     "    bad_pv_action: safe")
+    open(path, "w").write(text)
+    rt = build(load_config(path), clock=VirtualClock(), use_retain=False,
+               use_config_trend=False, use_journal=False)
+    rt.devices["plant"].schedule([ScenarioEvent(0, 10.0, "fault", "t", "nan", domain="sensor")])
+    ex, block = rt.executive, rt.blocks["TIC"]
+    ex.run(duration=9.0, report=False)
+    assert ex.outputs["heat"] == pytest.approx(30.0, abs=1e-6)
+    ex.run(duration=3.0, report=False)
+    assert block.op == 50.0 and block.fallback_state == "safe"
+    assert (ex.outputs["cool"], ex.outputs["heat"]) == (0.0, 0.0)
+    assert [s["value"] for s in block.status()["split"]] == [0.0, 0.0]
+    assert "fallback" in block.alarms.active
