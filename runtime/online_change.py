@@ -330,6 +330,7 @@ def prepare(rt, new, changes: list[Change]) -> Plan:
     from drivers.registry import create_driver
     from runtime.block import LawSpec
     from runtime.config.build import _default_safe_values, _loop_config, _point_facts
+    from runtime.split_range import point_safe_values
 
     plan = Plan(rt, new, changes)
     online = [c for c in changes if c.online]
@@ -341,8 +342,9 @@ def prepare(rt, new, changes: list[Change]) -> Plan:
     for b in rt.executive.loops:
         spec = new.loops.get(b.block.name)
         value = spec.schema.safe_output if spec is not None else b.block.config.safe_output
-        if value is not None:
-            safe[b.op] = value
+        safe.update(point_safe_values(b.op, b.block.config.split, value))
+    for sel in rt.executive.selectors.values():       # selectors change only by a restart
+        safe.update(point_safe_values(sel.config.output, (), sel.config.safe_output))
     trial = {}
     for c in actions.get("point", []):
         dname = c.path[1]

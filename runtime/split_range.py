@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["SplitOutput", "SplitWriter", "live_op_range"]
+__all__ = ["SplitOutput", "SplitWriter", "live_op_range", "point_safe_values"]
 
 
 @dataclass(frozen=True)
@@ -101,6 +101,18 @@ def live_op_range(split: tuple[SplitOutput, ...]) -> tuple[float, float]:
     output still moves inside its limits (gaps between the ranges included)."""
     ranges = [s.live_range() for s in split]
     return min(r[0] for r in ranges), max(r[1] for r in ranges)   # type: ignore[index]
+
+
+def point_safe_values(op: str | None, split: tuple[SplitOutput, ...],
+                      safe_output: float | None) -> dict[str, float]:
+    """The safe value a loop's ``safe_output`` gives each output point it writes (for the
+    points without a ``safe_value`` of their own): ``op`` gets it as it is, each split entry
+    its mapping of it; ``{}`` without a safe output."""
+    if safe_output is None:
+        return {}
+    if op is not None:
+        return {op: safe_output}
+    return {s.output: s.value(safe_output) for s in split}
 
 
 class SplitWriter:

@@ -340,3 +340,32 @@ def test_the_status_table_shows_the_selection(capsys):
     out = capsys.readouterr().out
     assert "selector FV1 (low select of FIC1, PIC1): FIC1 selected, fv1 = 55" in out
     assert "55 (selected)" in out and "(deselected)" in out
+
+
+def test_an_online_reload_keeps_the_selector_outputs_safe_value(tmp_path):
+    """A reload changing a member's online settings (sp_ramp) leaves the selector's output
+    point its safe value (the selector's safe_output)."""
+    import threading
+
+    from runtime.clock import RealTimeClock
+    from runtime.online_change import Reloader
+
+    text = (EXAMPLES / "override.yaml").read_text().replace(
+        "scenario: override.scenario.yaml", f"scenario: {EXAMPLES / 'override.scenario.yaml'}")
+    (tmp_path / "a.yaml").write_text(text)
+    rt = build(load_config(tmp_path / "a.yaml"), clock=RealTimeClock(), use_retain=False,
+               use_config_trend=False, use_journal=False)
+    assert rt.drivers["plant"].outputs["fv1"].safe_value == 0.0
+    rt.open()
+    t = threading.Thread(target=lambda: rt.executive.run(open_drivers=False), daemon=True)
+    t.start()
+    try:
+        (tmp_path / "b.yaml").write_text(text.replace("sp_ramp: 1.0", "sp_ramp: 2.0"))
+        ans = Reloader(rt).reload(tmp_path / "b.yaml", source="test")
+        assert ans["ok"] and ans["applied"], ans
+    finally:
+        rt.executive.stop()
+        t.join(5)
+        rt.shutdown()
+    assert rt.blocks["FIC1"].config.sp_ramp == 2.0
+    assert rt.drivers["plant"].outputs["fv1"].safe_value == 0.0

@@ -270,3 +270,39 @@ def test_a_bad_pv_takes_every_output_to_its_mapped_safe_value(tmp_path):
     assert (ex.outputs["cool"], ex.outputs["heat"]) == (0.0, 0.0)
     assert [s["value"] for s in block.status()["split"]] == [0.0, 0.0]
     assert "fallback" in block.alarms.active
+
+
+def test_an_online_reload_keeps_the_mapped_safe_values_and_the_derived_limits(tmp_path):
+    """A reload that changes an online key of the split loop (its gap) and of a driver point
+    (a unit): the split outputs keep the safe values mapped from the loop's safe_output, the
+    loop its derived OP limits (the running executive, real time, in a thread)."""
+    import threading
+
+    from runtime.clock import RealTimeClock
+    from runtime.online_change import Reloader
+
+    path = _config(tmp_path)
+    rt = build(load_config(path), clock=RealTimeClock(), use_retain=False,
+               use_config_trend=False, use_journal=False)
+    outs = rt.drivers["plant"].outputs
+    assert (outs["cool"].safe_value, outs["heat"].safe_value) == (0.0, 0.0)
+    rt.open()
+    t = threading.Thread(target=lambda: rt.executive.run(open_drivers=False), daemon=True)
+    t.start()
+    try:
+        new = tmp_path / "b.yaml"
+        new.write_text(open(path).read().replace("    safe_output: 50.0", "    safe_output: 20.0"
+                                                 "\n    gap: 0.5").replace(
+            "outputs: [{name: heat}, {name: cool}]",
+            "outputs: [{name: heat, unit: '%'}, {name: cool}]"))
+        ans = Reloader(rt).reload(new, source="test")
+        assert ans["ok"] and ans["applied"], ans
+    finally:
+        rt.executive.stop()
+        t.join(5)
+        rt.shutdown()
+    outs = rt.drivers["plant"].outputs
+    assert outs["heat"].unit == "%"
+    assert (outs["cool"].safe_value, outs["heat"].safe_value) == (60.0, 0.0)   # at OP 20
+    cfg = rt.blocks["TIC"].config
+    assert (cfg.op_low, cfg.op_high, cfg.gap, cfg.safe_output) == (0.0, 100.0, 0.5, 20.0)

@@ -44,7 +44,7 @@ from runtime.housekeeping import (RetainHook, TrendHook, retained_loops_of, reta
 from runtime.retain import RetainStore
 from runtime.scan import Executive, LoopBinding, Task
 from runtime.selector import SelectorConfig
-from runtime.split_range import SplitOutput, live_op_range
+from runtime.split_range import SplitOutput, live_op_range, point_safe_values
 from runtime.trend import TrendRecorder
 
 log = logging.getLogger("runtime.config")
@@ -333,15 +333,13 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
     def drv_clock() -> float:
         return clock.now_ns() / 1e9
 
-    safe = {s.schema.op: s.schema.safe_output for s in config.loops.values()
-            if s.schema.safe_output is not None and s.schema.op is not None}
+    safe = {}
     for s in config.loops.values():     # a split loop's safe output, mapped to each output
-        if s.schema.safe_output is not None:
-            safe.update((e.output, e.value(s.schema.safe_output)) for e in _split_of(s.schema))
+        safe.update(point_safe_values(s.schema.op, _split_of(s.schema), s.schema.safe_output))
     selectors = [SelectorConfig(n, sel.select, tuple(sel.loops), sel.output, sel.safe_output)
                  for n, sel in (schema.selectors or {}).items()]
-    safe.update((sel.output, sel.safe_output) for sel in selectors
-                if sel.safe_output is not None)
+    for sel in selectors:
+        safe.update(point_safe_values(sel.output, (), sel.safe_output))
     drivers: dict[str, Driver] = {}
     devices: dict[str, object] = {}
     loads: dict[str, _LoadHandle] = {}
