@@ -369,3 +369,14 @@ def test_an_online_reload_keeps_the_selector_outputs_safe_value(tmp_path):
         rt.shutdown()
     assert rt.blocks["FIC1"].config.sp_ramp == 2.0
     assert rt.drivers["plant"].outputs["fv1"].safe_value == 0.0
+
+
+def test_a_bump_test_of_a_selectors_loop_is_refused():
+    """In MANUAL a member is out of the select (its output tracks the selector's): a bump test
+    of it would record a step that never reached the valve."""
+    from runtime.commission.bumptest import BumpTest, BumpTestOptions
+
+    rt = build(load_config(EXAMPLES / "override.yaml"), clock=VirtualClock(), use_retain=False,
+               use_config_trend=False, use_journal=False)
+    with pytest.raises(ValueError, match="loop FIC1 is in selector FV1: in MANUAL it is out"):
+        BumpTest(rt, BumpTestOptions("FIC1", 5.0, 20.0, 60.0, 60.0))

@@ -329,6 +329,11 @@ class BumpTest:
         if options.loop not in runtime.blocks:
             raise ValueError(f"no loop named {options.loop!r}; loops: "
                              f"{', '.join(runtime.blocks) or 'none'}")
+        sel = runtime.executive.selection_of(options.loop)
+        if sel:
+            raise ValueError(f"loop {options.loop} is in selector {sel['selector']}: in MANUAL "
+                             "it is out of the select and its output tracks the selector's, so "
+                             "a step of it would not reach the valve")
         self.rt = runtime
         self.ex = runtime.executive
         self.block = runtime.blocks[options.loop]
