@@ -62,15 +62,16 @@ DEFAULT_PRIORITY = {
     "pv_high": Priority.MEDIUM, "pv_low": Priority.MEDIUM, "deviation": Priority.MEDIUM,
     "cascade_source_bad": Priority.MEDIUM, "output_limited": Priority.LOW,
     "interface_process": Priority.MEDIUM}
-"""Priority of an alarm name unless configured; ``comms:<driver>`` is high, any other name
-medium."""
+"""Priority of an alarm name unless configured; ``comms:<driver>`` and ``selector:<name>`` (no
+loop of an override selector can be selected, :mod:`runtime.selector`) are high, any other
+name medium."""
 
 SUPPRESS_IN_MANUAL = ("deviation", "output_limited")
 """Alarms not annunciated in MANUAL unless configured otherwise."""
 
 
 def default_priority(name: str) -> Priority:
-    if name.startswith("comms:"):
+    if name.startswith(("comms:", "selector:")):
         return Priority.HIGH
     return DEFAULT_PRIORITY.get(name, Priority.MEDIUM)
 

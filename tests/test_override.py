@@ -198,6 +198,7 @@ def test_when_every_pv_is_bad_the_output_goes_to_its_safe_value_with_an_alarm():
     assert v == image["fv1"] == 5.0 and sel.selected is None
     assert "selector:FV1" in alarms.active
     assert "no loop can be selected" in alarms.alarms["selector:FV1"].message
+    assert alarms.alarms["selector:FV1"].priority.value == "high"
     for loop in (a, b):                 # good again, the operator returns them to AUTO
         loop.execute(a.executions * 0.5, 50.0, GOOD)
         assert loop.set_mode(Mode.AUTO)[0]
