@@ -207,6 +207,8 @@ class LoopConfig:
             source; its wild-flow sample is set per scan in :attr:`LoopBlock.ratio_sample`.
         schedule: gain schedule (:mod:`runtime.gain_schedule`; ``None``: none); a signal
             variable's sample is set per scan in :attr:`LoopBlock.schedule_sample`.
+        split: split-range outputs (:class:`runtime.split_range.SplitOutput`; ``()``: the
+            loop writes one output point); the OP limits are then the split's combined range.
     """
 
     name: str
@@ -232,6 +234,7 @@ class LoopConfig:
     pv_range: tuple[float, float] | None = None
     ff: FeedforwardConfig | None = None
     gap: float = 0.0
+    split: tuple = ()
     description: str = ""
     ratio: RatioConfig | None = None
     schedule: ScheduleConfig | None = None
@@ -298,7 +301,7 @@ class LoopBlock:
         "alarms", "mode", "sp_target", "sp", "op", "manual_op", "pv", "pv_raw", "pv_time",
         "pv_quality", "limited", "fallback", "tracking", "track_output", "ff_sample",
         "ff_term", "_ff", "_ff_running", "ratio_sample", "ratio", "schedule_sample",
-        "schedule", "_term_prev", "in_gap", "watchdog_tripped",
+        "schedule", "external_reset", "_term_prev", "in_gap", "watchdog_tripped",
         "_good_time", "_grace_left", "awaiting_pv", "_bad_delay_n", "_bad_left",
         "_shed_manual", "_needs_init", "_pv_filter_a", "_op_step", "_sp_step", "executions",
         "__dict__", "__weakref__")
@@ -327,6 +330,8 @@ class LoopBlock:
         self.fallback: BadPVAction | None = None
         self.tracking: float | None = None    # output tracking (cascade primary), set per scan
         self.track_output: float | None = None  # external tracking (runtime.track), set per scan
+        #: a selector's member (runtime.selector): the law's sample is closed by reset_from
+        self.external_reset = False
         # feedforward (runtime.feedforward): the disturbance sample, set per scan by the
         # executive; the term in the output (OP units); whether the filter runs on good input
         self.ff_sample: tuple[float, Quality] = (math.nan, Quality.BAD)
@@ -717,7 +722,8 @@ class LoopBlock:
                 limited = op != u
         if op - op != 0.0:       # defensive: never a non-finite output
             op = op_prev if op_prev - op_prev == 0.0 else (c.safe_output or 0.0)
-        self.law.track(op if ff is None else op - term)   # the law's share of what was applied
+        if not self.external_reset:
+            self.law.track(op if ff is None else op - term)   # the law's share of what was applied
         self._term_prev = term
         self.in_gap = in_gap
         self.op = op
@@ -789,6 +795,11 @@ class LoopBlock:
                    f"{m.tau:.6g} s, theta {m.dead_time:.6g} s, tuning {dict(spec.tuning)}")
             log.info("t=%.3f %s: %s", now, self.name, msg)
             alarms.events.append(AlarmEvent(now, self.name, "schedule", False, msg, "schedule"))
+    def reset_from(self, applied: float) -> None:
+        """External reset feedback (:mod:`runtime.selector`, after this execution): close the
+        law's sample with ``applied``, the output the final element got (OP units), instead
+        of this block's own; the law's share of it without a feedforward term."""
+        self.law.track(applied if self._ff is None else applied - self._term_prev)
 
     def _feedforward(self, ff: LeadLag, now: float) -> float:
         """This execution's feedforward term: the filter's output for a GOOD finite
@@ -827,8 +838,13 @@ class LoopBlock:
         message of its last activation); ``ff`` (a loop with feedforward only): its input,
         the term in the output (OP units) and whether the input is good; ``ratio`` (a loop
         with a ratio station only): :meth:`runtime.ratio.RatioStation.status`; ``schedule``
-        (a gain-scheduled loop only): :meth:`runtime.gain_schedule.GainSchedule.status`."""
+        (a gain-scheduled loop only): :meth:`runtime.gain_schedule.GainSchedule.status`;
+        ``split`` (a split loop only): each output point and its value for the loop output
+        ``op``."""
         st = self._status()
+        if self.config.split:
+            st["split"] = [{"output": s.output, "value": s.value(self.op)}
+                           for s in self.config.split]
         if self._ff is not None:
             st["ff"] = {"input": self.config.ff.input, "term": self.ff_term,  # type: ignore[union-attr]
                         "good": self._ff_running}

@@ -45,6 +45,8 @@ from runtime.housekeeping import (RetainHook, TrendHook, retained_loops_of, reta
                                   warm_start)
 from runtime.retain import RetainStore
 from runtime.scan import Executive, LoopBinding, Task
+from runtime.selector import SelectorConfig
+from runtime.split_range import SplitOutput, live_op_range, point_safe_values
 from runtime.trend import TrendRecorder
 
 log = logging.getLogger("runtime.config")
@@ -163,7 +165,7 @@ class Runtime:
                     d = self.drivers[tdrv]
                     inputs[tdrv] = d.read_inputs(budget=None) if d.is_open else {}
                 track = inputs[tdrv].get(b.track)
-            facts.append(StartFacts(b.block.name, b.op, drv, b.block.config,
+            facts.append(StartFacts(b.block.name, b.op or "+".join(b.outputs), drv, b.block.config,
                                     (retained or {}).get(b.block.name),
                                     reads.get(drv, {}).get(b.op), track))
         return facts
@@ -250,14 +252,23 @@ def _point_facts(drivers: dict[str, Driver], pv: str, op: str) -> dict:
     return facts
 
 
+def _split_of(schema) -> tuple[SplitOutput, ...]:
+    """A loop's split-range outputs (``()``: none)."""
+    return tuple(SplitOutput(e.output, e.op_range, e.out_range, e.out_limits)
+                 for e in schema.split or ())
+
+
 def _loop_config(spec, drivers: dict[str, Driver]) -> LoopConfig:
     s = spec.schema
     inf = math.inf
     a = s.alarms
+    split = _split_of(s)
+    op_low, op_high = live_op_range(split) if split else (
+        -inf if s.op_low is None else s.op_low, inf if s.op_high is None else s.op_high)
     return LoopConfig(
         name=spec.name,
-        op_low=-inf if s.op_low is None else s.op_low,
-        op_high=inf if s.op_high is None else s.op_high,
+        op_low=op_low,
+        op_high=op_high,
         op_rate=s.op_rate,
         sp_low=-inf if s.sp_low is None else s.sp_low,
         sp_high=inf if s.sp_high is None else s.sp_high,
@@ -280,6 +291,7 @@ def _loop_config(spec, drivers: dict[str, Driver]) -> LoopConfig:
                            suppress_in_manual=tuple(a.suppress_in_manual),
                            max_shelve=a.max_shelve),
         gap=s.gap,
+        split=split,
         description=s.description,
         ff=(FeedforwardConfig(s.ff.input, s.ff.gain, s.ff.lead, s.ff.lag, s.ff.dead_time)
             if s.ff is not None else None),
@@ -329,8 +341,13 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
     def drv_clock() -> float:
         return clock.now_ns() / 1e9
 
-    safe = {s.schema.op: s.schema.safe_output for s in config.loops.values()
-            if s.schema.safe_output is not None}
+    safe = {}
+    for s in config.loops.values():     # a split loop's safe output, mapped to each output
+        safe.update(point_safe_values(s.schema.op, _split_of(s.schema), s.schema.safe_output))
+    selectors = [SelectorConfig(n, sel.select, tuple(sel.loops), sel.output, sel.safe_output)
+                 for n, sel in (schema.selectors or {}).items()]
+    for sel in selectors:
+        safe.update(point_safe_values(sel.output, (), sel.safe_output))
     drivers: dict[str, Driver] = {}
     devices: dict[str, object] = {}
     loads: dict[str, _LoadHandle] = {}
@@ -407,7 +424,7 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
                    watchdog_factor=schema.scan.watchdog_factor,
                    io_budget=schema.scan.io_budget, housekeeping=hooks,
                    heartbeats=heartbeats_from_config(schema.heartbeat, config.drivers),
-                   events=events)
+                   events=events, selectors=selectors)
     if lockstep and not isinstance(clock, VirtualClock):
         rt_notes.append(f"lockstep driver(s) {', '.join(lockstep)} on a "
                         f"{type(clock).__name__}: the simulator still advances one period per "

@@ -153,6 +153,15 @@ class ScheduleSchema(_Model):
     variable: Name
     hysteresis: NonNeg = 0.0
     sets: Annotated[list[ScheduleSetSchema], Field(min_length=2)]
+class SplitSchema(_Model):
+    """One split-range output (:mod:`runtime.split_range`): ``output`` point, ``op_range``
+    ``[low, high]`` of the loop output, ``out_range`` the output's values at its two ends,
+    ``out_limits`` ``[low, high]`` (default the span of ``out_range``)."""
+
+    output: Name
+    op_range: Pair
+    out_range: Pair
+    out_limits: Pair | None = None
 
 
 class LoopSchema(_Model):
@@ -162,7 +171,8 @@ class LoopSchema(_Model):
     tuning: Any = "auto"
     tuner_options: dict[str, Num | str] = {}
     pv: Name
-    op: Name
+    op: Name | None = None
+    split: Annotated[list[SplitSchema], Field(min_length=2)] | None = None
     sp_source: str | None = None
     task: Name = "main"
     op_low: Num | None = None
@@ -187,6 +197,17 @@ class LoopSchema(_Model):
     gap: NonNeg = 0.0
     ratio: RatioSchema | None = None
     schedule: ScheduleSchema | None = None
+
+
+class SelectorSchema(_Model):
+    """An override selector (:mod:`runtime.selector`): the ``low`` or ``high`` ``select`` of
+    the outputs of ``loops`` (two or more, without ``op``) written to ``output``;
+    ``safe_output`` (OP units) when no loop can be selected (none: hold)."""
+
+    select: Literal["low", "high"]
+    loops: Annotated[list[Name], Field(min_length=2)]
+    output: Name
+    safe_output: Num | None = None
 
 
 # ------------------------------------------------------------------- retain and trend
@@ -247,6 +268,8 @@ class ConfigSchema(_Model):
     scan: ScanSchema
     drivers: Annotated[dict[Name, Any], Field(min_length=1)]
     loops: dict[Name, LoopSchema] = {}
+    selectors: dict[Name, SelectorSchema] | None = None
+    """Override selectors (:mod:`runtime.selector`), executed after their loops."""
     retain: RetainSchema | None = None
     trend: TrendSchema | None = None
     alarm_journal: AlarmJournalSchema | None = None

@@ -48,8 +48,8 @@ from drivers.base import DriverContext
 from drivers.point_config import suggest
 from runtime.config.loader import ConfigError, Document, Issue, Path_, apply_overrides, load_yaml
 from runtime.config.schema import (
-    NAME_RE, AlarmJournalSchema, ConfigSchema, LoopSchema, RetainSchema, ScanSchema, SimSchema,
-    TrendSchema,
+    NAME_RE, AlarmJournalSchema, ConfigSchema, LoopSchema, RetainSchema, ScanSchema,
+    SelectorSchema, SimSchema, TrendSchema,
 )
 from runtime.models import MAX_DEAD_TIME_SAMPLES, ProcessModel
 
@@ -118,7 +118,8 @@ class Config:
             "drivers": {n: d.kind for n, d in self.drivers.items()},
             "points": {"inputs": n_in, "outputs": n_out},
             "loops": {n: {"law": s.schema.law, "task": s.task, "period": s.period,
-                          "pv": s.schema.pv, "op": s.schema.op}
+                          "pv": s.schema.pv,
+                          "op": s.schema.op or [e.output for e in s.schema.split or ()]}
                       for n, s in self.loops.items()},
             "tasks": {n: {"divisor": d, "phase": p, "period": d * self.period}
                       for n, (d, p) in self.tasks.items()},
@@ -316,6 +317,8 @@ class _Validator:
         self.doc = doc
         self.issues: list[Issue] = []
         self.bad_tasks: set[str] = set()
+        self.members: dict[str, str] = {}     # loop -> its selector
+        self.writers: dict[str, str] = {}     # output point -> who writes it
 
     def err(self, path: Path_, message: str, *, key: bool = False) -> None:
         self.issues.append(Issue(tuple(path), message, self.doc.mark(path, key=key)))
@@ -354,9 +357,12 @@ class _Validator:
             s = validate_model(LoopSchema, body, ("loops", name), self.doc, self.issues)
             if s is not None:
                 loop_schemas[name] = s
+        selectors = self.selector_schemas(data)
+        self.members = {m: n for n, sel in selectors.items() for m in sel.loops}
         specs = {}
         if scan is not None and tasks is not None:
             specs = self.loops(loop_schemas, scan, tasks, drivers)
+        self.selectors(selectors, loop_schemas, loops, drivers)
         retain = self.file_section("retain", RetainSchema, data)
         trend = self.file_section("trend", TrendSchema, data)
         journal = self.file_section("alarm_journal", AlarmJournalSchema, data)
@@ -375,10 +381,70 @@ class _Validator:
             return None
         schema = ConfigSchema.model_construct(
             description=data.get("description", ""), scan=scan, drivers=dict(data["drivers"]),
-            loops=loop_schemas, retain=retain, trend=trend, alarm_journal=journal, sim=sim,
+            loops=loop_schemas, selectors=selectors or None, retain=retain, trend=trend, alarm_journal=journal, sim=sim,
             heartbeat=heartbeat,
             interfaces=interfaces)
         return Config(self.doc.file, self.doc, schema, drivers or {}, specs, tasks or {})
+
+    def selector_schemas(self, data: dict) -> dict[str, SelectorSchema]:
+        """The ``selectors`` section, each selector against :class:`SelectorSchema`."""
+        body = data.get("selectors")
+        if body is None:
+            return {}
+        if not isinstance(body, dict):
+            self.err(("selectors",), "must be a mapping of selector names to {select, loops, "
+                                     f"output}} (got {_show(body)})")
+            return {}
+        out = {}
+        for name, sel in body.items():
+            s = validate_model(SelectorSchema, sel, ("selectors", name), self.doc, self.issues)
+            if s is not None:
+                out[name] = s
+        return out
+
+    def selectors(self, selectors: dict[str, SelectorSchema], schemas: dict[str, LoopSchema],
+                  written: dict, drivers: dict[str, DriverSpec] | None) -> None:
+        """Each selector (:mod:`runtime.selector`): its loops exist, are in no other selector,
+        have no ``op``/``split``/``track`` and share a task; its output is an output point no
+        loop writes."""
+        owner: dict[str, str] = {}
+        outputs = {o: d.name for d in (drivers or {}).values() for o in d.outputs}
+        inputs = {i: d.name for d in (drivers or {}).values() for i in d.inputs}
+        for name, sel in selectors.items():
+            p = ("selectors", name)
+            tasks = set()
+            if name in written:
+                self.err(p, f"selector name {name!r} is a loop's name (the trend and the "
+                            "status name both)", key=True)
+            for i, loop in enumerate(sel.loops):
+                where = p + ("loops", i)
+                if loop not in written:
+                    self.err(where, f"unknown loop {loop!r}" + suggest(loop, written)
+                             + (f"; loops: {', '.join(written)}" if written else "; no loops"))
+                    continue
+                if loop in owner:
+                    self.err(where, f"loop {loop!r} is already in selector {owner[loop]!r}")
+                    continue
+                owner[loop] = name
+                s = schemas.get(loop)
+                if s is None:
+                    continue
+                for key in ("op", "split", "track"):
+                    if getattr(s, key) is not None:
+                        self.err(("loops", loop, key), f"not given for a loop of selector "
+                                 f"{name!r}: the selector writes {sel.output!r} from its "
+                                 "loops' outputs" + (" and tracks them" if key == "track"
+                                                     else ""))
+                tasks.add(s.task)
+            if len(tasks) > 1:
+                self.err(p + ("loops",), f"the loops of a selector run in one task (got "
+                                         f"{', '.join(sorted(tasks))})")
+            if drivers is not None:
+                if self.signal(p + ("output",), sel.output, outputs, inputs, want="output"):
+                    if sel.output in self.writers:
+                        self.err(p + ("output",), f"output {sel.output!r} is already written "
+                                 f"by {self.writers[sel.output]}: one writer per signal")
+                    self.writers.setdefault(sel.output, f"selector {name!r}")
 
     def heartbeat(self, data: dict, drivers: dict[str, DriverSpec] | None,
                   loops: dict[str, LoopSchema]) -> dict | None:
@@ -592,6 +658,7 @@ class _Validator:
             inputs.update(dict.fromkeys(d.inputs, d.name))
             outputs.update(dict.fromkeys(d.outputs, d.name))
         writers: dict[str, str] = {}
+        self.writers = writers          # output point -> "loop 'NAME'" (selectors add theirs)
         specs = {}
         for name, s in schemas.items():
             p = ("loops", name)
@@ -626,14 +693,17 @@ class _Validator:
             else:
                 period = tasks[s.task][0] * scan.period
             # signals
+            split_limits = self.split(p, s) if s.split is not None else None
+            ok &= s.split is None or split_limits is not None
             if drivers is not None:
                 ok &= self.signal(p + ("pv",), s.pv, inputs, outputs, want="input")
-                ok &= self.signal(p + ("op",), s.op, outputs, inputs, want="output")
-                if s.op in writers:
-                    self.err(p + ("op",), f"output {s.op!r} is already written by loop "
-                                          f"{writers[s.op]!r}: one writer per signal")
-                    ok = False
-                writers.setdefault(s.op, name)
+                for where, out in self.loop_outputs(p, s):
+                    ok &= self.signal(where, out, outputs, inputs, want="output")
+                    if out in writers and writers[out] != f"loop {name!r}":
+                        self.err(where, f"output {out!r} is already written by "
+                                        f"{writers[out]}: one writer per signal")
+                        ok = False
+                    writers.setdefault(out, f"loop {name!r}")
                 if s.sp_source is not None:
                     src = s.sp_source
                     if src.startswith("loop:"):
@@ -671,7 +741,7 @@ class _Validator:
                 self.err(p + ("initial_mode",), "cascade needs sp_source (an input or "
                                                 "loop:NAME) or a ratio station")
                 ok = False
-            ok &= self.limits(p, s)
+            ok &= self.limits(p, s, split_limits)
             # tuning and the law itself
             tuning, sources = self.tuning(p, s, cls) if cls is not None else (None, None)
             if tuning is None:
@@ -780,11 +850,60 @@ class _Validator:
                      + hint)
         return False
 
-    def limits(self, p: Path_, s: LoopSchema) -> bool:
+    def loop_outputs(self, p: Path_, s: LoopSchema) -> list[tuple[Path_, str]]:
+        """The output points a loop writes, each with the key path where it is named: its
+        ``op``, or each ``split`` entry's ``output``; none (and an issue) when it has
+        neither or both."""
+        if s.split is None:
+            if s.op is None and p[-1] in self.members:
+                return []           # its selector writes the output (checked there)
+            if s.op is None:
+                self.err(p, "a loop needs op (its output point) or split (several outputs "
+                            "over ranges of its output)", key=True)
+                return []
+            return [(p + ("op",), s.op)]
+        if s.op is not None:
+            self.err(p + ("op",), "give op or split, not both (with split the loop output "
+                                  "drives the split entries' outputs)")
+            return []
+        return [(p + ("split", i, "output"), e.output) for i, e in enumerate(s.split)]
+
+    def split(self, p: Path_, s: LoopSchema) -> tuple[float, float] | None:
+        """A loop's ``split`` entries (:mod:`runtime.split_range`) checked; the loop's derived
+        OP limits, or ``None`` with the issues reported."""
+        from runtime.split_range import SplitOutput, live_op_range
+
+        ok = True
+        entries = []
+        seen: dict[str, int] = {}
+        for i, e in enumerate(s.split or ()):
+            if e.output in seen:
+                self.err(p + ("split", i, "output"), f"output {e.output!r} is already split "
+                                                     f"entry {seen[e.output]}")
+                ok = False
+            seen.setdefault(e.output, i)
+            try:
+                entries.append(SplitOutput(e.output, e.op_range, e.out_range, e.out_limits))
+            except ValueError as exc:
+                key = ("out_limits" if "out_limits" in str(exc) else
+                       "out_range" if "out_range" in str(exc) else "op_range")
+                self.err(p + ("split", i, key), str(exc).split(": ", 1)[-1])
+                ok = False
+        for key in ("op_low", "op_high"):
+            if getattr(s, key) is not None:
+                self.err(p + (key,), "not given with split: the loop's OP limits are the "
+                                     "split outputs' combined range")
+                ok = False
+        return live_op_range(tuple(entries)) if ok else None
+
+    def limits(self, p: Path_, s: LoopSchema,
+               op_limits: tuple[float, float] | None = None) -> bool:
         ok = True
         inf = math.inf
         op_lo = -inf if s.op_low is None else s.op_low
         op_hi = inf if s.op_high is None else s.op_high
+        if op_limits is not None:
+            op_lo, op_hi = op_limits
         sp_lo = -inf if s.sp_low is None else s.sp_low
         sp_hi = inf if s.sp_high is None else s.sp_high
         if not op_lo < op_hi:
