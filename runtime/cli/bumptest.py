@@ -210,9 +210,7 @@ def _comments(args, cfg, spec, rec, ident, check, tunings, errors, clock: str):
 
 
 def cmd_bumptest(args: argparse.Namespace) -> int:
-    from runtime.clock import RealTimeClock, VirtualClock
     from runtime.commission.bumptest import BumpTest, BumpTestOptions
-    from runtime.config.build import build
     from runtime.config.validate import load_config
     from runtime.identify import KIND_ALIASES
     from runtime.laws import law_class
@@ -226,6 +224,11 @@ def cmd_bumptest(args: argparse.Namespace) -> int:
         return _usage(f"no loop named {args.loop!r} in {args.config}; loops: "
                       f"{', '.join(cfg.loops) or 'none'}")
     spec = cfg.loops[args.loop]
+    if args.disturbance:
+        from runtime.cli.bumptest_disturbance import cmd_disturbance
+        return cmd_disturbance(args, cfg, spec)
+    if args.min_step is not None or args.timeout is not None:
+        return _usage("--min-step and --timeout apply to --disturbance only")
     s = spec.schema
     kind = KIND_ALIASES[args.kind] if args.kind else spec.model.kind
     if args.refine and kind != "foptd":
@@ -243,10 +246,7 @@ def cmd_bumptest(args: argparse.Namespace) -> int:
                           f"output range needs them; give --step-eu X (OP units)")
         du = pct / 100.0 * (hi - lo)
     window = rec_window(args, spec)
-    band = args.band
-    if band is None and (s.alarms.pv_low is not None or s.alarms.pv_high is not None):
-        band = (-math.inf if s.alarms.pv_low is None else s.alarms.pv_low,
-                math.inf if s.alarms.pv_high is None else s.alarms.pv_high)
+    band = pv_band(args, spec)
     try:
         options = BumpTestOptions(
             loop=args.loop, step=du, window=window,
@@ -259,15 +259,42 @@ def cmd_bumptest(args: argparse.Namespace) -> int:
     if args.apply and not args.live:
         return _usage("--apply needs --live (it changes the running loop)")
     if args.live:
-        clash = [f for f, on in (("--lockstep", args.lockstep), ("--scenario", args.scenario),
-                                 ("--trend", args.trend)) if on]
-        if clash:
-            return _usage(f"--live drives the running runtime: {', '.join(clash)} do not apply "
-                          f"(its trend is the runtime's own)")
+        if live_clash(args):
+            return _usage(live_clash(args))
         rec = _run_live(args, cfg, options)
         if isinstance(rec, int):
             return rec
         return _conclude(args, cfg, spec, rec, kind, "live, real time", law_class)
+    rec = _run_here(args, cfg, options, BumpTest, _describe)
+    if isinstance(rec, int):
+        return rec
+    clock_name = "lockstep simulation" if args.lockstep else "real time"
+    return _conclude(args, cfg, spec, rec, kind, clock_name, law_class)
+
+
+def pv_band(args, spec) -> tuple[float, float] | None:
+    """``--band``, else the loop's ``pv_low``/``pv_high`` alarms as the PV band."""
+    a = spec.schema.alarms
+    if args.band is None and (a.pv_low is not None or a.pv_high is not None):
+        return (-math.inf if a.pv_low is None else a.pv_low,
+                math.inf if a.pv_high is None else a.pv_high)
+    return args.band
+
+
+def live_clash(args) -> str:
+    """Why the options do not go with ``--live`` (``""``: they do)."""
+    clash = [f for f, on in (("--lockstep", args.lockstep), ("--scenario", args.scenario),
+                             ("--trend", args.trend)) if on]
+    return (f"--live drives the running runtime: {', '.join(clash)} do not apply (its trend is "
+            f"the runtime's own)") if clash else ""
+
+
+def _run_here(args, cfg, options, test_cls, describe):
+    """Run the test (``test_cls(rt, options)``) in this process: lockstep or real time, with
+    ``--scenario`` and ``--trend``; the record, or an exit code."""
+    from runtime.clock import RealTimeClock, VirtualClock
+    from runtime.config.build import build
+
     if args.socket:
         return _usage("--socket needs --live")
     if args.lockstep:
@@ -298,9 +325,13 @@ def cmd_bumptest(args: argparse.Namespace) -> int:
     display = _Display(quiet=False)
     for n in notes:
         display.console.print(f"bumptest: {n}")
-    bt = BumpTest(rt, options, on_event=display.event, on_progress=display.progress)
+    try:
+        bt = test_cls(rt, options, on_event=display.event, on_progress=display.progress)
+    except ValueError as exc:
+        rt.shutdown()
+        return _usage(str(exc))
     display.console.print(f"bumptest {args.loop} on {args.config} ({clock_name}): "
-                          + _describe(options))
+                          + describe(options))
     previous = _on_interrupt(
         lambda name: bt.abort(f"interrupted by the operator ({name})", interrupted=True))
     try:
@@ -318,7 +349,7 @@ def cmd_bumptest(args: argparse.Namespace) -> int:
             rt.shutdown()
     finally:
         _restore_signals(previous)
-    return _conclude(args, cfg, spec, rec, kind, clock_name, law_class)
+    return rec
 
 
 def _describe(options) -> str:
@@ -366,8 +397,10 @@ LIVE_LOST = 30.0
 goes on and restores the loop by itself)."""
 
 
-def _run_live(args, cfg, options):
-    """Run the test in the runtime behind the control socket; the record, or an exit code."""
+def _run_live(args, cfg, options, test: str = "process", describe=None, record_cls=None):
+    """Run the test (``test``: a name of :data:`runtime.commission.live.TESTS`) in the
+    runtime behind the control socket; the record (``record_cls``, default
+    :class:`~runtime.commission.bumptest.BumpTestRecord`), or an exit code."""
     import time
 
     from runtime.commission.bumptest import BumpTestRecord
@@ -376,13 +409,14 @@ def _run_live(args, cfg, options):
     path = _socket_path(args, cfg)
     display = _Display(quiet=False)
     display.console.print(f"bumptest {args.loop} in the runtime at {path} (live): "
-                          + _describe(options))
+                          + (describe or _describe)(options))
 
     def call(obj: dict) -> dict:
         return request(path, obj, timeout=10.0)
 
     try:
-        r = call({"op": "bumptest", "action": "start", "options": options.to_dict()})
+        r = call({"op": "bumptest", "action": "start", "test": test,
+                  "options": options.to_dict()})
     except (OSError, ValueError) as exc:
         print(f"smcrt bumptest: error: cannot reach the runtime's control socket {path}: {exc} "
               f"(is 'smcrt run' running this config with interfaces.control_socket?)",
@@ -433,7 +467,7 @@ def _run_live(args, cfg, options):
     if not res.get("ok"):
         print(f"smcrt bumptest: error: {res.get('error')}", file=sys.stderr)
         return EXIT_FAILED
-    return BumpTestRecord.from_dict(res["record"])
+    return (record_cls or BumpTestRecord).from_dict(res["record"])
 
 
 def _conclude(args, cfg, spec, rec, kind, clock_name, law_class) -> int:
@@ -444,16 +478,21 @@ def _conclude(args, cfg, spec, rec, kind, clock_name, law_class) -> int:
         _write_record(rec, args.record)
         doc["record_file"] = args.record
     if not rec.ok:
-        code = EXIT_INTERRUPTED if rec.status == "interrupted" else EXIT_ABORTED
-        r = rec.restored
-        restored = (f"output restored to {r['op']:.6g}, mode {r.get('mode') or 'manual'}"
-                    if r.get("output_ok") else "output NOT confirmed restored")
-        msg = f"bump test {rec.status}: {rec.reason}; {restored}"
-        if r.get("messages"):
-            msg += " (" + "; ".join(r["messages"]) + ")"
-        print(f"smcrt bumptest: {msg}", file=sys.stderr)
-        return _finish(args, doc, code, msg)
+        return _not_ok(args, doc, rec)
     return _analyse(args, cfg, spec, rec, kind, clock_name, doc, law_class)
+
+
+def _not_ok(args, doc: dict, rec) -> int:
+    """Report a test that did not end ``ok``: its status, reason and what was restored."""
+    code = EXIT_INTERRUPTED if rec.status == "interrupted" else EXIT_ABORTED
+    r = rec.restored
+    restored = (f"output restored to {r['op']:.6g}, mode {r.get('mode') or 'manual'}"
+                if r.get("output_ok") else "output NOT confirmed restored")
+    msg = f"bump test {rec.status}: {rec.reason}; {restored}"
+    if r.get("messages"):
+        msg += " (" + "; ".join(r["messages"]) + ")"
+    print(f"smcrt bumptest: {msg}", file=sys.stderr)
+    return _finish(args, doc, code, msg)
 
 
 def _write_record(rec, path: str) -> None:
@@ -676,6 +715,16 @@ def register(sub) -> None:
     p.add_argument("--apply", action="store_true",
                    help="with --live: put the identified model and its tuning in service in the "
                         "running loop (bumpless, logged) once the proposal validates")
+    p.add_argument("--disturbance", action="store_true",
+                   help="the bump test of a disturbance step: hold the output, wait for a step "
+                        "in the loop's ff.input (made by the operator or the plant), record "
+                        "until PV settles, identify the disturbance path and propose the ff "
+                        "section (CONFIG_STEM.LOOP.ff.proposal.yaml)")
+    p.add_argument("--min-step", type=positive, metavar="X",
+                   help="--disturbance: the change of ff.input taken as its step (its units; "
+                        "default: 10 noise standard deviations, at least 0.1 %% of its size)")
+    p.add_argument("--timeout", type=positive, metavar="S",
+                   help="--disturbance: the longest wait for the step, s (default 30 windows)")
     p.add_argument("--socket", metavar="PATH",
                    help="with --live: the runtime's control socket (default: the config's "
                         "interfaces.control_socket, else the default path)")

@@ -61,7 +61,7 @@ import math
 import threading
 from array import array
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -178,54 +178,70 @@ class BumpTestOptions:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.step) and self.step != 0.0):
             raise ValueError(f"step must be a finite, non-zero output change, got {self.step!r}")
-        for k in ("window", "settle_timeout", "record_timeout"):
-            v = getattr(self, k)
-            if not (v > 0 and math.isfinite(v)):
-                raise ValueError(f"{k} must be > 0 s, got {v!r}")
-        if self.tolerance is not None and not (self.tolerance > 0
-                                               and math.isfinite(self.tolerance)):
-            raise ValueError(f"tolerance must be > 0 (PV units), got {self.tolerance!r}")
-        if self.band is not None and not self.band[0] < self.band[1]:
-            raise ValueError(f"band must be LOW:HIGH with LOW < HIGH, got {self.band!r}")
+        check_timing(self)
 
     def to_dict(self) -> dict:
         """JSON-able (infinite band ends as ``None``); :meth:`from_dict` reads it back."""
-        d = {f: getattr(self, f) for f in self.__dataclass_fields__}
-        if self.band is not None:
-            d["band"] = [None if math.isinf(x) else x for x in self.band]
-        return d
+        return options_to_dict(self)
 
     @classmethod
     def from_dict(cls, d) -> BumpTestOptions:
         """Options from :meth:`to_dict` (a request off the control socket): ``ValueError``
         for unknown keys, missing or mistyped values."""
-        if not isinstance(d, dict):
-            raise ValueError(f"bump-test options must be a mapping, got {type(d).__name__}")
-        fields = cls.__dataclass_fields__
-        unknown = set(d) - set(fields)
-        if unknown:
-            raise ValueError(f"unknown bump-test options {sorted(unknown)}")
-        kw = dict(d)
-        try:
-            for k in ("step", "window", "settle_timeout", "record_timeout", "expected_gain"):
-                if k in kw:
-                    kw[k] = _number(k, kw[k])
-            if kw.get("tolerance") is not None:
-                kw["tolerance"] = _number("tolerance", kw["tolerance"])
-            band = kw.get("band")
-            if band is not None:
-                if not isinstance(band, (list, tuple)) or len(band) != 2:
-                    raise ValueError(f"band must be [low, high], got {band!r}")
-                kw["band"] = (-math.inf if band[0] is None else _number("band", band[0]),
-                              math.inf if band[1] is None else _number("band", band[1]))
-            for k in ("step_back", "integrating"):
-                if k in kw and not isinstance(kw[k], bool):
-                    raise ValueError(f"{k} must be true or false, got {kw[k]!r}")
-            if not isinstance(kw.get("loop"), str):
-                raise ValueError(f"loop must be a loop name, got {kw.get('loop')!r}")
-            return cls(**kw)
-        except TypeError as exc:        # a missing required option
-            raise ValueError(f"bump-test options: {exc}") from None
+        return options_from_dict(cls, d, "bump-test", numbers=(
+            "step", "window", "settle_timeout", "record_timeout", "expected_gain"),
+            optional=("tolerance",), flags=("step_back", "integrating"))
+
+
+def check_timing(o) -> None:
+    """``ValueError`` unless the options ``o`` have a window and timeouts > 0 s, a tolerance
+    > 0 (or none) and a band LOW < HIGH (or none)."""
+    for k in ("window", "settle_timeout", "record_timeout"):
+        v = getattr(o, k)
+        if not (v > 0 and math.isfinite(v)):
+            raise ValueError(f"{k} must be > 0 s, got {v!r}")
+    if o.tolerance is not None and not (o.tolerance > 0 and math.isfinite(o.tolerance)):
+        raise ValueError(f"tolerance must be > 0 (PV units), got {o.tolerance!r}")
+    if o.band is not None and not o.band[0] < o.band[1]:
+        raise ValueError(f"band must be LOW:HIGH with LOW < HIGH, got {o.band!r}")
+
+
+def options_to_dict(o) -> dict:
+    """The fields of the options dataclass ``o``, JSON-able (infinite band ends as ``None``)."""
+    d = {f.name: getattr(o, f.name) for f in fields(o)}
+    if o.band is not None:
+        d["band"] = [None if math.isinf(x) else x for x in o.band]
+    return d
+
+
+def options_from_dict(cls, d, what: str, *, numbers=(), optional=(), flags=()):
+    """``cls(**d)`` for a mapping from :func:`options_to_dict` (off the control socket):
+    ``numbers`` must be numbers, ``optional`` numbers or ``None``, ``flags`` booleans, ``loop`` a name, ``band``
+    ``[low, high]`` (``None`` ends: infinite); ``ValueError`` naming ``what`` otherwise."""
+    if not isinstance(d, dict):
+        raise ValueError(f"{what} options must be a mapping, got {type(d).__name__}")
+    unknown = set(d) - {f.name for f in fields(cls)}
+    if unknown:
+        raise ValueError(f"unknown {what} options {sorted(unknown)}")
+    kw = dict(d)
+    try:
+        for k in (*numbers, *optional):
+            if k in kw and not (kw[k] is None and k in optional):
+                kw[k] = _number(k, kw[k])
+        band = kw.get("band")
+        if band is not None:
+            if not isinstance(band, (list, tuple)) or len(band) != 2:
+                raise ValueError(f"band must be [low, high], got {band!r}")
+            kw["band"] = (-math.inf if band[0] is None else _number("band", band[0]),
+                          math.inf if band[1] is None else _number("band", band[1]))
+        for k in flags:
+            if k in kw and not isinstance(kw[k], bool):
+                raise ValueError(f"{k} must be true or false, got {kw[k]!r}")
+        if not isinstance(kw.get("loop"), str):
+            raise ValueError(f"loop must be a loop name, got {kw.get('loop')!r}")
+        return cls(**kw)
+    except TypeError as exc:        # a missing required option
+        raise ValueError(f"{what} options: {exc}") from None
 
 
 def _number(key: str, v) -> float:
@@ -322,6 +338,9 @@ class BumpTest:
 
     RESTORE_SCANS = 50
     """Scans allowed for the restore commands to be applied before giving up."""
+    HELD_PHASES: tuple[str, ...] = ("settle", "record", "back")
+    """Phases in which the test holds the loop in MANUAL at its output (a change by
+    another party ends the test)."""
 
     def __init__(self, runtime, options: BumpTestOptions, *,
                  on_event: Callable[[str, str, dict], None] | None = None,
@@ -440,9 +459,7 @@ class BumpTest:
         good = q is Quality.GOOD and isinstance(pv, float) and math.isfinite(pv)
         recording = self.phase not in ("start", "restore", "restore_mode")
         if recording and executed:
-            self.rec.t.append(t)
-            self.rec.u.append(b.op)
-            self.rec.y.append(pv if good else math.nan)
+            self._sample(t, pv, good)
         # safety checks before anything else
         if self.phase not in ("restore", "restore_mode"):
             reason = self._abort_reason
@@ -456,17 +473,27 @@ class BumpTest:
                 status = self._abort_status if self._abort_reason is not None else "aborted"
                 self._begin_abort(t, reason, status)
                 return
-            if self.phase in ("settle", "record", "back") and self._changed_by_another(t):
+            if self.phase in self.HELD_PHASES and self._changed_by_another(t):
                 return
         getattr(self, "_" + self.phase)(t, pv, good)
         if self.on_progress is not None and t >= self._next_progress:
             self._next_progress = t + 1.0
-            limit = {"settle": self.opt.settle_timeout, "record": self.opt.record_timeout,
-                     "back": self.opt.record_timeout}.get(self.phase)
+            limit = self._phase_limit()
             try:
                 self.on_progress(self.phase, t, t - self._phase_t, limit, pv, b.op)
             except Exception:
                 pass
+
+    def _sample(self, t: float, pv: float, good: bool) -> None:
+        """Record this execution (``t``, the output, the raw PV; NaN for a bad PV)."""
+        self.rec.t.append(t)
+        self.rec.u.append(self.block.op)
+        self.rec.y.append(pv if good else math.nan)
+
+    def _phase_limit(self) -> float | None:
+        """The present phase's timeout (s), for the progress display; ``None``: none."""
+        return {"settle": self.opt.settle_timeout, "record": self.opt.record_timeout,
+                "back": self.opt.record_timeout}.get(self.phase)
 
     def _changed_by_another(self, t: float) -> bool:
         """The loop is not as the test holds it (MANUAL at ``_op_set``): someone else changed
@@ -533,6 +560,11 @@ class BumpTest:
         self.rec.u0 = self._op_set = b.op
         self._event("manual", t, f"MANUAL at OP {b.op:.6g} (was {self.rec.original['mode']})",
                     op=b.op)
+        self._held(t)
+
+    def _held(self, t: float) -> None:
+        """The loop is in MANUAL at ``u0``: check the step, then wait for PV to settle."""
+        b = self.block
         lo, hi = b.config.op_low, b.config.op_high
         target = b.op + self.opt.step
         if not lo <= target <= hi:

@@ -11,6 +11,8 @@ Requests (``{"op": "bumptest", "action": ...}`` on the control socket, see
 :mod:`runtime.control`)::
 
     start   {"options": BumpTestOptions.to_dict()}   -> {"ok", "id"}
+            {"test": "disturbance", "options": DisturbanceTestOptions.to_dict()}: the test of
+            a disturbance step (runtime.commission.disturbance_test)
     status  {"id", "since": n}    -> {"ok", "id", "loop", "phase", "done", "events": [since:],
                                      "events_total", "samples", "pv", "op"}
     abort   {"id", "reason"}      -> {"ok"}: the test restores the loop and ends
@@ -27,9 +29,14 @@ import threading
 from types import SimpleNamespace
 
 from runtime.commission.bumptest import BumpTest, BumpTestOptions
+from runtime.commission.disturbance_test import DisturbanceTest, DisturbanceTestOptions
 from runtime.scan import Executive
 
-__all__ = ["LiveBumpTests"]
+__all__ = ["LiveBumpTests", "TESTS"]
+
+TESTS = {"process": (BumpTestOptions, BumpTest),
+         "disturbance": (DisturbanceTestOptions, DisturbanceTest)}
+"""The tests a ``start`` request may ask for (``test``, default ``process``)."""
 
 
 class LiveBumpTests:
@@ -46,7 +53,7 @@ class LiveBumpTests:
         """One request (``action`` and its arguments, see the module docstring)."""
         action = req.get("action")
         if action == "start":
-            return self.start(req.get("options"), source)
+            return self.start(req.get("options"), source, req.get("test", "process"))
         if action not in ("status", "abort", "result"):
             return {"ok": False, "error": f"unknown bumptest action {action!r} "
                                           f"(start, status, abort, result)"}
@@ -67,9 +74,12 @@ class LiveBumpTests:
             return {"ok": False, "error": f"bump test {tid} is still running ({test.phase})"}
         return {"ok": True, "record": {**test.rec.to_dict(), **test.rec.samples()}}
 
-    def start(self, options, source: str) -> dict:
+    def start(self, options, source: str, test: str = "process") -> dict:
+        if test not in TESTS:
+            return {"ok": False, "error": f"unknown bump test {test!r} ({', '.join(TESTS)})"}
+        opts_cls, test_cls = TESTS[test]
         try:
-            opts = BumpTestOptions.from_dict(options)
+            opts = opts_cls.from_dict(options)
         except ValueError as exc:
             return {"ok": False, "error": str(exc)}
         with self._lock:
@@ -78,7 +88,7 @@ class LiveBumpTests:
                 return {"ok": False, "error": f"a bump test of loop {running.opt.loop} is "
                                               f"running (id {self._id}, {running.phase})"}
             try:
-                test = BumpTest(SimpleNamespace(blocks=self.ex.blocks, executive=self.ex), opts,
+                test = test_cls(SimpleNamespace(blocks=self.ex.blocks, executive=self.ex), opts,
                                 source=f"bumptest:{source}")
             except ValueError as exc:
                 return {"ok": False, "error": str(exc)}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import subprocess
@@ -87,3 +88,34 @@ def smcrt_argv(*args: str) -> list[str]:
 def smcrt(*args: str, timeout: float = 120, cwd: Path = REPO) -> subprocess.CompletedProcess:
     return subprocess.run(smcrt_argv(*args), cwd=cwd, capture_output=True, text=True,
                           timeout=timeout, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+
+
+@contextlib.contextmanager
+def runtime_process(cfg: Path, sock: Path):
+    """``smcrt run CFG`` in a process of its own (cold start), yielded once its control
+    socket ``sock`` answers with a scan done; terminated at the end."""
+    import time
+
+    from runtime.control import request
+
+    proc = subprocess.Popen(smcrt_argv("run", str(cfg), "--status-every", "0", "--cold-start"),
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        for _ in range(300):
+            if proc.poll() is not None:
+                raise RuntimeError(f"smcrt run exited: {proc.communicate()[1]}")
+            try:
+                if request(sock, {"op": "status"}, timeout=2.0)["status"]["scans"] > 0:
+                    break
+            except (OSError, ValueError, KeyError):
+                pass
+            time.sleep(0.1)
+        else:
+            raise RuntimeError("the runtime's control socket did not answer")
+        yield proc
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(20)
+        except subprocess.TimeoutExpired:
+            proc.kill()

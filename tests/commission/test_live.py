@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import time
 
 import pytest
 
@@ -20,7 +18,8 @@ from runtime.commission.bumptest import BumpTestOptions
 from runtime.commission.live import LiveBumpTests
 from runtime.control import request
 from runtime.scan import Command
-from tests.commission.helpers import REPO, run, smcrt_argv, write
+from tests.commission.helpers import run, write
+from tests.commission.helpers import runtime_process as served_process
 from tests.sil import rig
 
 LIVE_PLANT = """\
@@ -71,27 +70,8 @@ def runtime_process(tmp_path):
     """``smcrt run`` of LIVE_PLANT in its own process, until its control socket answers."""
     cfg = write(tmp_path, LIVE_PLANT)
     sock = tmp_path / "ctl" / "control.sock"
-    proc = subprocess.Popen(smcrt_argv("run", str(cfg), "--status-every", "0", "--cold-start"),
-                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        for _ in range(300):
-            if proc.poll() is not None:
-                raise RuntimeError(f"smcrt run exited: {proc.communicate()[1]}")
-            try:
-                if request(sock, {"op": "status"}, timeout=2.0)["status"]["scans"] > 0:
-                    break
-            except (OSError, ValueError, KeyError):
-                pass
-            time.sleep(0.1)
-        else:
-            raise RuntimeError("the runtime's control socket did not answer")
+    with served_process(cfg, sock):
         yield cfg, sock
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
 
 
 def test_live_bump_test_identifies_the_running_loop_and_restores_it(runtime_process, capsys):
