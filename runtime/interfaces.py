@@ -236,6 +236,8 @@ def refusal_is_out_of_range(config, action: str, value) -> bool:
         return not config.sp_low <= v <= config.sp_high
     if action == "output":
         return not config.op_low <= v <= config.op_high
+    if action == "ratio" and config.ratio is not None:
+        return not config.ratio.limits[0] <= v <= config.ratio.limits[1]
     return False
 
 

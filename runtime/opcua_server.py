@@ -12,7 +12,9 @@ has the full table; the types are :mod:`runtime.opcua_space`)::
                    Quality, Limited, Fallback, Tracking, WatchdogTripped, Alarms, Law,
                    SPLow, SPHigh, OPLow, OPHigh, Tuning/<param>, TuningJSON,
                    SetMode(), SetSetpoint(), SetOutput(), Acknowledge(),
-                   <alarm> (AlarmConditionType, once raised)
+                   <alarm> (AlarmConditionType, once raised),
+                   Ratio (writable in CASCADE, EURange the ratio limits), WildFlow
+                   (AnalogItemType; a loop with a ratio station only)
 
 It runs in the interface process: values come from the scan thread's snapshots and writes go
 to the scan as commands, both over the channel (:class:`runtime.interface_channel.ScanLink`);
@@ -25,14 +27,15 @@ AlarmConditionType events on the loop object and the Server object.
 Security model: anonymous sessions may read, browse and subscribe, never write (the service is
 refused with BadUserAccessDenied). Authenticated users (username/password checked against a
 file of scrypt or PBKDF2 hashes, see :func:`hash_password`; or a trusted client certificate
-mapped to a user name) may write SP, Mode and OP (and call the loop methods), nothing else; a
+mapped to a user name) may write SP, Mode, OP and Ratio (and call the loop methods), nothing else; a
 user of the role ``viewer`` (``name:hash:viewer``, :data:`runtime.opcua_logins.ROLES`) gets the
 anonymous rights
 (BadNotWritable; BadNodeIdUnknown for no such node). Every write or call becomes a
 :class:`~runtime.scan.Command` with source ``opcua:<user>``, applied at the start of the next
 scan; the write is answered after that scan: Good when applied, BadOutOfRange for a value
 outside the loop's limits (or an unknown mode; nothing is applied), BadInvalidState when the
-loop's state forbids it (OP outside MANUAL, SP in CASCADE, AUTO with a bad PV),
+loop's state forbids it (OP outside MANUAL, SP or Ratio not as CASCADE allows, AUTO with a
+bad PV),
 BadTypeMismatch for a value of the wrong type (not a Double on SP/OP; neither the SmcMode
 Int32 nor a mode name on Mode), BadTimeout when no scan took it within
 ``write_timeout`` seconds (it is then withdrawn and never applied later). Without ``none`` in ``security`` a plain
@@ -356,6 +359,11 @@ class OpcUaServer(_InterfaceThread):
                     await self._property(f"{name}.{tag}.EngineeringUnits",
                                          sp.eu_information(unit))
                     await self._property(f"{name}.{tag}.EURange", ua.Range(Low=low, High=high))
+            if cfg.ratio is not None:
+                for nid, action in (await sp.add_ratio_tags(obj, name, idx, cfg)).items():
+                    self._nodes[nid] = [ua.VariantType.Double, None]
+                    if action is not None:
+                        self._targets[nid] = (name, action)
             for tag, v in (("SPLow", cfg.sp_low), ("SPHigh", cfg.sp_high),
                            ("OPLow", cfg.op_low), ("OPHigh", cfg.op_high)):
                 await server.get_node(ua.NodeId(f"{name}.{tag}", idx)).write_value(float(v))
@@ -413,7 +421,7 @@ class OpcUaServer(_InterfaceThread):
 
         from asyncua import ua
 
-        from runtime.opcua_space import LOOP_TAGS, MODES
+        from runtime.opcua_space import LOOP_TAGS, MODES, RATIO_TAGS
         idx = self._ns
         sc = snap["scan"]
         ts = datetime.fromtimestamp(snap["wall_time"], timezone.utc)
@@ -431,6 +439,14 @@ class OpcUaServer(_InterfaceThread):
                 if v is None:
                     v = ""
                 await self._set(ua.NodeId(f"{name}.{tag}", idx), v, ts, status)
+            ratio = st.get("ratio")
+            if ratio is not None:
+                for tag, (key, _action) in RATIO_TAGS.items():
+                    v = ratio[key]
+                    await self._set(ua.NodeId(f"{name}.{tag}", idx),
+                                    math.nan if v is None else v, ts,
+                                    None if tag == "Ratio" or ratio["good"]
+                                    else "BadSensorFailure")
             tuning = st["tuning"]
             for key, v in tuning.items():
                 nid = ua.NodeId(f"{name}.Tuning.{key}", idx)

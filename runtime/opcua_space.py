@@ -28,8 +28,8 @@ from asyncua.common.structures104 import new_enum
 from runtime.alarms import SEVERITY, Priority
 from runtime.opcua_server import LOOP_TYPE, MODE_TYPE
 
-__all__ = ["CEFACT_NAMESPACE", "Conditions", "LOOP_METHODS", "LOOP_TAGS", "MODES", "SESSION_USER",
-           "create_types", "eu_information", "eu_ranges", "instantiate_loop",
+__all__ = ["CEFACT_NAMESPACE", "Conditions", "LOOP_METHODS", "LOOP_TAGS", "MODES", "RATIO_TAGS",
+           "SESSION_USER", "add_ratio_tags", "create_types", "eu_information", "eu_ranges", "instantiate_loop",
            "is_writer"]
 
 SESSION_USER: contextvars.ContextVar = contextvars.ContextVar("opcua_session_user", default=None)
@@ -59,6 +59,35 @@ LOOP_METHODS = {
     "SetOutput": ("output", "Output", "Double", "manual output (OP units; MANUAL only)"),
     "Acknowledge": ("ack", "Alarm", "String", "alarm name; empty: every alarm of the loop"),
 }
+
+# a loop with a ratio station (runtime.ratio) only: tag -> (key of its status["ratio"],
+# command action or None: read-only); both AnalogItemType, added to that loop's object
+RATIO_TAGS = {"Ratio": ("ratio", "ratio"), "WildFlow": ("wild", None)}
+
+
+async def add_ratio_tags(obj, name: str, idx: int, cfg) -> dict:
+    """``<name>.Ratio`` (AnalogItemType, dimensionless, EURange the ratio limits, writable:
+    the operator's ratio through the command path) and ``<name>.WildFlow`` (AnalogItemType,
+    the wild flow's value, EURange unbounded, read-only) under the loop object ``obj`` of a
+    loop with ``cfg.ratio``; returns ``{node id: action or None}``."""
+    lo, hi = cfg.ratio.limits
+    out = {}
+    for tag, (_key, action) in RATIO_TAGS.items():
+        nid = ua.NodeId(f"{name}.{tag}", idx)
+        var = await _add_analog(obj, nid, f"{idx}:{tag}", ua.NodeId(ua.ObjectIds.AnalogItemType),
+                                prop_rule=False)
+        if tag == "Ratio":
+            await _write_property(obj, f"{name}.Ratio.EURange", idx, ua.Range(Low=lo, High=hi))
+        if action is not None:
+            await var.set_writable()
+        out[nid] = action
+    return out
+
+
+async def _write_property(obj, nid: str, idx: int, value) -> None:
+    await Node(obj.session, ua.NodeId(nid, idx)).write_value(
+        ua.Variant(value, ua.VariantType.ExtensionObject))
+
 
 def is_writer(user) -> bool:
     """An authenticated user (password or certificate), allowed to write and call."""
@@ -173,8 +202,9 @@ def _nan() -> ua.Variant:
     return ua.Variant(float("nan"), ua.VariantType.Double)
 
 
-async def _add_analog(parent, nid, bname, analog_type):
-    """An AnalogItemType variable (Double) with Mandatory EngineeringUnits and EURange."""
+async def _add_analog(parent, nid, bname, analog_type, prop_rule: bool = True):
+    """An AnalogItemType variable (Double) with EngineeringUnits and EURange (ModellingRule
+    Mandatory with ``prop_rule``: the variable is a type's child)."""
     attrs = ua.VariableAttributes(
         DisplayName=ua.LocalizedText(bname.split(":", 1)[1]), Value=_nan(),
         DataType=ua.NodeId(ua.ObjectIds.Double), ValueRank=-1,
@@ -194,7 +224,8 @@ async def _add_analog(parent, nid, bname, analog_type):
         prop = await var.add_property(
             ua.NodeId(f"{nid.Identifier}.{name}", nid.NamespaceIndex), ua.QualifiedName(name, 0),
             ua.Variant(value, ua.VariantType.ExtensionObject), datatype=ua.NodeId(dtype))
-        await prop.set_modelling_rule(True)
+        if prop_rule:
+            await prop.set_modelling_rule(True)
     return var
 
 

@@ -85,3 +85,25 @@ def scan_link(executive, interval: float = 0.5) -> ScanLink:
     link = ScanLink(iface_sock, ScanFacts.of(executive))
     link.end = end                  # for tests that look at the scan side
     return link
+
+
+async def opcua_session(srv, user=None):
+    """An asyncua client connected to ``srv`` (as ``user`` = (name, password) if given) and
+    the index of the ``urn:smc-runtime`` namespace."""
+    from asyncua import Client
+    c = Client(srv.endpoint, timeout=10)
+    if user:
+        c.set_user(user[0])
+        c.set_password(user[1])
+    await c.connect()
+    return c, await c.get_namespace_index("urn:smc-runtime")
+
+
+async def status_code(coro):
+    """The status code an OPC UA service call ends with (0: Good)."""
+    from asyncua import ua
+    try:
+        await coro
+        return 0
+    except ua.UaStatusCodeError as exc:
+        return exc.code

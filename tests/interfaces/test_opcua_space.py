@@ -13,11 +13,12 @@ from importlib import metadata
 import pytest
 
 asyncua = pytest.importorskip("asyncua")
-from asyncua import Client, ua  # noqa: E402
+from asyncua import ua  # noqa: E402
 
 from runtime.block import AlarmLimits  # noqa: E402
 from runtime.opcua_space import eu_information  # noqa: E402
-from tests.interfaces.helpers import loop_config, running_opcua  # noqa: E402
+from tests.interfaces.helpers import (loop_config, opcua_session,  # noqa: E402
+                                      running_opcua, status_code)
 
 NS = "urn:smc-runtime"
 ALICE = ("alice", "correct horse")
@@ -35,26 +36,11 @@ def run(coro):
     return asyncio.run(coro)
 
 
-async def _session(srv, user=None):
-    c = Client(srv.endpoint, timeout=10)
-    if user:
-        c.set_user(user[0])
-        c.set_password(user[1])
-    await c.connect()
-    return c, await c.get_namespace_index(NS)
+_session, _code = opcua_session, status_code
 
 
 def node(c, ns, nid):
     return c.get_node(ua.NodeId(nid, ns))
-
-
-async def _code(coro):
-    """The status code a service call ends with (0: Good)."""
-    try:
-        await coro
-        return 0
-    except ua.UaStatusCodeError as exc:
-        return exc.code
 
 
 async def _wait(pred, tries=300):
