@@ -124,3 +124,27 @@ def test_an_operator_sets_the_ratio_and_refusals_carry_the_sp_codes(server):
     log = [e for e in rt.executive.command_log if e["action"] == "ratio"]
     assert [e["source"] for e in log if e["ok"]] == ["opcua:alice"]
     assert fic1.mode.value == "auto"
+
+
+def test_a_bad_wild_flow_shows_on_wild_flow_as_bad_sensor_failure(tmp_path):
+    """The wild flow's transmitter returns NaN (a scenario fault on FW, now + 0.5 s): WildFlow
+    carries BadSensorFailure while the ratio keeps its value."""
+    from runtime.scenario_format import scenario_from_data
+
+    with ratio_server(tmp_path) as (rt, srv):
+        async def go():
+            c, ns = await opcua_session(srv)
+            async with c:
+                w = c.get_node(ua.NodeId("FIC1.WildFlow", ns))
+                at = rt.executive.k * rt.executive.period + 0.5
+                scenario_from_data({"events": [{"at": at, "sensor": "FW", "fault": "nan"}]}
+                                   ).apply(rt.devices["plant"].device)
+                for _ in range(200):
+                    dv = await w.read_data_value(raise_on_bad_status=False)
+                    if not dv.StatusCode.is_good():
+                        break
+                    await asyncio.sleep(0.05)
+                return dv, await c.get_node(ua.NodeId("FIC1.Ratio", ns)).read_data_value()
+        wild, ratio = asyncio.run(go())
+    assert wild.StatusCode.value == ua.StatusCodes.BadSensorFailure
+    assert ratio.StatusCode.is_good() and ratio.Value.Value == 0.5

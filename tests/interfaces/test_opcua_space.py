@@ -20,7 +20,6 @@ from runtime.opcua_space import eu_information  # noqa: E402
 from tests.interfaces.helpers import (loop_config, opcua_session,  # noqa: E402
                                       running_opcua, status_code)
 
-NS = "urn:smc-runtime"
 ALICE = ("alice", "correct horse")
 
 
