@@ -14,9 +14,9 @@ configured process model it gives the ``ff`` section that cancels the disturbanc
 (:func:`runtime.feedforward.ideal_feedforward`), written as a fragment
 ``{loops: {LOOP: {ff: {...}}}}`` (default ``CONFIG_STEM.LOOP.ff.proposal.yaml`` beside the
 config), validated merged into the config. ``ff`` is restart-only in online change: the
-proposal goes in service by a restart with it merged (``smcrt apply`` refuses it, ``smcrt
-reload`` reports it restart-pending). Exit codes as the process test's (0 proposal written, 1
-no model, 2 usage, 3 aborted, 130 interrupted).
+proposal goes in service by a restart with it merged (``smcrt apply`` refuses it; ``smcrt
+reload`` lists it as needing a restart, restart-pending with ``--partial``). Exit codes as
+the process test's (0 proposal written, 1 no model, 2 usage, 3 aborted, 130 interrupted).
 """
 
 from __future__ import annotations
@@ -145,8 +145,8 @@ def _analyse(args, cfg, spec, rec, window: float, clock: str, doc: dict) -> int:
     doc["proposal"] = {"path": str(dest), "valid": True, "restart_only": True}
     lines += [f"proposal written to {dest} (validates merged into {cfg_path.name})",
               "ff is restart-only in online change: put it in service by merging it into the "
-              "config and restarting the runtime ('smcrt apply' refuses it, 'smcrt reload' "
-              "reports it restart-pending)"]
+              "config and restarting the runtime ('smcrt apply' refuses it; 'smcrt reload' lists "
+              "it as needing a restart: restart-pending with --partial)"]
     return bt._finish(args, doc, bt.EXIT_OK, "\n".join(lines))
 
 
