@@ -139,6 +139,11 @@ class DisturbanceTest(BumpTest):
         self.rec = DisturbanceRecord(options.loop, input=self.block.config.ff.input)
         self._min_step = options.min_step
         self._wait_start = 0
+        self._ref: float | None = None      # the level of d the step is measured from
+        self._next_ref = 0.0
+
+    def progress(self) -> dict:
+        return {**super().progress(), "test": "disturbance"}
 
     def _phase_limit(self) -> float | None:
         return {"wait_step": self.opt.settle_timeout,
@@ -173,21 +178,29 @@ class DisturbanceTest(BumpTest):
         self._goto("wait_step", t)
 
     def _wait_step(self, t: float, pv: float, good: bool) -> None:
+        """Bounded work per scan: the threshold is set once (from MIN_WINDOW_SAMPLES samples),
+        the reference (median of the last window, this sample excluded) every
+        ``_check_every`` s; each sample is compared with it."""
         if self._bad_d(t):
             return
-        d = np.asarray(self.rec.d[self._wait_start:], dtype=float)
-        if self._min_step is None and len(d) > MIN_WINDOW_SAMPLES:
-            base = d[:-1]
+        d = self.rec.d
+        n = len(d) - self._wait_start
+        if self._min_step is None and n > MIN_WINDOW_SAMPLES:
+            base = np.asarray(d[self._wait_start:-1], dtype=float)
             sigma = noise_std(base)
             self._min_step = max(NOISE_STEPS * sigma,
                                  STEP_FLOOR * max(float(np.max(np.abs(base))), 1.0))
-            self._event("threshold", t, f"noise of {self.rec.input}: sigma {sigma:.3g}; "
-                                        f"step threshold {self._min_step:.6g}")
-        if self._min_step is not None and len(d) > 1:
-            tt = np.asarray(self.rec.t[self._wait_start:], dtype=float)
-            ref = float(np.median(d[:-1][tt[:-1] >= t - self.opt.window - 1e-9]))
-            if abs(d[-1] - ref) > self._min_step:
-                self._detected(t, ref, float(d[-1]))
+            self._event("threshold", t, f"waiting for a disturbance step in {self.rec.input}: "
+                                        f"noise sigma {sigma:.3g}, step threshold "
+                                        f"{self._min_step:.6g}")
+        if self._min_step is not None and n > 1:
+            if self._ref is None or t + 1e-9 >= self._next_ref:
+                m = int(self.opt.window / self.block.period) + 1
+                self._ref = float(np.median(np.asarray(
+                    d[max(self._wait_start, len(d) - 1 - m):-1], dtype=float)))
+                self._next_ref = t + self._check_every
+            if abs(d[-1] - self._ref) > self._min_step:
+                self._detected(t, self._ref, float(d[-1]))
                 return
         if t - self._phase_t >= self.opt.settle_timeout:
             self._begin_abort(t, f"no step in {self.rec.input} larger than "
