@@ -6,6 +6,10 @@
                    [--method M] [--out PROPOSAL.yaml] [--write] [--record FILE.csv]
                    [--trend TREND.csv] [--lockstep [--scenario FILE]] [--json]
                    [--live [--socket PATH]] [--no-ranking]
+    smcrt bumptest CONFIG --loop NAME --disturbance [--min-step X] [--timeout S] ...
+
+``--disturbance``: the test of a step in the loop's measured disturbance (``ff.input``) that
+the operator or the plant makes, for the ``ff`` section (:mod:`runtime.cli.bumptest_disturbance`).
 
 Runs CONFIG with its drivers (real time; ``--lockstep`` on the virtual clock when every
 driver is ``sim``), puts the loop in MANUAL, waits for PV to settle, steps the output, records
