@@ -78,6 +78,23 @@ def test_sil_load_step_gives_the_plants_disturbance_model_and_an_ff_proposal(tmp
     assert cols["op"].min() == cols["op"].max() == 50.0 and cols["d"].max() == 7.5
 
 
+def test_sil_with_a_noisy_pv(tmp_path, capsys):
+    """PV noise 0.05 (std, the channel's sensor model; seeded): the record ends once PV has
+    moved by more than 10 noise sigma and settled, the model within 1 % / 2 % / 0.3 s."""
+    cfg, scen = _example(tmp_path, [{"at": 60, "sensor": "y2", "load": 10.0}])
+    cfg.write_text(cfg.read_text(encoding="utf-8").replace(
+        "load_sensor: d2}", "load_sensor: d2, sensor_model: {noise_std: 0.05}}"),
+        encoding="utf-8")
+    rc, doc, err = run(capsys, str(cfg), "--loop", "TIC1FF", "--disturbance", "--lockstep",
+                       "--scenario", str(scen), "--json")
+    assert rc == 0, err
+    m = doc["identification"]["model"]
+    assert m["gain"] == pytest.approx(1.0, rel=0.01)
+    assert m["tau"] == pytest.approx(10.0, rel=0.02)
+    assert m["dead_time"] == pytest.approx(20.0, abs=0.3)
+    assert doc["record"]["response"]["settled"] and doc["record"]["restored"]["ok"]
+
+
 def test_sil_prints_the_restart_only_note(tmp_path, capsys):
     cfg, scen = _example(tmp_path, [{"at": 40, "sensor": "y2", "load": -5.0}])
     rc, out, err = run(capsys, str(cfg), "--loop", "TIC1FF", "--disturbance", "--lockstep",
