@@ -257,7 +257,7 @@ def _fast_example(tmp_path: Path, load_at: float) -> Path:
 
 
 def test_live_disturbance_test_in_a_running_runtime(tmp_path):
-    cfg = _fast_example(tmp_path, load_at=12.0)
+    cfg = _fast_example(tmp_path, load_at=18.0)      # s of plant time: after the test starts
     sock = tmp_path / "ctl" / "control.sock"
     with runtime_process(cfg, sock):
         client = subprocess.Popen(
