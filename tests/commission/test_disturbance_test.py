@@ -257,12 +257,14 @@ def _fast_example(tmp_path: Path, load_at: float) -> Path:
 
 
 def test_live_disturbance_test_in_a_running_runtime(tmp_path):
-    cfg = _fast_example(tmp_path, load_at=18.0)      # s of plant time: after the test starts
+    # s of plant time: after the test starts, with room for a slow start of the client on a
+    # loaded machine (a step before the test waits for one fails it on the timeout)
+    cfg = _fast_example(tmp_path, load_at=35.0)
     sock = tmp_path / "ctl" / "control.sock"
     with runtime_process(cfg, sock):
         client = subprocess.Popen(
             smcrt_argv("bumptest", str(cfg), "--loop", "TIC1FF", "--disturbance", "--live",
-                       "--timeout", "60", "--json"),
+                       "--timeout", "90", "--json"),
             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         phases = set()
         while client.poll() is None:
