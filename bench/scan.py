@@ -25,8 +25,9 @@ both see the same state of a shared machine; the samples of the rounds are poole
 histograms summed, the executive's start latencies concatenated) and we report the ratio of
 our pooled p99 and max start latency to the floor's pooled p99 and max, with the spread of the
 per-round ratios beside it. ``cyclictest`` runs with
-``--default-system`` (it does not write ``/dev/cpu_dma_latency``, which the runtime does not do
-either) and with the same scheduling policy as us: SCHED_OTHER, or SCHED_FIFO at
+``--default-system`` (it does not write ``/dev/cpu_dma_latency`` itself; with
+``--cpu-dma-latency US`` this process holds it, as ``scan.realtime.cpu_dma_latency`` does, for
+the floor's runs too) and with the same scheduling policy as us: SCHED_OTHER, or SCHED_FIFO at
 ``--priority N``. Without ``cyclictest`` (or with ``--no-cyclictest``) the floor is reported as
 unavailable; nothing fails.
 
@@ -672,6 +673,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="SCHED_FIFO priority for us and cyclictest (refusals are reported)")
     ap.add_argument("--lock-memory", action="store_true", help="mlockall for this process")
     ap.add_argument("--freeze-gc", action="store_true", help="gc.freeze() after start-up")
+    ap.add_argument("--cpu-dma-latency", type=int, default=None, metavar="US",
+                    help="hold /dev/cpu_dma_latency at US for the whole run, cyclictest's "
+                         "included (scan.realtime.cpu_dma_latency; needs root)")
     ap.add_argument("--spin-us", type=float, default=None,
                     help="RealTimeClock spin before each deadline, us (default: the clock's)")
     ap.add_argument("--verify-seconds", type=float, default=5.0,
@@ -695,7 +699,7 @@ def main(argv: list[str] | None = None) -> int:
     out: dict = {"machine": machine_facts(), "args": vars(args),
                  "openblas_num_threads": os.environ.get("OPENBLAS_NUM_THREADS")}
     opts = RealtimeOptions(priority=args.priority, lock_memory=args.lock_memory,
-                           freeze_gc=False)
+                           freeze_gc=False, cpu_dma_latency=args.cpu_dma_latency)
     out["realtime_options"] = [r.to_dict() for r in apply_realtime_options(opts)]
     try:
         out["sched_policy"] = {os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_OTHER: "SCHED_OTHER"}.get(

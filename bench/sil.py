@@ -16,7 +16,8 @@ loop), each ``--seconds`` of simulated time, ``--repeat`` times:
 * ``modbus_tcp``: the real Modbus driver against ``python -m sim_plant`` in a subprocess
   on 127.0.0.1.
 
-Goals (reported, never asserted): >= 2000x, >= 500x and >= 100x real time (``virtual_can_2cpu``
+Goals (reported, never asserted): >= 10,000x (issue 17; issue 5 asked 2000x), >= 500x and
+>= 100x real time (``virtual_can_2cpu``
 and ``virtual_can_v1`` are reported against the CAN goal too). Each figure is the median of the repeats (best and
 worst printed too); the wall time covers the scans only (not process start-up); ``cpu/scan``
 is the process CPU time per scan (all threads: on a loaded machine the wall figure moves with
@@ -77,7 +78,8 @@ from tests.sil_wire.rig import (  # noqa: E402
 LOADS = [[100.0, 0.1]]
 SETUPS = ("in_process", "virtual_can", "virtual_can_2cpu", "virtual_can_v1", "modbus_tcp")
 GOAL_MARGINAL_RATIO = 1.2
-GOALS = {"in_process": 2000.0, "virtual_can": 500.0, "virtual_can_2cpu": 500.0, "virtual_can_v1": 500.0,
+GOALS = {"in_process": 10000.0,   # issue 17 (issue 5 asked for 2000x)
+         "virtual_can": 500.0, "virtual_can_2cpu": 500.0, "virtual_can_v1": 500.0,
          "modbus_tcp": 100.0}
 
 

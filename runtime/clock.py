@@ -19,9 +19,11 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import errno
 import gc
 import logging
 import os
+import struct
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -89,6 +91,10 @@ class RealtimeOptions:
         cpus: CPU numbers to pin the process to (``None``: all).
         lock_memory: ``mlockall(MCL_CURRENT | MCL_FUTURE)``: no page faults in the scan.
         freeze_gc: ``gc.freeze()`` after start-up, so start-up objects are never scanned again.
+        cpu_dma_latency: us; hold ``/dev/cpu_dma_latency`` at this value while the process
+            lives (the kernel's PM QoS request: 0 keeps idle CPUs out of the idle states that
+            take longer than that to leave, so a scan does not start on a CPU waking from
+            sleep with cold caches); ``None``: leave it. Needs root (the device is 0600).
         required: raise :class:`RealtimeError` when the OS refuses any requested option.
     """
 
@@ -96,6 +102,7 @@ class RealtimeOptions:
     cpus: tuple[int, ...] | None = None
     lock_memory: bool = False
     freeze_gc: bool = False
+    cpu_dma_latency: int | None = None
     required: bool = False
 
 
@@ -126,6 +133,36 @@ def _mlockall() -> tuple[bool, str]:
     return True, "memory locked (MCL_CURRENT|MCL_FUTURE)"
 
 
+CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
+_dma_hold: list[int] = []
+"""The open request on :data:`CPU_DMA_LATENCY` (the kernel drops it when the fd closes): one
+per process, held until :func:`release_cpu_dma_latency` or exit."""
+
+
+def _hold_cpu_dma_latency(us: int) -> tuple[bool, str]:
+    release_cpu_dma_latency()
+    path = CPU_DMA_LATENCY
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CLOEXEC)
+    except OSError as exc:
+        hint = "; needs root" if exc.errno in (errno.EACCES, errno.EPERM) else ""
+        return False, (f"cpu_dma_latency {us} us refused: {path}: {exc.strerror} (errno "
+                       f"{exc.errno}){hint}")
+    try:
+        os.write(fd, struct.pack("i", int(us)))
+    except OSError as exc:
+        os.close(fd)
+        return False, f"cpu_dma_latency {us} us refused: write to {path}: {exc.strerror}"
+    _dma_hold.append(fd)
+    return True, f"{path} held at {us} us while the process runs"
+
+
+def release_cpu_dma_latency() -> None:
+    """Withdraw this process's :data:`CPU_DMA_LATENCY` request (none held: nothing)."""
+    while _dma_hold:
+        os.close(_dma_hold.pop())
+
+
 def apply_realtime_options(opts: RealtimeOptions) -> list[OptionResult]:
     """Apply ``opts`` to this process; returns one result per requested option."""
     results: list[OptionResult] = []
@@ -147,6 +184,9 @@ def apply_realtime_options(opts: RealtimeOptions) -> list[OptionResult]:
     if opts.lock_memory:
         ok, msg = _mlockall()
         results.append(OptionResult("lock_memory", ok, msg))
+    if opts.cpu_dma_latency is not None:
+        ok, msg = _hold_cpu_dma_latency(opts.cpu_dma_latency)
+        results.append(OptionResult("cpu_dma_latency", ok, msg))
     if opts.freeze_gc:
         gc.collect()
         gc.freeze()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import os
 import random
+import struct
 import threading
 import time
 
@@ -13,12 +14,15 @@ import pytest
 from drivers.base import AnalogInput, AnalogOutput
 from sim_plant.driver import SimDriver
 from runtime.block import LoopBlock, LoopConfig, Mode
+import runtime.clock as clock_module
 from runtime.clock import (
+    CPU_DMA_LATENCY,
     RealtimeError,
     RealtimeOptions,
     RealTimeClock,
     VirtualClock,
     apply_realtime_options,
+    release_cpu_dma_latency,
 )
 from runtime.scan import Command, Executive, LoopBinding, Ring, Task, summarize_status
 from sim_plant.device import Channel, PlantDevice
@@ -287,6 +291,30 @@ def test_refused_required_option_raises():
         apply_realtime_options(RealtimeOptions(cpus=(4096,), required=True))
     res = apply_realtime_options(RealtimeOptions(cpus=(4096,)))
     assert not res[0].ok and "refused" in res[0].message
+
+
+@pytest.mark.skipif(not os.access(CPU_DMA_LATENCY, os.W_OK),
+                    reason=f"{CPU_DMA_LATENCY} not writable here (needs root)")
+def test_cpu_dma_latency_is_held_while_the_process_runs_and_released():
+    def current() -> int:
+        with open(CPU_DMA_LATENCY, "rb") as f:       # the kernel's aggregate: the lowest request
+            return struct.unpack("i", f.read(4))[0]
+
+    try:
+        res = apply_realtime_options(RealtimeOptions(cpu_dma_latency=3))
+        assert [(r.option, r.ok) for r in res] == [("cpu_dma_latency", True)]
+        assert current() <= 3
+    finally:
+        release_cpu_dma_latency()
+
+
+def test_cpu_dma_latency_refused_is_reported_and_raises_when_required(monkeypatch, tmp_path):
+    monkeypatch.setattr(clock_module, "CPU_DMA_LATENCY", str(tmp_path / "no-such-device"))
+    res = apply_realtime_options(RealtimeOptions(cpu_dma_latency=0))
+    assert not res[0].ok and res[0].option == "cpu_dma_latency"
+    assert "no-such-device: No such file or directory" in res[0].message
+    with pytest.raises(RealtimeError, match="cpu_dma_latency 0 us refused"):
+        apply_realtime_options(RealtimeOptions(cpu_dma_latency=0, required=True))
 
 
 class _SlowLaw:

@@ -179,7 +179,8 @@ def _run_realtime(args, cfg, rt, ex, ifaces) -> int:
     try:
         apply_realtime_options(RealtimeOptions(
             priority=rto.priority, cpus=tuple(rto.cpus) if rto.cpus is not None else None,
-            lock_memory=rto.lock_memory, freeze_gc=rto.freeze_gc, required=rto.required))
+            lock_memory=rto.lock_memory, freeze_gc=rto.freeze_gc,
+            cpu_dma_latency=rto.cpu_dma_latency, required=rto.required))
     except RealtimeError as exc:
         log.error("required real-time option refused: %s", exc)
         rt.shutdown()

@@ -52,6 +52,7 @@ class RealtimeSchema(_Model):
     cpus: list[Annotated[int, Field(ge=0)]] | None = None
     lock_memory: bool = False
     freeze_gc: bool = True      # smcrt run: start-up objects out of the collector (issue 17)
+    cpu_dma_latency: Annotated[int, Field(ge=0)] | None = None   # us
     required: bool = False
 
 

@@ -231,3 +231,15 @@ def test_smcrt_run_freezes_the_collector_unless_told_not_to():
     assert load_config(example).schema.scan.realtime.freeze_gc is True
     off = load_config(example, ["scan.realtime.freeze_gc=false"])
     assert off.schema.scan.realtime.freeze_gc is False
+
+
+def test_cpu_dma_latency_is_off_by_default_and_checked():
+    """``scan.realtime.cpu_dma_latency`` (us, held by ``smcrt run``): none by default; a
+    negative value is refused at its key."""
+    root = Path(__file__).resolve().parents[2]
+    example = root / "config/examples/paper-4.1-imsmc.yaml"
+    assert load_config(example).schema.scan.realtime.cpu_dma_latency is None
+    on = load_config(example, ["scan.realtime.cpu_dma_latency=0"])
+    assert on.schema.scan.realtime.cpu_dma_latency == 0
+    found = issues(example, ["scan.realtime.cpu_dma_latency=-5"])
+    assert len(found) == 1 and "scan.realtime.cpu_dma_latency" in found[0], found

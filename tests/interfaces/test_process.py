@@ -176,6 +176,19 @@ def test_the_interface_process_runs_with_normal_scheduling_off_the_scans_cpu(run
     assert _sched(new) == (os.SCHED_OTHER, others)
 
 
+@pytest.mark.skipif(not os.access("/dev/cpu_dma_latency", os.W_OK),
+                    reason="/dev/cpu_dma_latency not writable here (needs root)")
+@pytest.mark.parametrize("runtime_run", [("--set", "scan.realtime.cpu_dma_latency=4",)],
+                         indirect=True)
+def test_smcrt_run_holds_the_cpu_dma_latency_request(runtime_run):
+    """``scan.realtime.cpu_dma_latency``: the scan's process keeps /dev/cpu_dma_latency open
+    (the kernel's request lasts while the file is open) and says so in its log."""
+    proc, sock, port, err = runtime_run
+    fds = Path(f"/proc/{proc.pid}/fd")
+    assert "/dev/cpu_dma_latency" in {os.readlink(f) for f in fds.iterdir()}
+    assert "real-time option cpu_dma_latency: /dev/cpu_dma_latency held at 4 us" in "".join(err)
+
+
 def test_the_interface_process_cpus():
     from runtime.interface_process import child_cpus
 
