@@ -186,7 +186,8 @@ def test_smcrt_run_holds_the_cpu_dma_latency_request(runtime_run):
     proc, sock, port, err = runtime_run
     fds = Path(f"/proc/{proc.pid}/fd")
     assert "/dev/cpu_dma_latency" in {os.readlink(f) for f in fds.iterdir()}
-    assert "real-time option cpu_dma_latency: /dev/cpu_dma_latency held at 4 us" in "".join(err)
+    line = "real-time option cpu_dma_latency: /dev/cpu_dma_latency held at 4 us"
+    _until(lambda: line in "".join(err), 10)       # stderr is read by a thread of the fixture
 
 
 def test_the_interface_process_cpus():
