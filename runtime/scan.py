@@ -109,6 +109,23 @@ class LoopBinding:
         return [self.op] if self.op is not None else [s.output for s in self.block.config.split]
 
 
+_SIDE_WHAT = {"ff_sample": "feedforward input", "ratio_sample": "ratio input",
+              "schedule_sample": "schedule variable"}
+
+
+def _side_signals(c) -> list[tuple[str, str]]:
+    """The extra input signals of a loop config ``c`` and the block attributes that receive
+    their samples: (attribute, signal)."""
+    sig = []
+    if c.ff is not None:
+        sig.append(("ff_sample", c.ff.input))
+    if c.ratio is not None:
+        sig.append(("ratio_sample", c.ratio.input))
+    if c.schedule is not None and c.schedule.variable not in BLOCK_VARIABLES:
+        sig.append(("schedule_sample", c.schedule.variable))
+    return sig
+
+
 class Ring:
     """Bounded ring of int64 samples (no allocation per push); percentiles from a
     :meth:`snapshot`. The write position and the fill follow from :attr:`pushed` (counted
@@ -415,16 +432,12 @@ class Executive:
                         for b in self.loops}
         self._tracks = [TrackInput(b.block, b.track, b.track_active) for b in self.loops
                         if b.track is not None and b.track_active is not None]
-        # feedforward inputs (runtime.feedforward): (block, disturbance signal)
-        self._ffs = [(b.block, b.block.config.ff.input) for b in self.loops
-                     if b.block.config.ff is not None]
-        # ratio stations' wild flows (runtime.ratio): (block, wild-flow signal)
-        self._wilds = [(b.block, b.block.config.ratio.input) for b in self.loops
-                       if b.block.config.ratio is not None]
-        # gain schedules on a signal (runtime.gain_schedule): (block, scheduling signal)
-        self._sched = [(b.block, b.block.config.schedule.variable) for b in self.loops
-                       if b.block.config.schedule is not None
-                       and b.block.config.schedule.variable not in BLOCK_VARIABLES]
+        # a block's extra inputs, copied from the image each scan as (value, quality):
+        # (block, attribute, signal) for feedforward (runtime.feedforward: the disturbance),
+        # ratio stations (runtime.ratio: the wild flow) and gain schedules on a signal
+        # (runtime.gain_schedule: the scheduling variable)
+        self._side_inputs = [(b.block, attr, sig) for b in self.loops
+                             for attr, sig in _side_signals(b.block.config)]
         self.heartbeats = list(heartbeats)
         #: the live bump test (runtime.commission.live), for the interfaces' snapshot
         self.bumptest = None
@@ -510,16 +523,12 @@ class Executive:
                                  f"task {task.name!r} period {expected} s")
             if b.pv not in inputs:
                 raise ValueError(f"loop {n}: PV signal {b.pv!r} is not an input of any driver")
-            ff, ratio, sched = b.block.config.ff, b.block.config.ratio, b.block.config.schedule
-            sched_sig = (sched.variable if sched is not None
-                         and sched.variable not in BLOCK_VARIABLES else None)
+            ratio = b.block.config.ratio
             if ratio is not None and b.sp_source is not None:
                 raise ValueError(f"loop {n}: a ratio station and sp_source {b.sp_source!r}: "
                                  "one cascade set-point source")
             for what, sig in (("track", b.track), ("track_active", b.track_active),
-                              ("feedforward input", ff.input if ff is not None else None),
-                              ("ratio input", ratio.input if ratio is not None else None),
-                              ("schedule variable", sched_sig)):
+                              *((_SIDE_WHAT[a], sig) for a, sig in _side_signals(b.block.config))):
                 if sig is not None and sig not in inputs:
                     raise ValueError(f"loop {n}: {what} signal {sig!r} is not an input of "
                                      "any driver")
@@ -726,15 +735,9 @@ class Executive:
         image = self.image
         for tr in self._tracks:         # after the cascades: another controller's output wins
             tr.apply(image, t)
-        for block, signal in self._ffs:
+        for block, attr, signal in self._side_inputs:
             d = image.get(signal, _MISSING)
-            block.ff_sample = (d.value, d.quality)
-        for block, signal in self._wilds:
-            w = image.get(signal, _MISSING)
-            block.ratio_sample = (w.value, w.quality)
-        for block, signal in self._sched:
-            v = image.get(signal, _MISSING)
-            block.schedule_sample = (v.value, v.quality)
+            setattr(block, attr, (d.value, d.quality))
         due, due_stats = self._due_fixed or self._due(k)
         # per-loop CPU time is sampled on one scan in 16 (two clock reads per loop otherwise)
         timed = (k & 15) == 0
