@@ -52,7 +52,6 @@ sent.
 
 from __future__ import annotations
 
-import importlib
 import math
 import pathlib
 import threading
@@ -64,6 +63,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, NamedTuple
 
+from drivers.lazy_registry import load_target
 from drivers.quality import Quality, Reason
 from drivers.scaling import IDENTITY, Scaling
 
@@ -221,8 +221,7 @@ class SchemaRef:
 
     def __get__(self, obj: object, owner: type) -> type:
         if self._schema is None:
-            module, _, name = self.target.partition(":")
-            self._schema = getattr(importlib.import_module(module), name)
+            self._schema = load_target(self.target)
         return self._schema
 
 

@@ -24,12 +24,11 @@ unchecked (its constructor is its only check).
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable, Mapping
-from importlib.metadata import entry_points
 from typing import Any
 
 from drivers.base import Driver, DriverContext, DriverInitializationError
+from drivers.lazy_registry import LazyRegistry, load_target
 
 __all__ = ["DRIVERS", "ENTRY_POINT_GROUP", "create_driver", "driver_class", "known_kinds"]
 
@@ -45,13 +44,13 @@ DRIVERS: dict[str, str] = {
 ENTRY_POINT_GROUP = "smc_runtime.drivers"
 
 
-def _plugins() -> dict[str, str]:
-    return {ep.name: ep.value for ep in entry_points(group=ENTRY_POINT_GROUP)}
+_REGISTRY = LazyRegistry("driver kind", DRIVERS, ENTRY_POINT_GROUP)
 
 
 def known_kinds() -> list[str]:
-    """Every kind that :func:`create_driver` accepts (built-in and plug-ins)."""
-    return sorted(set(DRIVERS) | set(_plugins()))
+    """Every kind that :func:`create_driver` accepts: the built-in ones in :data:`DRIVERS`
+    order, then the plug-ins, sorted."""
+    return _REGISTRY.known()
 
 
 def driver_class(kind: str) -> type[Driver]:
@@ -60,18 +59,15 @@ def driver_class(kind: str) -> type[Driver]:
     An import failure of the driver's module is a :class:`DriverInitializationError` naming
     the kind (typically a missing optional package).
     """
-    target = DRIVERS.get(kind) or _plugins().get(kind)
-    if target is None:
-        raise ValueError(f"unknown driver kind {kind!r}; known: {', '.join(known_kinds())}")
-    module, _, cls = target.partition(":")
+    target = _REGISTRY.target(kind)
     try:
-        found = getattr(importlib.import_module(module), cls)
+        found = load_target(target)
     except (ImportError, AttributeError) as exc:
         raise DriverInitializationError(
-            f"driver kind {kind!r}: cannot load {module}:{cls}: {exc}"
+            f"driver kind {kind!r}: cannot load {target}: {exc}"
         ) from exc
     if not (isinstance(found, type) and issubclass(found, Driver)):
-        raise DriverInitializationError(f"driver kind {kind!r}: {module}:{cls} is not a Driver")
+        raise DriverInitializationError(f"driver kind {kind!r}: {target} is not a Driver")
     return found
 
 

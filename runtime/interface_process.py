@@ -384,12 +384,11 @@ def build_served(kinds, link: ScanLink, control_socket: str | None = None) -> In
     """The interfaces of the :class:`Kind` entries ``kinds`` on ``link`` (not started), in
     the order given: what the child serves; ``control_socket``: the scan process's (their
     ``context.socket_path``)."""
-    import importlib
+    from drivers.lazy_registry import load_target
 
     members = {}
     for k in kinds:
-        module, _, name = k.target.partition(":")
-        cls = getattr(importlib.import_module(module), name)
+        cls = load_target(k.target)
         iface = cls.from_config(k.section, executive=None,
                                 context=InterfaceContext(resolve=k.resolve, scan=link,
                                                          socket_path=control_socket))

@@ -27,19 +27,18 @@ wants the percentiles); both snapshots are taken by the scan thread.
 from __future__ import annotations
 
 import asyncio
-import importlib
 import logging
 import math
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
-from importlib.metadata import entry_points
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, ClassVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from drivers.lazy_registry import LazyRegistry, load_target
 from runtime.scan import Executive
 
 if TYPE_CHECKING:
@@ -75,13 +74,12 @@ ENTRY_POINT_GROUP = "smc_runtime.interfaces"
 """
 
 
-def _plugins() -> dict[str, str]:
-    return {ep.name: ep.value for ep in entry_points(group=ENTRY_POINT_GROUP)}
+_REGISTRY = LazyRegistry("interface", INTERFACES, ENTRY_POINT_GROUP)
 
 
 def known_kinds() -> list[str]:
     """Every interface kind: the built-in ones in :data:`INTERFACES` order, then plug-ins."""
-    return list(INTERFACES) + sorted(set(_plugins()) - set(INTERFACES))
+    return _REGISTRY.known()
 
 
 def interface_class(kind: str) -> type[Interface]:
@@ -90,19 +88,16 @@ def interface_class(kind: str) -> type[Interface]:
     ``ValueError`` for an unknown kind; ``ImportError`` naming the kind when its module
     cannot be loaded (a missing optional package); ``TypeError`` when it is no Interface or
     has no ``config_schema``."""
-    target = INTERFACES.get(kind) or _plugins().get(kind)
-    if target is None:
-        raise ValueError(f"unknown interface {kind!r}; known: {', '.join(known_kinds())}")
-    module, _, name = target.partition(":")
+    target = _REGISTRY.target(kind)
     try:
-        found = getattr(importlib.import_module(module), name)
+        found = load_target(target)
     except (ImportError, AttributeError) as exc:
-        raise ImportError(f"interface {kind!r}: cannot load {module}:{name}: {exc}") from exc
+        raise ImportError(f"interface {kind!r}: cannot load {target}: {exc}") from exc
     if not (isinstance(found, type) and issubclass(found, Interface)):
-        raise TypeError(f"interface {kind!r}: {module}:{name} is not an Interface")
+        raise TypeError(f"interface {kind!r}: {target} is not an Interface")
     schema = getattr(found, "config_schema", None)
     if not (isinstance(schema, type) and issubclass(schema, BaseModel)):
-        raise TypeError(f"interface {kind!r}: {module}:{name} declares no config_schema "
+        raise TypeError(f"interface {kind!r}: {target} declares no config_schema "
                         "(a pydantic model)")
     return found
 

@@ -15,8 +15,7 @@ entry-point group ``smc_runtime.laws`` (``name = "package.module:Class"``).
 
 from __future__ import annotations
 
-import importlib
-
+from drivers.lazy_registry import LazyRegistry, load_target
 from runtime.laws.base import ControlLaw, TuningError, TuningSchema
 from runtime.models import ProcessModel
 
@@ -35,26 +34,19 @@ LAWS: dict[str, str] = {
 
 ENTRY_POINT_GROUP = "smc_runtime.laws"
 
-
-def _plugin_laws() -> dict[str, str]:
-    from importlib.metadata import entry_points     # only when a plug-in may be asked for
-
-    return {ep.name: ep.value for ep in entry_points(group=ENTRY_POINT_GROUP)}
+_REGISTRY = LazyRegistry("law kind", LAWS, ENTRY_POINT_GROUP)
 
 
 def known_kinds() -> list[str]:
     """Every law kind: the built-in ones in registry order, then the plug-ins, sorted."""
-    return list(LAWS) + sorted(set(_plugin_laws()) - set(LAWS))
+    return _REGISTRY.known()
 
 
 def law_class(kind: str) -> type[ControlLaw]:
     """The class registered for ``kind``; ``ValueError`` listing the known kinds otherwise, or
     when the class is not a :class:`ControlLaw` declaring that ``kind``."""
-    target = LAWS.get(kind) or _plugin_laws().get(kind)
-    if target is None:
-        raise ValueError(f"unknown law kind {kind!r}; known: {', '.join(known_kinds())}")
-    module, _, name = target.partition(":")
-    cls = getattr(importlib.import_module(module), name)
+    target = _REGISTRY.target(kind)
+    cls = load_target(target)
     if not (isinstance(cls, type) and issubclass(cls, ControlLaw)) or cls.kind != kind:
         raise ValueError(f"law kind {kind!r} is registered as {target}, which is not a "
                          f"ControlLaw with kind = {kind!r}")

@@ -13,11 +13,11 @@ Modules: :mod:`runtime.tuning.paper` (eqs 17-19, 23-25, 30-35), :mod:`runtime.tu
 
 from __future__ import annotations
 
-import importlib
 import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from drivers.lazy_registry import load_target
 from runtime.models import ProcessModel
 
 
@@ -76,8 +76,7 @@ def tuning_rule(law: str) -> Callable[..., TuningResult]:
     target = law_class(law).tuner
     if target is None:
         raise ValueError(f"no tuning rule for law {law!r}: give its tuning as numbers")
-    module, _, fn = target.partition(":")
-    return getattr(importlib.import_module(module), fn)
+    return load_target(target)
 
 
 def tuning_options(law: str) -> tuple[str, ...]:
