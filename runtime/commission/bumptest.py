@@ -858,7 +858,8 @@ def tune_all(model, law: str, tuner_options: dict | None = None, ts: float | Non
              ) -> tuple[dict, dict]:
     """Tuning of ``law`` (with the loop's ``tuner_options``) and of every alternative law for
     ``model``: ``({law: TuningResult}, {law: error message})``; the loop's law first. Each
-    tuning is also checked by building the law at the sample period ``ts`` when given."""
+    rule is given the sample period ``ts`` when given (a rule may bound a setting by it) and
+    each tuning is checked by building the law at it."""
     from runtime.laws import create_law
     from runtime.tuning import tune
 
@@ -867,7 +868,7 @@ def tune_all(model, law: str, tuner_options: dict | None = None, ts: float | Non
     for k in laws:
         opts = dict(tuner_options or {}) if k == law else {}
         try:
-            r = tune(k, model, **opts)
+            r = tune(k, model, ts=ts, **opts)
             if ts is not None:
                 create_law(k, model, ts, **r.params)
         except (TypeError, ValueError) as exc:

@@ -743,7 +743,8 @@ class _Validator:
                 ok = False
             ok &= self.limits(p, s, split_limits)
             # tuning and the law itself
-            tuning, sources = self.tuning(p, s, cls) if cls is not None else (None, None)
+            tuning, sources = (self.tuning(p, s, cls, period) if cls is not None
+                               else (None, None))
             if tuning is None:
                 continue
             model = ProcessModel(s.model.kind, s.model.gain, s.model.tau, s.model.dead_time)
@@ -799,7 +800,7 @@ class _Validator:
                 ok = False
                 continue
             ss = s.model_copy(update={"model": st.model, "tuning": st.tuning})
-            tuning, _ = self.tuning(q, ss, cls)
+            tuning, _ = self.tuning(q, ss, cls, period)
             if tuning is None:
                 ok = False
                 continue
@@ -937,7 +938,10 @@ class _Validator:
             ok = False
         return ok
 
-    def tuning(self, p: Path_, s: LoopSchema, cls) -> tuple[dict | None, dict | None]:
+    def tuning(self, p: Path_, s: LoopSchema, cls, period: float
+               ) -> tuple[dict | None, dict | None]:
+        """The loop's tuning and each value's source; ``auto`` values from the law's rule
+        at the loop's sample ``period`` (s; a rule may bound a setting by it)."""
         from runtime.laws import TuningError
         from runtime.tuning import tune, tuning_options
 
@@ -980,7 +984,7 @@ class _Validator:
                 return None, None
             model = ProcessModel(s.model.kind, s.model.gain, s.model.tau, s.model.dead_time)
             try:
-                result = tune(s.law, model, **s.tuner_options)
+                result = tune(s.law, model, ts=period, **s.tuner_options)
             except TuningError as exc:
                 if exc.path and exc.path[0] in s.tuner_options:
                     self.err(op + exc.path, exc.message)

@@ -80,17 +80,26 @@ def tuning_rule(law: str) -> Callable[..., TuningResult]:
     return getattr(importlib.import_module(module), fn)
 
 
+def _rule_parameters(f) -> list[str]:
+    params = list(inspect.signature(f).parameters.values())[1:]
+    return [p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+
+
 def tuning_options(law: str) -> tuple[str, ...]:
     """The free choices (``options`` of :func:`tune`) the tuning rule of ``law`` takes: its
-    parameters after the model."""
-    params = list(inspect.signature(tuning_rule(law)).parameters.values())[1:]
-    return tuple(p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY))
+    parameters after the model, except ``ts`` (the loop's sample period, given by
+    :func:`tune`'s caller, not a choice)."""
+    return tuple(p for p in _rule_parameters(tuning_rule(law)) if p != "ts")
 
 
 def tune(law: str, model: ProcessModel, ts: float | None = None, **options) -> TuningResult:
-    """Tuning for law ``law`` from ``model``; ``options`` are the tuner's free choices."""
+    """Tuning for law ``law`` from ``model``; ``options`` are the tuner's free choices; ``ts``
+    the loop's sample period (s) when known, passed to a rule that takes it (a rule may bound
+    a setting by it: :mod:`runtime.tuning.sampled`)."""
     f = tuning_rule(law)
-    return f(model, **options) if ts is None else f(model, ts=ts, **options)
+    if ts is None or "ts" not in _rule_parameters(f):
+        return f(model, **options)
+    return f(model, ts=ts, **options)
 
 
 __all__ = ["TableDifference", "TuningResult", "tune", "tuning_options", "tuning_rule"]

@@ -6,7 +6,8 @@ the matching law (``runtime.laws.pid.PID``, ``runtime.laws.smith_pid.SmithPID``,
 ``runtime.laws.imc.IMC``), with ``sources`` per parameter.
 
 All rules here are continuous-time: the ``ts`` argument that :func:`runtime.tuning.tune`
-may pass is accepted and ignored (the laws discretise exactly).
+may pass is accepted and ignored (the laws discretise exactly), except by :func:`smith_pid`,
+whose derivative filter is bounded by the sample period (:mod:`runtime.tuning.sampled`).
 
 Sign convention (all rules): the controller gain ``kc`` is returned as a **positive
 magnitude**; the laws take the process action from ``sign(K)`` of their model, so a negative
@@ -35,6 +36,7 @@ import math
 from runtime.models import FOPTD, ProcessModel
 from runtime.tuning import TableDifference, TuningResult
 from runtime.tuning.checks import TuningError, positive_or_none, tuned
+from runtime.tuning.sampled import derivative_filter_bound
 
 DAHLIN_SOURCE = (
     "Dahlin synthesis for FOPTD, series PID (Smith & Corripio, Principles and Practice of "
@@ -183,6 +185,9 @@ def smith_pid(model: ProcessModel, tau_c: float | None = None, theta_rule: str =
         theta_rule: ``"model"`` (default, as the paper) or ``"delay_free"``.
         n: derivative filter factor of the PID (``Tf = Td/N``), default 10; the paper's
             ``Td = 5.25`` must be filtered (docs/paper-notes.md, 'Derivative filter').
+        ts: the loop's sample period (s), when known: ``N`` is then lowered to
+            :func:`runtime.tuning.sampled.derivative_filter_bound` where ``Td/N`` would be
+            shorter than the sample (the loop chatters; ``sources`` say so).
     """
     _check_foptd(model, "Smith predictor PID")
     if theta_rule not in SMITH_THETA_RULES:
@@ -203,6 +208,13 @@ def smith_pid(model: ProcessModel, tau_c: float | None = None, theta_rule: str =
     sources = dict(base.sources)
     sources["n"] = ("derivative filter Tf = Td/N, N = 10 default "
                     "(docs/paper-notes.md, 'Derivative filter')")
+    if ts is not None:
+        n_max = derivative_filter_bound(float(params["td"]), ts)
+        if n > n_max:
+            params["n"] = n_max
+            sources["n"] = (f"{n_max:.4g}, the bound of the sample period Ts = {ts:g} s "
+                            f"(Tf = Td/N >= Ts; N = {n:g} chatters at this Ts; "
+                            "runtime.tuning.sampled)")
     notes = [f"Dahlin's rule applied with {theta_src}"] + list(base.notes)
     diffs = list(base.table_differences) if theta_rule == "model" else []
     return TuningResult(law="smith_pid", model=model, params=params, sources=sources,

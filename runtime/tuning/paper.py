@@ -41,6 +41,7 @@ from runtime.tuning.classic import DAHLIN_SOURCE, dahlin_pid
 from runtime.tuning.checks import positive_or_none as _positive
 from runtime.tuning.checks import require_model as _require
 from runtime.tuning.checks import tuned
+from runtime.tuning.sampled import tdsmc_ks_bound
 
 IMSMC_LAM_FRACTION = 0.70
 """Default ``lambda`` as a fraction of the eq-17 bound ``1/(tau + theta)`` (Table 1: 0.10/0.143)."""
@@ -240,7 +241,8 @@ def imsmc(model: ProcessModel, lam: float | None = None, kd: float | None = None
         notes=notes))
 
 
-def tdsmc(model: ProcessModel, kp: float | None = None) -> TuningResult:
+def tdsmc(model: ProcessModel, kp: float | None = None, ts: float | None = None
+          ) -> TuningResult:
     """TDSMC tuning, eqs 23-25, for an FOPTD model.
 
     ``KD = (0.72/|K|)(tau/theta)^0.76`` (eq 23), ``delta = 0.68 + 0.12 |K| KD (theta+tau)/
@@ -253,6 +255,9 @@ def tdsmc(model: ProcessModel, kp: float | None = None) -> TuningResult:
         model: FOPTD model with ``theta > 0``.
         kp: PID gain (OP per PV unit, positive magnitude) to use instead of Dahlin's, e.g. a
             Ziegler-Nichols gain for a more aggressive loop (the paper's remark under eq 25).
+        ts: the loop's sample period (s), when known: ``Ks`` is then lowered to the bound of
+            :func:`runtime.tuning.sampled.tdsmc_ks_bound` where eq 25 exceeds it (the
+            boundary layer's gain per sample at most 1, no chatter; ``sources`` say so).
 
     Returns:
         ``params`` ``ks``, ``kd``, ``delta`` for :class:`runtime.laws.tdsmc.TDSMC`.
@@ -268,10 +273,18 @@ def tdsmc(model: ProcessModel, kp: float | None = None) -> TuningResult:
     kd = (0.72 / k) * (tau / theta) ** 0.76
     delta = 0.68 + 0.12 * k * kd * (theta + tau) / (theta * tau)
     ks = TDSMC_KS_FACTOR * kp_v
+    ks_src = f"eq 25: Ks = 15 Kp; {kp_src}"
+    if ts is not None:
+        ks_max = tdsmc_ks_bound(model, kd, delta, ts)
+        if ks > ks_max:
+            ks_src = (f"{ks_max:.4g}, the bound of the sample period Ts = {ts:g} s (boundary "
+                      f"layer gain per sample Ks KD |K| (1 - exp(-Ts/tau))/delta <= 1; eq 25's "
+                      f"{ks:.4g} chatters at this Ts; runtime.tuning.sampled)")
+            ks = ks_max
     return _finish(TuningResult(
         law="tdsmc", model=model,
         params={"ks": ks, "kd": kd, "delta": delta},
-        sources={"ks": f"eq 25: Ks = 15 Kp; {kp_src}",
+        sources={"ks": ks_src,
                  "kd": "eq 23: KD = (0.72/|K|)(tau/theta)^0.76",
                  "delta": "eq 24: delta = 0.68 + 0.12 |K| KD (theta+tau)/(theta tau)"},
         notes=["Ks sets the aggressiveness (eq 25 remark): a Ziegler-Nichols Kp gives a faster, "
