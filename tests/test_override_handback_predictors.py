@@ -17,7 +17,7 @@ import math
 import pytest
 
 from runtime.laws import create_law
-from runtime.models import FOPTD, LagZOH
+from runtime.models import FOPTD, IFOPTD, LagZOH
 from runtime.tuning import tune, tuning_options
 from runtime.tuning.sampled import tdsmc_layer_gain
 from tests.test_override import EXAMPLES, _run_example, _switches
@@ -68,16 +68,19 @@ def test_the_sample_period_is_not_a_tuner_option():
     assert "kp" in tuning_options("tdsmc")
 
 
-def _alone(law: str, model, params, sp_step: float = 15.0, seconds: float = 200.0):
-    """One loop alone on a plant equal to its model, output 0-100 %, a set-point step at 0:
-    the output's total variation over the last 50 s."""
+def _alone(law: str, model, params, plant_model=None, sp_step: float = 15.0,
+           seconds: float = 200.0):
+    """One loop alone on ``plant_model`` (default: its own model), output 0-100 % from 40 %,
+    a set-point step of ``sp_step`` % of the plant's gain at 0: the output's total variation
+    over the last 50 s."""
     c = create_law(law, model, TS, **params)
-    plant = LagZOH(model.gain, model.tau, TS, model.dead_time)
+    pm = plant_model or model
+    plant = LagZOH(pm.gain, pm.tau, TS, pm.dead_time)
     plant.set_steady(40.0)
     c.initialize(plant.y, plant.y, 40.0)
     us = []
     for _ in range(int(seconds / TS)):
-        u = min(100.0, max(0.0, c.update(model.gain * 40.0 + sp_step * model.gain, plant.y)))
+        u = min(100.0, max(0.0, c.update(pm.gain * (40.0 + sp_step), plant.y)))
         c.track(u)
         plant.step(u)
         us.append(u)
@@ -91,6 +94,18 @@ def test_the_loop_alone_chatters_with_the_continuous_rule_and_settles_with_the_b
                                                                                      model):
     assert _alone(law, model, tune(law, model).params) > 50.0
     assert _alone(law, model, tune(law, model, ts=TS).params) < 1e-6
+
+
+@pytest.mark.parametrize("plant, model", [(FLOW, IFOPTD(0.25, 1.0, 1.0)),
+                                          (PRESSURE, IFOPTD(0.0067, 1.0, 3.0))])
+def test_mm99_on_the_examples_ifoptd_models_is_unstable_alone_with_its_default_tr(plant, model):
+    """MM99's trouble behind the override is not the selector's: on the IFOPTD models of the
+    self-regulating valve that test_override.py gives it, the default Tr = L/10 (0.2 s, 0.4 s)
+    swings the output over its range with no selector at all (output variation > 100 % in
+    the last 50 s of 200); Tr = 4 s settles (< 0.01 %; not made a
+    default: the sample period is not the cause, the model's mismatch is)."""
+    assert _alone("mm99", model, tune("mm99", model, ts=TS).params, plant) > 100.0
+    assert _alone("mm99", model, tune("mm99", model, tr=4.0).params, plant) < 0.01
 
 
 def test_tuning_auto_gives_the_rule_the_loops_period(tmp_path):
