@@ -150,3 +150,16 @@ def test_the_smith_pid_takes_over_once_and_hands_back_within_fifteen_seconds(tmp
     assert all(350.0 < t < 365.0 for t, _, _, _ in sw[1:]) and len(sw) <= 4, sw
     assert sw[-1][2] == "FIC1"
     _common(rows)
+
+
+# ----------------------------------------------------------------------------- smcrt tune
+def test_smcrt_tune_with_ts_gives_what_tuning_auto_gives():
+    import json
+
+    from tests.test_cli_tune_identify import smcrt
+
+    r = smcrt("tune", "tdsmc", "--gain", 1, "--tau", 4, "--dead-time", 1, "--ts", TS, "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["params"] == tune("tdsmc", FLOW, ts=TS).params
+    r = smcrt("tune", "imsmc", "--gain", 1, "--tau", 4, "--dead-time", 1, "--ts", -1)
+    assert r.returncode == 2 and "Ts must be a finite number > 0" in r.stderr

@@ -207,7 +207,7 @@ def _comments(args, cfg, spec, rec, ident, check, tunings, errors, clock: str):
         tun_c.append("alternatives for this model (law: tuning):")
         tun_c += [f"  {k}: {flow(tunings[k].params)}" for k in alts]
         tun_c.append(f"  sources: smcrt tune LAW --kind {m.kind} --gain {m.gain:.6g} --tau "
-                     f"{m.tau:.6g} --dead-time {m.dead_time:.6g}")
+                     f"{m.tau:.6g} --dead-time {m.dead_time:.6g} --ts {spec.period:g}")
     for k, e in errors.items():
         tun_c.append(f"  {k}: no tuning ({e})")
     return model_c, tun_c
@@ -660,7 +660,7 @@ def _report(args, spec, rec, ident, check, tunings, errors) -> list[str]:
         lines.append(f"  {k:10s} no tuning: {e}")
     lines.append(f"  (* the loop's law, {law}; every value with its source: smcrt tune LAW "
                  f"--kind {m.kind} --gain {m.gain:.6g} --tau {m.tau:.6g} --dead-time "
-                 f"{m.dead_time:.6g})")
+                 f"{m.dead_time:.6g} --ts {spec.period:g})")
     return lines
 
 

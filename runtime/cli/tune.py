@@ -1,6 +1,7 @@
 """``smcrt tune``: tuning of a law from a reduced process model.
 
-    smcrt tune LAW --gain K --tau T --dead-time L [--kind foptd|ifoptd] [-o NAME=VALUE ...] [--json]
+    smcrt tune LAW --gain K --tau T --dead-time L [--kind foptd|ifoptd] [-o NAME=VALUE ...]
+               [--ts SECONDS] [--json]
     smcrt tune ff --gain K --tau T --dead-time L --disturbance KD,TD,LD [--input NAME] [--json]
     smcrt tune ff --gain K --tau T --dead-time L --disturbance-record FILE.csv [--input NAME]
 
@@ -8,7 +9,9 @@ Prints, per parameter, the value, its unit and the equation (or rule) behind it,
 notes and, when the model is one of the paper's, the differences from the printed tables.
 ``--json`` prints :meth:`runtime.tuning.TuningResult.to_dict`.  ``-o`` passes a free choice to
 the tuner (e.g. ``-o lam=0.10 -o kd=0.90`` for IM-SMC, ``-o kp=0.0713`` for TDSMC,
-``-o delta=0.139`` for SPSMC).  ``ff``: the feedforward that cancels a measured disturbance,
+``-o delta=0.139`` for SPSMC).  ``--ts``: the loop's sample period, as a loop's ``tuning:
+auto`` passes it (TDSMC's ``ks`` and the Smith PID's ``n`` are bounded by it:
+:mod:`runtime.tuning.sampled`).  ``ff``: the feedforward that cancels a measured disturbance,
 from the process model and the disturbance path's FOPTD model (gain, tau s, dead time s; both
 from a step test: ``smcrt identify``), printed as the loop's ``ff`` section
 (:func:`runtime.feedforward.ideal_feedforward`).  ``--disturbance-record``: the disturbance
@@ -141,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
     options = dict(args.option or [])
     try:
         model = ProcessModel(kind, args.gain, args.tau, args.dead_time)
-        result = tune(args.law, model, **options)
+        result = tune(args.law, model, ts=args.ts, **options)
     except (ValueError, TypeError) as exc:
         print(f"smcrt tune: error: {exc}", file=sys.stderr)
         return 2
@@ -167,6 +170,9 @@ def register(sub) -> None:
                    help="model kind (default: ifoptd for spsmc, foptd otherwise)")
     p.add_argument("-o", "--option", type=_option, action="append", metavar="NAME=VALUE",
                    help="free choice passed to the tuner (repeatable), e.g. lam=0.10")
+    p.add_argument("--ts", type=float, metavar="SECONDS",
+                   help="the loop's sample period, s: the rules' bounds of it apply (as for a "
+                        "loop's tuning: auto); default none (continuous-time rules)")
     p.add_argument("--disturbance", type=_triple, metavar="KD,TD,LD",
                    help="ff: the disturbance path's gain (PV per disturbance unit), time "
                         "constant and dead time (s)")

@@ -18,7 +18,7 @@ import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from runtime.models import ProcessModel
+from runtime.models import ProcessModel, check_sample_period
 
 
 @dataclass
@@ -97,6 +97,8 @@ def tune(law: str, model: ProcessModel, ts: float | None = None, **options) -> T
     the loop's sample period (s) when known, passed to a rule that takes it (a rule may bound
     a setting by it: :mod:`runtime.tuning.sampled`)."""
     f = tuning_rule(law)
+    if ts is not None:
+        ts = check_sample_period(ts)
     if ts is None or "ts" not in _rule_parameters(f):
         return f(model, **options)
     return f(model, ts=ts, **options)
