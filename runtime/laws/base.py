@@ -127,6 +127,36 @@ def inverse_sat(sigma: float, delta: float) -> float | None:
     return delta * sigma / (1.0 - a)
 
 
+TRACKING_DEPTH = 1.0
+"""How deep in the boundary layer integrator tracking may leave the sliding variable:
+``|S| <= TRACKING_DEPTH * delta`` (:func:`tracking_s`). Chosen from measurements
+(docs/control-laws.md, 'Anti-windup and bumpless transfer')."""
+
+
+def tracking_s(sigma: float, delta: float, s_now: float, depth: float = TRACKING_DEPTH
+               ) -> float:
+    """The sliding variable ``S`` integrator tracking (``track``'s back-calculation) leaves a
+    boundary-layer law at, for an applied output that needs ``S/(|S|+delta) == sigma`` while
+    the law's own request had ``S == s_now``: the ``S`` of :func:`inverse_sat`, limited to
+    ``|S| <= depth * delta`` (the bound on ``sigma``'s side when ``|sigma| >= 1`` is
+    unreachable). The DCS "integrator tracking with a limited reset": held at a limit with a
+    large error, ``S`` waits at the edge of the boundary layer
+    (``|S/(|S|+delta)| <= depth/(1+depth)``) instead of deep in its tail, so the law recovers
+    within about its closed-loop time once released. The limit applies only where it moves
+    ``S`` towards ``s_now`` (the request stays on its side of the applied output: a law
+    held at a limit by its own sliding term keeps asking for the limit, no sawtooth below
+    it). Units: those of ``delta``."""
+    bound = depth * delta
+    s = inverse_sat(sigma, delta)
+    if s is None:
+        return bound if sigma > 0.0 else -bound
+    if s > bound and s_now < s:
+        return bound
+    if s < -bound and s_now > s:
+        return -bound
+    return s
+
+
 def solve_bracketed(f, lo: float, hi: float, iterations: int = 200) -> float:
     """A root of a continuous function ``f`` with a sign change on ``[lo, hi]``, by bisection.
 

@@ -19,7 +19,10 @@ Tuning (``runtime.tuning.imsmc``): ``lam <= 1/(tau + theta)`` (eq 17, a bound),
 Units: ``lam`` in 1/s, ``KD`` in OP units, ``delta`` in PV units (the units of ``S``).
 Anti-windup: both models are driven by the applied output; when the applied output differs
 from the request, the integral ``I`` is recalculated so that the law's output equals the applied
-one (integrator tracking), or frozen when the boundary layer cannot express it.
+one (integrator tracking), with a limited reset: ``S`` is left no deeper than ``delta``
+(:func:`runtime.laws.base.tracking_s`; at the bound where the boundary layer cannot express the
+applied output), so a law held with a large error recovers within its closed-loop time once
+released. ``initialize`` back-calculates through the whole boundary layer (exact, bumpless).
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from runtime.laws.base import (
     check_positive,
     inverse_sat,
     sat,
+    tracking_s,
     tuned,
 )
 from runtime.models import LagZOH, ProcessModel
@@ -93,18 +97,27 @@ class IMSMC(ControlLaw):
         self._e, self._e_free, self._y_free = e, e_free, y_free
         return y_free * inv_k + c_e * e + kd * s / (abs(s) + delta)  # sat()
 
+    def _sigma_for(self, u: float, y_free: float, e: float) -> float:
+        """The ``S/(|S|+delta)`` that makes eq 15 return ``u`` (``kd > 0``)."""
+        return (u - y_free * self._inv_k - self._c_e * e) / self.kd
+
     def _integral_for(self, u: float, y_free: float, e: float, e_free: float) -> float | None:
         """The integral that makes eq 15 return ``u``, or ``None`` if no value can."""
         if self.kd == 0.0:
             return None
-        s = inverse_sat((u - y_free * self._inv_k - self._c_e * e) / self.kd, self.delta)
+        s = inverse_sat(self._sigma_for(u, y_free, e), self.delta)
         if s is None:
             return None
         return (self._sgn * s - e_free) / self.lam
 
     def _back_calculate(self, u_applied: float) -> None:
-        i = self._integral_for(u_applied, self._y_free, self._e, self._e_free)
-        self._integral = self._integral_before if i is None else i
+        if self.kd == 0.0:
+            self._integral = self._integral_before
+            return
+        e_free = self._e_free
+        s_now = self._sgn * (e_free + self.lam * self._integral)
+        s = tracking_s(self._sigma_for(u_applied, self._y_free, self._e), self.delta, s_now)
+        self._integral = (self._sgn * s - e_free) / self.lam
 
     def _initialize(self, sp: float, pv: float, u: float) -> float:
         self._model.set_steady(u)

@@ -48,8 +48,11 @@ constant load is rejected without offset only while the output it needs beyond `
 smaller than ``KD`` (``|KD S/(|S|+delta)| < KD``). A larger load leaves an offset.
 
 Anti-windup (``track``): when the applied output differs from the request, ``Int(e dt)`` is
-recalculated so that the law's output equals the applied one, or frozen when the boundary
-layer cannot express it.
+recalculated so that the law's output equals the applied one, with a limited reset: ``S`` is
+left no deeper than ``delta`` (:func:`runtime.laws.base.tracking_s`; at the bound where the
+boundary layer cannot express the applied output). The integral's own windup inside the
+boundary layer while a load larger than ``KD`` leaves an offset (no output limit involved) is
+the limitation above: choose ``KD`` above the largest load to reject.
 
 Operating point (``initialize(sp, pv, u)``): the law is written in deviation variables, so a
 loop entering automatic at ``(pv, u)`` in absolute units takes that point as its operating
@@ -67,6 +70,7 @@ from runtime.laws.base import (
     check_positive,
     inverse_sat,
     sat,
+    tracking_s,
     tuned,
 )
 from runtime.models import ProcessModel
@@ -154,8 +158,13 @@ class ClassicSMC(ControlLaw):
         return (self._sgn * s - s_rest) / self.lam0
 
     def _back_calculate(self, u_applied: float) -> None:
-        i = self._integral_for(u_applied, self._pre, self._s_rest)
-        self._integral = self._integral_before if i is None else i
+        if self.kd == 0.0 or self.lam0 == 0.0:
+            self._integral = self._integral_before
+            return
+        s_rest = self._s_rest
+        s_now = self._sgn * (s_rest + self.lam0 * self._integral)
+        s = tracking_s((u_applied - self._pre) / self.kd, self.delta, s_now)
+        self._integral = (self._sgn * s - s_rest) / self.lam0
 
     def _initialize(self, sp: float, pv: float, u: float) -> float:
         self._xf = pv                         # PV at rest: dX/dt = 0 at the next sample

@@ -35,8 +35,10 @@ Units: ``lam1`` 1/s, ``lam0`` 1/s^2, ``KD`` OP units, ``delta`` PV units/s (the 
 ``S``), ``Ko`` OP units per PV unit (a magnitude), ``tau_d`` s.
 
 Anti-windup: the model is driven by the part of the applied output attributable to the SMC,
-``u_applied + u_d``; the integral is re-balanced (or frozen) when the applied output differs
-from the request.
+``u_applied + u_d``; when the applied output differs from the request the integral is
+re-balanced with a limited reset, ``S`` no deeper than ``delta``
+(:func:`runtime.laws.base.tracking_s`; at the bound where the boundary layer cannot express
+the applied output).
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ from runtime.laws.base import (
     check_positive,
     inverse_sat,
     sat,
+    tracking_s,
     tuned,
 )
 from runtime.models import IntegratingLagZOH, ProcessModel
@@ -145,17 +148,26 @@ class SPSMC(ControlLaw):
     def _advance(self, u_applied: float) -> None:
         self._model.step(u_applied + self._u_d)
 
+    def _sigma_for(self, u_r: float, v: float, e: float) -> float:
+        """The ``S/(|S|+delta)`` that makes eq 28 return ``u_r`` (``kd > 0``)."""
+        return (u_r - self._c_v * v - self._c_e * e) / self.kd
+
     def _integral_for(self, u_r: float, v: float, e: float) -> float | None:
         if self.kd == 0.0:
             return None
-        s = inverse_sat((u_r - self._c_v * v - self._c_e * e) / self.kd, self.delta)
+        s = inverse_sat(self._sigma_for(u_r, v, e), self.delta)
         if s is None:
             return None
         return (self._sgn * s + v - self.lam1 * e) / self.lam0
 
     def _back_calculate(self, u_applied: float) -> None:
-        i = self._integral_for(u_applied + self._u_d, self._v, self._e)
-        self._integral = self._integral_before if i is None else i
+        if self.kd == 0.0:
+            self._integral = self._integral_before
+            return
+        v, e = self._v, self._e
+        s_now = self._sgn * (self.lam1 * e + self.lam0 * self._integral - v)
+        s = tracking_s(self._sigma_for(u_applied + self._u_d, v, e), self.delta, s_now)
+        self._integral = (self._sgn * s + v - self.lam1 * e) / self.lam0
 
     def _initialize(self, sp: float, pv: float, u: float) -> float:
         # Steady state of an integrating loop holding output u: the model at rest (u_r = 0,
