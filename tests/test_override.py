@@ -112,9 +112,9 @@ def test_every_law_behind_the_override_limits_the_pressure_without_creep(tmp_pat
     """Every law as both loops' law (the IFOPTD laws on IFOPTD models of the same valve): the
     valve stays finite and inside its limits; PIC1 holds it during the restriction (at 300 s)
     and the pressure stays below 7.5 bar (its limit 6; 8 at this flow without the override;
-    IM-SMC peaks at 7.04, the others below 6.45); the deselected FIC1's candidate does not
-    creep while PIC1 holds the valve (250-350 s: it moves by less than 2 % of the valve's
-    range). How each law hands back is in docs/control-laws.md ("Override selection"): not every law does it as
+    IM-SMC peaks at 7.04, classical SMC at 6.73, the others below 6.45); the deselected
+    FIC1's candidate does not creep while PIC1 holds the valve (250-350 s: it moves by less
+    than 2 % of the valve's range). How each law hands back is in docs/control-laws.md ("Override selection"): not every law does it as
     cleanly as IMC and PID."""
     text = (EXAMPLES / "override.yaml").read_text().replace("law: imc", f"law: {law}")
     if law in ("spsmc", "mm99"):

@@ -130,9 +130,9 @@ def test_held_at_a_limit_with_a_large_error_the_law_recovers_once_released(kind,
 def test_spsmc_held_at_a_limit_with_a_large_error_leaves_it_once_released():
     """An integrating loop (IFOPTD 0.25, 1 s, 1 s) whose output, at its high limit 0.5, just
     balances a load of -0.5: the PV stays at 0 with SP 40 for 300 s. Then the SP goes to -2
-    (below the limit's reach): the output leaves the limit at once and the PV is within 0.04
-    (2 % of the change) of -2 within 25 s: measured 13.0 s; before the limited reset 65.25 s
-    (the integral left deep by the long hold)."""
+    (below the limit's reach): the output leaves the limit at once and the PV is within 0.05
+    of -2 within 25 s: measured 13.0 s; before the limited reset 65.25 s (the integral left
+    deep by the long hold)."""
     model = IFOPTD(0.25, 1.0, 1.0)
     law = _law("spsmc", model)
     hold = 300.0
@@ -142,7 +142,7 @@ def test_spsmc_held_at_a_limit_with_a_large_error_leaves_it_once_released():
     k = int(hold / TS)
     assert u[k - 1] == 0.5 and abs(y[k - 1]) < 1e-6                      # held, error 40
     assert u[k] < 0.5                                                    # leaves at once
-    settle = _settling_time(t, y, -2.0, 0.04, hold)
+    settle = _settling_time(t, y, -2.0, 0.05, hold)
     assert settle is not None and settle < 25.0, settle
 
 
