@@ -80,7 +80,7 @@ def test_spsmc_hands_back_without_a_bump_with_a_proportional_disturbance_filter(
     20-40 % at the switches (docs/control-laws.md, "Override selection"). Without it: no switch
     steps the valve more than its own steps around it, FIC1 has the valve from 355 s, its
     flow stays within 54.95-55.4 m3/h from 420 s (measured 54.99-55.33) and within 0.05 of
-    the SP 55 at 600 s (54.991: it approaches from above, slowly)."""
+    the SP 55 at 600 s (54.991, after coming from above)."""
     rows = _example(tmp_path, "spsmc", IFOPTD_MODELS + (SPSMC_NO_TAU_D,))
     assert _bumps(rows) == []
     back = [t for t, _, new, _ in _switches(rows) if 350.0 < t and new == "FIC1"]
