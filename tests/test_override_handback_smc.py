@@ -64,7 +64,8 @@ def test_the_smc_laws_hand_back_to_the_flow_set_point_without_a_bump(tmp_path, l
     assert _bumps(rows) == [], law
 
 
-IFOPTD_MODELS = (("model: {kind: foptd, gain: 1.0, tau: 4.0", "model: {kind: ifoptd, gain: 0.25, tau: 1.0"),
+IFOPTD_MODELS = (("model: {kind: foptd, gain: 1.0, tau: 4.0",
+                  "model: {kind: ifoptd, gain: 0.25, tau: 1.0"),
                  ("model: {kind: foptd, gain: 0.1, tau: 15.0",
                   "model: {kind: ifoptd, gain: 0.0067, tau: 1.0"))
 """The IFOPTD models of the valve test_override gives the integrating-process laws."""
