@@ -69,6 +69,12 @@ ONLINE: dict[str, str] = {
     "loops.*.bad_pv_action": "loop", "loops.*.safe_output": "loop",
     "loops.*.auto_return": "loop", "loops.*.bad_pv_delay": "loop",
     "loops.*.alarms": "loop",
+    # the loop functions' settings (runtime/function_change.py: bumpless; inputs stay wired)
+    "loops.*.ff.gain": "function", "loops.*.ff.lead": "function",
+    "loops.*.ff.lag": "function", "loops.*.ff.dead_time": "function",
+    "loops.*.ratio.limits": "function", "loops.*.ratio.bias": "function",
+    "loops.*.ratio.initial": "function",           # the next cold start's ratio
+    "loops.*.schedule.sets": "function", "loops.*.schedule.hysteresis": "function",
     "loops.*.sp_track_pv_in_manual": "loop",
     "loops.*.startup_grace": "loop",                # used at the next start
     "loops.*.initial_mode": "loop", "loops.*.initial_sp": "loop",
@@ -100,9 +106,19 @@ OFFLINE: dict[str, str] = {
     "loops.*.pv": "rewiring a loop's signals changes the scan plan",
     "loops.*.op": "rewiring a loop's signals changes the scan plan",
     "loops.*.sp_source": "rewiring a loop's signals changes the scan plan",
-    "loops.*.ff": "the feedforward filter and its input are wired when the loop is built",
-    "loops.*.ratio": "the ratio station and its wild flow are wired when the loop is built",
-    "loops.*.schedule": "the gain schedule's laws are built with the loop",
+    "loops.*.ff.input": "the feedforward's disturbance input is wired into the scan plan "
+                        "when the loop is built",
+    "loops.*.ff": "a feedforward added or removed changes the loop's wiring (its input)",
+    "loops.*.ratio.input": "the wild flow is wired into the scan plan when the loop is built",
+    "loops.*.ratio": "a ratio station added or removed changes the loop's SP source",
+    "loops.*.schedule.variable": "the scheduling variable is wired into the scan plan when "
+                                 "the loop is built",
+    "loops.*.schedule": "a gain schedule added or removed changes how the loop's law is chosen",
+    "loops.*.split": "the split outputs are wired into the scan plan and their safe values set "
+                     "when the loop is built",
+    "selectors": "a selector's loops and output are wired into the scan plan when it is built",
+    "heartbeat": "a heartbeat point is an output of the scan plan, wired when it is built",
+    "alarm_journal": "the alarm journal's file is opened when the runtime starts",
     "loops.*.task": "the loop's task sets its period, the law's sample time",
     "scan.period": "the base period is every law's sample time and every task's clock",
     "scan.tasks": "a task period changes the laws' sample time",
@@ -212,14 +228,21 @@ def settings(cfg) -> dict:
         d = spec.schema.model_dump()
         d["model"] = spec.model.to_dict()
         d["tuning"] = dict(spec.tuning)
+        if spec.schedule and d.get("schedule"):     # the sets' resolved models and tunings
+            for st, (_, model, tuning) in zip(d["schedule"]["sets"], spec.schedule):
+                st["model"], st["tuning"] = model.to_dict(), dict(tuning)
         loops[name] = d
     out = {"description": s.description, "scan": s.scan.model_dump(),
            "drivers": {n: {"kind": d.kind, **d.section} for n, d in cfg.drivers.items()},
            "loops": loops}
-    for key in ("retain", "trend", "sim"):
+    for key in ("retain", "trend", "sim", "alarm_journal"):
         v = getattr(s, key)
         if v is not None:
             out[key] = v.model_dump()
+    for key in ("selectors", "heartbeat"):          # name -> section
+        v = getattr(s, key)
+        if v:
+            out[key] = {n: _dump(x) for n, x in v.items()}
     if s.interfaces:
         out["interfaces"] = {k: _dump(v) for k, v in s.interfaces.items()}
     return out
@@ -272,6 +295,7 @@ class Plan:
     retain: dict = field(default_factory=dict)
     store: dict = field(default_factory=dict)
     interfaces: dict = field(default_factory=dict)   # kind -> new section (after the scan)
+    functions: dict = field(default_factory=dict)    # loop -> runtime.function_change change
     notes: list = field(default_factory=list)
     t: float | None = None              # scan time (s) of the scan that applied it
 
@@ -294,6 +318,8 @@ class Plan:
             b = blocks[name]
             b.install_law(spec, law)
             b.configured_law = spec         # the retained fingerprint follows the file
+        for name, fc in self.functions.items():
+            notes += fc.apply(blocks[name], t)
         for drv, table, pname, point in self.points:
             getattr(drv, table)[pname] = point
         rec = self.rt.trend.recorder if self.rt.trend is not None else None
@@ -317,7 +343,7 @@ class Plan:
         self.notes = notes
         # the command log keeps this plan: let go of the runtime, the config and the laws
         self.rt = self.config = None
-        self.loops, self.laws, self.points = {}, {}, []
+        self.loops, self.laws, self.points, self.functions = {}, {}, [], {}
         n = sum(c.online for c in self.changes)
         return True, f"{n} change(s) applied" + (f"; {'; '.join(notes)}" if notes else "")
 
@@ -330,6 +356,7 @@ def prepare(rt, new, changes: list[Change]) -> Plan:
     """The :class:`Plan` of the online ``changes`` from ``rt``'s config to ``new``.
     ``ValueError``/``TypeError`` (with the loop or point named) when a part cannot be built."""
     from drivers.registry import create_driver
+    from runtime import function_change
     from runtime.block import LawSpec
     from runtime.config.build import _default_safe_values, _loop_config, _point_facts
     from runtime.split_range import point_safe_values
@@ -375,7 +402,8 @@ def prepare(rt, new, changes: list[Change]) -> Plan:
             value = safe.get(pname) if value is None else value
             if cur.safe_value != value and (dname, pname) not in swapped:
                 plan.points.append((running, "outputs", pname, replace(cur, safe_value=value)))
-    loop_names = {c.path[1] for c in actions.get("loop", []) + actions.get("law", [])}
+    loop_names = {c.path[1] for c in actions.get("loop", []) + actions.get("law", [])
+                  + actions.get("function", [])}
     drivers = {**rt.drivers, **trial}
     for name, block in rt.blocks.items():
         if name not in new.loops or not (loop_names or trial):
@@ -389,6 +417,9 @@ def prepare(rt, new, changes: list[Change]) -> Plan:
                       pv_range=facts.get("pv_range"))
         if cfg != block.config:
             plan.loops[name] = cfg
+            fc = function_change.prepare(block, cfg)
+            if fc is not None:
+                plan.functions[name] = fc
         if any(c.action == "law" and c.path[1] == name for c in online):
             law_spec = LawSpec(block.law_spec.kind, spec.model, dict(spec.tuning))
             try:
@@ -566,7 +597,7 @@ class Reloader:
                 ans["message"] = f"{proposal}: loops.{loop} must be a mapping of settings"
                 return ans
             bad = [(k, classify(("loops", loop, k))[1]) for k in keys
-                   if not classify(("loops", loop, k))[0]]
+                   if not classify(("loops", loop, k))[0] and not _online_below(k)]
             if loop not in self.rt.blocks:
                 bad.insert(0, (loop, "not a running loop: adding a loop needs a restart"))
             if bad:
@@ -627,6 +658,12 @@ class Reloader:
         _restore(bak, target)
         ans["message"] = f"{res['message']}; {target} restored from {bak}"
         return ans
+
+
+def _online_below(key: str) -> bool:
+    """A loop's ``key`` has online parts (``ff``: its gain and filter, not its input): a
+    fragment's change of it is judged by the diff of the merged file."""
+    return any(p.startswith(f"loops.*.{key}.") for p in ONLINE)
 
 
 def _restore(backup: Path, target: str) -> None:

@@ -180,11 +180,13 @@ def test_a_feedforward_input_that_is_no_input_is_refused_at_its_line(capsys, tmp
     assert "loops.TIC1FF.ff.input: 'u2' is an output of driver 'plant'; it must be an input" in err
 
 
-def test_a_feedforward_change_is_not_applied_online():
+def test_a_feedforward_gain_changes_online_its_input_needs_a_restart():
+    """(The online change itself: tests/online/test_functions_ff.py.)"""
     from runtime.online_change import classify
 
-    online, why = classify(("loops", "TIC1FF", "ff", "gain"))
-    assert not online and "wired when the loop is built" in why
+    assert classify(("loops", "TIC1FF", "ff", "gain")) == (True, "function")
+    online, why = classify(("loops", "TIC1FF", "ff", "input"))
+    assert not online and "wired into the scan plan when the loop is built" in why
 
 
 # ---------------------------------------------------------------- design from two models

@@ -244,11 +244,13 @@ def test_bad_schedule_settings_are_refused_at_their_position(capsys, tmp_path, o
     assert rc == 2 and message in err, err
 
 
-def test_a_schedule_change_is_not_applied_online():
+def test_schedule_sets_change_online_its_variable_needs_a_restart():
+    """(The online change itself: tests/online/test_functions_ratio_schedule.py.)"""
     from runtime.online_change import classify
 
-    online, why = classify(("loops", "TIC1S", "schedule", "sets", 0, "below"))
-    assert not online and "built with the loop" in why
+    assert classify(("loops", "TIC1S", "schedule", "sets", 0, "below")) == (True, "function")
+    online, why = classify(("loops", "TIC1S", "schedule", "variable"))
+    assert not online and "wired into the scan plan when the loop is built" in why
 
 
 def test_a_signal_bad_from_the_start_keeps_the_configured_law_with_an_alarm():

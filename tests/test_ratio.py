@@ -352,11 +352,13 @@ def test_a_scenario_ratio_outside_the_limits_is_refused(capsys, tmp_path):
     assert rc == 2 and "outside the loop's ratio limits [0.2, 1] (got 3)" in err, err
 
 
-def test_a_ratio_change_is_not_applied_online():
+def test_ratio_limits_change_online_its_wild_flow_needs_a_restart():
+    """(The online change itself: tests/online/test_functions_ratio_schedule.py.)"""
     from runtime.online_change import classify
 
-    online, why = classify(("loops", "FIC1", "ratio", "limits"))
-    assert not online and "wired when the loop is built" in why
+    assert classify(("loops", "FIC1", "ratio", "limits")) == (True, "function")
+    online, why = classify(("loops", "FIC1", "ratio", "input"))
+    assert not online and "wired into the scan plan when the loop is built" in why
 
 
 # ----------------------------------------------------------------- the control socket

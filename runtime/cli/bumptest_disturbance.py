@@ -13,9 +13,9 @@ restores the loop and identifies the disturbance path ``Kd e^(-Ld s)/(Td s + 1)`
 configured process model it gives the ``ff`` section that cancels the disturbance
 (:func:`runtime.feedforward.ideal_feedforward`), written as a fragment
 ``{loops: {LOOP: {ff: {...}}}}`` (default ``CONFIG_STEM.LOOP.ff.proposal.yaml`` beside the
-config), validated merged into the config. ``ff`` is restart-only in online change: the
-proposal goes in service by a restart with it merged (``smcrt apply`` refuses it; ``smcrt
-reload`` lists it as needing a restart, restart-pending with ``--partial``). Exit codes as
+config), validated merged into the config. The proposal keeps the loop's ``ff`` input, so it
+goes in service online: ``smcrt apply PROPOSAL`` (gain, lead, lag and dead time change
+bumplessly, :mod:`runtime.function_change`). Exit codes as
 the process test's (0 proposal written, 1 no model, 2 usage, 3 aborted, 130 interrupted).
 """
 
@@ -50,8 +50,8 @@ def cmd_disturbance(args, cfg, spec) -> int:
     given = [flag for key, flag in _NOT_HERE if getattr(args, key, None)]
     if given:
         return bt._usage(f"--disturbance does not step the output: {', '.join(given)} do not "
-                         f"apply (--timeout is the wait for the step; ff is restart-only, so "
-                         f"no --write/--apply)")
+                         f"apply (--timeout is the wait for the step; the proposal goes in "
+                         f"service by 'smcrt apply')")
     if spec.schema.ff is None:
         return bt._usage(f"loop {args.loop} has no ff section: a disturbance bump test needs "
                          f"the measured disturbance as its ff.input (e.g. ff: {{input: d1, "
@@ -142,11 +142,10 @@ def _analyse(args, cfg, spec, rec, window: float, clock: str, doc: dict) -> int:
         msg = f"no proposal: {exc}"
         print(f"smcrt bumptest: {msg}", file=sys.stderr)
         return bt._finish(args, doc, bt.EXIT_FAILED, "\n".join(lines + [msg]))
-    doc["proposal"] = {"path": str(dest), "valid": True, "restart_only": True}
+    doc["proposal"] = {"path": str(dest), "valid": True, "restart_only": False}
     lines += [f"proposal written to {dest} (validates merged into {cfg_path.name})",
-              "ff is restart-only in online change: put it in service by merging it into the "
-              "config and restarting the runtime ('smcrt apply' refuses it; 'smcrt reload' lists "
-              "it as needing a restart: restart-pending with --partial)"]
+              f"put it in service online, without a bump: smcrt apply {dest} (the ff input "
+              f"stays {ffd.get('input')}; its gain, lead, lag and dead time change online)"]
     return bt._finish(args, doc, bt.EXIT_OK, "\n".join(lines))
 
 

@@ -95,13 +95,14 @@ def test_sil_with_a_noisy_pv(tmp_path, capsys):
     assert doc["record"]["response"]["settled"] and doc["record"]["restored"]["ok"]
 
 
-def test_sil_prints_the_restart_only_note(tmp_path, capsys):
+def test_sil_prints_how_to_apply_the_proposal_online(tmp_path, capsys):
     cfg, scen = _example(tmp_path, [{"at": 40, "sensor": "y2", "load": -5.0}])
     rc, out, err = run(capsys, str(cfg), "--loop", "TIC1FF", "--disturbance", "--lockstep",
                        "--scenario", str(scen), "--min-step", "1.0")
     assert rc == 0, err
-    assert "ff: {input: d2, gain: -1" in out and "restart-only" in out
-    assert "restart-pending" in out and "threshold 1" in out
+    assert "ff: {input: d2, gain: -1" in out and "restart-only" not in out
+    assert "put it in service online, without a bump: smcrt apply" in out
+    assert "threshold 1" in out
     assert "waiting for a disturbance step in d2" in err
 
 
