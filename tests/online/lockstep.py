@@ -16,7 +16,7 @@ from runtime.online_change import Reloader
 
 class Lockstep:
     """``rt`` built from ``path`` (cold start, no retained state, trend or journal), opened;
-    ``rows``: per scan ``(t, {loop: op}, {point: value written})``."""
+    ``rows``: per scan ``(t, {loop: op}, {point: value written}, {loop: working SP})``."""
 
     def __init__(self, path: Path):
         self.rt = build(load_config(path), clock=VirtualClock(), use_retain=False,
@@ -25,7 +25,8 @@ class Lockstep:
         self.reloader = Reloader(self.rt)
         self.rows: list[tuple[float, dict, dict]] = []
         self.ex.add_housekeeping(lambda ex, t: self.rows.append(
-            (t, {n: b.op for n, b in self.rt.blocks.items()}, dict(ex.outputs))))
+            (t, {n: b.op for n, b in self.rt.blocks.items()}, dict(ex.outputs),
+             {n: b.sp for n, b in self.rt.blocks.items()})))
         self.rt.open()
 
     def run(self, seconds: float) -> None:
@@ -53,6 +54,9 @@ class Lockstep:
 
     def ops(self, loop: str) -> tuple[list[float], list[float]]:
         return [r[0] for r in self.rows], [r[1][loop] for r in self.rows]
+
+    def sps(self, loop: str) -> list[float]:
+        return [r[3][loop] for r in self.rows]
 
     def close(self) -> None:
         for d in self.rt.drivers.values():
