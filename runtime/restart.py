@@ -14,7 +14,11 @@ source of :data:`SOURCES` that gives a usable value (engineering units of the ou
     the value the device has for the output (:meth:`drivers.base.Driver.read_outputs`: a
     Modbus holding register read back), when the driver can read it, its quality is GOOD and
     it lies within ``[op_low, op_high]``. An output held on a planned stop (``on_stop: hold``)
-    or moved locally while the runtime was down is continued from here.
+    or moved locally while the runtime was down is continued from here. A split-range loop's
+    is the loop output that gives every split output read back
+    (:func:`runtime.split_range.loop_op_of`; none when they disagree, with why); a selector
+    member's is the selector's output read back (every member starts from it: the selected
+    loop continues, the others are re-initialized where their reset feedback would have them).
 ``retained``
     the retained output of the retained state (``op`` in AUTO/CASCADE, ``manual_op`` in
     MANUAL), when finite and within the output limits.
@@ -48,7 +52,7 @@ from drivers.quality import Quality
 from runtime.block import LoopConfig, Mode
 
 __all__ = ["SOURCES", "StartFacts", "StartPlan", "from_initial", "from_read_back",
-           "from_retained", "from_track", "plan_start", "retained_mode"]
+           "from_retained", "from_track", "plan_start", "retained_mode", "split_read_back"]
 
 
 @dataclass(frozen=True)
@@ -72,6 +76,8 @@ class StartFacts:
     retained: Mapping | None = None
     read_back: Sample | None = None
     track: Sample | None = None
+    #: why a read-back that was read gives no output (a split's outputs disagree), else ""
+    read_back_note: str = ""
 
 
 @dataclass(frozen=True)
@@ -118,7 +124,25 @@ def from_track(facts: StartFacts) -> tuple[float | None, str]:
 
 
 def from_read_back(facts: StartFacts) -> tuple[float | None, str]:
+    if facts.read_back_note:
+        return None, facts.read_back_note
     return _good_within(facts, facts.read_back, "not available")
+
+
+def split_read_back(split, samples: Mapping[str, Sample]) -> tuple[Sample | None, str]:
+    """A split loop's read-back (its loop output, :func:`runtime.split_range.loop_op_of`) from
+    each split output's ``samples``; the first that is missing or not GOOD stands for all;
+    ``(None, why)`` when the outputs disagree."""
+    from runtime.split_range import loop_op_of
+
+    got = [samples.get(e.output) for e in split]
+    for s in got:
+        if s is None or s.quality is not Quality.GOOD:
+            return s, ""
+    op, why = loop_op_of(split, {e.output: s.value for e, s in zip(split, got)})
+    if op is None:
+        return None, why
+    return Sample(op, Quality.GOOD, got[0].reason, got[0].timestamp), ""
 
 
 def _good_within(facts: StartFacts, s: Sample | None, missing: str) -> tuple[float | None, str]:

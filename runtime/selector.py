@@ -30,7 +30,10 @@ tracks the selected output (``block.track_output``, the external-tracking path o
 return to the select is bumpless too. Its own alarms (``bad_pv``, ``fallback``) say why.
 When no member is eligible the output goes to ``safe_output`` (or, without one, holds its
 last value) and the runtime alarm ``selector:NAME`` (high) is active until a member is
-eligible again. Ties keep the loop already selected (no flapping between equal candidates).
+eligible again; while a member's start-up grace holds it (its first PV not yet read, at a
+start) the output holds instead, as a loop holds its own. At a (re)start the output starts at
+the select of the members' starting outputs (:meth:`Selector.start_from`, after
+:mod:`runtime.restart` set them: from the output's read-back, the retained state, ...). Ties keep the loop already selected (no flapping between equal candidates).
 
 Status (:meth:`Selector.status`, the executive's ``selectors``): the kind, output, value,
 the ``selected`` loop (``None`` when none is eligible) and each member's candidate (``None``
@@ -97,6 +100,14 @@ class Selector:
             b.external_reset = True
         image[config.output] = self.value
 
+    def start_from(self) -> None:
+        """A (re)start: the output starts at the select of the members' starting outputs
+        (:mod:`runtime.restart`: each member's ``op`` after ``start_from``), so the first
+        scan continues from it instead of the configured initial value."""
+        ops = [b.op for b in self.blocks]
+        self.value = float(min(ops) if self._low else max(ops))
+        self._image[self.config.output] = self.value
+
     def apply(self, t: float) -> float:
         """After the members executed this scan (scan thread): select, write the output,
         close every member's law sample with it; returns the output (OP units)."""
@@ -118,6 +129,8 @@ class Selector:
             value = best.op
             if alarm in self._alarms.active:
                 self._alarms.set(alarm, False, t)
+        elif any(b.awaiting_pv for b in self.blocks):
+            value = self.value      # a member's start-up grace: hold, as the loop holds its own
         else:
             value = self.config.safe_output if self.config.safe_output is not None else self.value
             if alarm not in self._alarms.active:

@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["SplitOutput", "SplitWriter", "live_op_range", "point_safe_values"]
+__all__ = ["SplitOutput", "SplitWriter", "live_op_range", "loop_op_of", "point_safe_values"]
 
 
 @dataclass(frozen=True)
@@ -101,6 +101,52 @@ def live_op_range(split: tuple[SplitOutput, ...]) -> tuple[float, float]:
     output still moves inside its limits (gaps between the ranges included)."""
     ranges = [s.live_range() for s in split]
     return min(r[0] for r in ranges), max(r[1] for r in ranges)   # type: ignore[index]
+
+
+def loop_op_of(split: tuple[SplitOutput, ...], values: dict[str, float],
+               rel_tol: float = 1e-4) -> tuple[float | None, str]:
+    """The loop output that gives each split entry's output ``values[output]`` (read back
+    from the devices at a restart, :mod:`runtime.restart`), within ``rel_tol`` of each
+    output's ``out_limits`` span (the read-back's resolution); where several do (outputs at
+    the flat ends of their ranges: a gap), the middle of that interval, which gives the same
+    outputs. ``(None, why)`` when no loop output within the combined limits gives them all
+    (an output moved on its own while the runtime was down)."""
+    lo, hi = live_range = live_op_range(split)
+    why = ("the outputs read back (" + ", ".join(f"{e.output} {values[e.output]:.6g}"
+                                                  for e in split)
+           + f") are given by no one loop output in [{live_range[0]:g}, {live_range[1]:g}]")
+    for s in split:
+        v = values[s.output]
+        tol = rel_tol * (s.out_limits[1] - s.out_limits[0])    # type: ignore[index]
+        sign = 1.0 if s.value(hi) >= s.value(lo) else -1.0
+
+        def f(op: float, s=s, sign=sign) -> float:             # non-decreasing in op
+            return sign * s.value(op)
+
+        target = sign * v
+        if f(hi) < target - tol or f(lo) > target + tol:
+            return None, why
+        first = lo if f(lo) >= target - tol else _bisect(f, lo, hi, target - tol, True)
+        last = hi if f(hi) <= target + tol else _bisect(f, lo, hi, target + tol, False)
+        lo, hi = max(lo, first), min(hi, last)
+        if lo > hi:
+            return None, why
+    return 0.5 * (lo + hi), ""
+
+
+def _bisect(f, lo: float, hi: float, level: float, first: bool) -> float:
+    """For non-decreasing ``f``: the first ``op`` in ``[lo, hi]`` with ``f(op) >= level``
+    (``first``), else the last with ``f(op) <= level`` (to 1e-12 of the span)."""
+    a, b = lo, hi
+    for _ in range(100):
+        if b - a <= 1e-12 * max(1.0, hi - lo):
+            break
+        m = 0.5 * (a + b)
+        if (f(m) >= level) if first else (f(m) > level):
+            b = m
+        else:
+            a = m
+    return b if first else a
 
 
 def point_safe_values(op: str | None, split: tuple[SplitOutput, ...],

@@ -306,3 +306,20 @@ def test_an_online_reload_keeps_the_mapped_safe_values_and_the_derived_limits(tm
     assert (outs["cool"].safe_value, outs["heat"].safe_value) == (60.0, 0.0)   # at OP 20
     cfg = rt.blocks["TIC"].config
     assert (cfg.op_low, cfg.op_high, cfg.gap, cfg.safe_output) == (0.0, 100.0, 0.5, 20.0)
+
+
+def test_the_loop_output_of_split_outputs_read_back():
+    """runtime.split_range.loop_op_of (a restart's read-back): on a moving part the exact
+    inverse, in a gap its middle, in an overlap the one output that gives both; outputs no
+    loop output gives are refused with their values."""
+    from runtime.split_range import loop_op_of
+
+    heat_cool = (SplitOutput("cool", (0, 45), (100, 0)), SplitOutput("heat", (55, 100), (0, 100)))
+    assert loop_op_of(heat_cool, {"cool": 0.0, "heat": 100 * 15 / 45})[0] == pytest.approx(70.0)
+    assert loop_op_of(heat_cool, {"cool": 0.0, "heat": 0.0})[0] == pytest.approx(50.0)
+    assert loop_op_of(heat_cool, {"cool": 50.0, "heat": 0.0})[0] == pytest.approx(22.5)
+    op, why = loop_op_of(heat_cool, {"cool": 50.0, "heat": 10.0})
+    assert op is None and why == ("the outputs read back (cool 50, heat 10) are given by no "
+                                  "one loop output in [0, 100]")
+    overlap = (SplitOutput("a", (0, 60), (0, 100)), SplitOutput("b", (40, 100), (0, 100)))
+    assert loop_op_of(overlap, {"a": 100 * 50 / 60, "b": 100 * 10 / 60})[0] == pytest.approx(50.0)

@@ -148,16 +148,34 @@ class Runtime:
         (:meth:`drivers.base.Driver.read_outputs`, open drivers only; one read per driver)
         and the loop's track input (:meth:`~drivers.base.Driver.read_inputs` of its driver,
         one read per driver)."""
-        from runtime.restart import StartFacts
+        from runtime.restart import StartFacts, split_read_back
 
         reads: dict[str, dict] = {}
         inputs: dict[str, dict] = {}
         facts = []
-        for b in self.executive.loops:
-            drv = next((n for n, d in self.drivers.items() if b.op in d.outputs), None)
-            if read_back and drv is not None and drv not in reads:
+        member = {n: sel.config.output for sel in self.executive.selectors.values()
+                  for n in sel.config.loops}
+
+        def read(point: str) -> tuple[str | None, object]:
+            """(driver, the point's read-back sample or None): one read per driver."""
+            drv = next((n for n, d in self.drivers.items() if point in d.outputs), None)
+            if not read_back or drv is None:
+                return drv, None
+            if drv not in reads:
                 d = self.drivers[drv]
                 reads[drv] = d.read_outputs(budget=None) if d.is_open else {}
+            return drv, reads[drv].get(point)
+
+        for b in self.executive.loops:
+            split, note = b.block.config.split, ""
+            if b.op is not None or b.block.name in member:   # its point, or its selector's
+                drv, back = read(b.op if b.op is not None else member[b.block.name])
+            else:                                  # a split loop: the outputs' loop output
+                got = {e.output: read(e.output) for e in split}
+                drv = got[split[0].output][0]
+                back, note = (split_read_back(split, {n: s for n, (_, s) in got.items()
+                                                      if s is not None})
+                              if read_back else (None, ""))
             track = None
             if read_back and b.track is not None:
                 tdrv = next(n for n, d in self.drivers.items() if b.track in d.inputs)
@@ -165,9 +183,9 @@ class Runtime:
                     d = self.drivers[tdrv]
                     inputs[tdrv] = d.read_inputs(budget=None) if d.is_open else {}
                 track = inputs[tdrv].get(b.track)
-            facts.append(StartFacts(b.block.name, b.op or "+".join(b.outputs), drv, b.block.config,
-                                    (retained or {}).get(b.block.name),
-                                    reads.get(drv, {}).get(b.op), track))
+            facts.append(StartFacts(b.block.name, b.op or "+".join(b.outputs)
+                                    or member.get(b.block.name, ""), drv, b.block.config,
+                                    (retained or {}).get(b.block.name), back, track, note))
         return facts
 
     def start_outputs(self) -> list:
@@ -182,6 +200,11 @@ class Runtime:
         for p in plans:
             self.blocks[p.loop].start_from(p.value, p.mode)
             log.info("start: %s", p.describe())
+        for sel in self.executive.selectors.values():
+            sel.start_from()
+            log.info("start: selector %s: output %s starts at %.6g (the %s select of its "
+                     "loops' starting outputs)", sel.name, sel.config.output, sel.value,
+                     sel.config.select)
         return plans
 
     def shutdown(self, planned: bool = True) -> dict[str, list[str]]:
