@@ -33,6 +33,8 @@ __all__ = ["BLOCK_VARIABLES", "GainSchedule", "ScheduleConfig", "ScheduleSet"]
 #: scheduling variables the block itself provides (anything else names an input signal)
 BLOCK_VARIABLES = ("pv", "sp", "op")
 
+_SET_LABELS = tuple(f"SET{i}" for i in range(16))    # trend labels, made once
+
 
 @dataclass(frozen=True)
 class ScheduleSet:
@@ -107,6 +109,15 @@ class GainSchedule:
         self.active = new
         self.switches += i is not None
         return new
+
+    def trend_row(self) -> tuple[float, float, str]:
+        """The trend row's fields of the schedule (:class:`runtime.housekeeping.TrendHook`):
+        ``pv`` the variable at the last selection, ``op`` the active set's index (NaN before
+        the first selection) and ``mode`` ``SET<i>`` (``NONE``)."""
+        i = self.active
+        if i is None:
+            return self.value, math.nan, "NONE"
+        return self.value, float(i), _SET_LABELS[i] if i < len(_SET_LABELS) else f"SET{i}"
 
     def status(self) -> dict:
         """Plain data: variable, its value, the active set (index, ``below``, its model and

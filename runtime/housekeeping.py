@@ -43,7 +43,12 @@ class TrendHook:
     """One :class:`~runtime.trend.TrendRecorder` row per loop execution, and per execution of
     an override selector (:mod:`runtime.selector`) one row under the selector's name: ``op``
     its output, ``mode`` the selected loop's name (``NONE``: none eligible, quality ``BAD``),
-    SP and PV empty (NaN); :meth:`close` flushes and closes the file."""
+    SP and PV empty (NaN). A gain-scheduled loop (:mod:`runtime.gain_schedule`) has, per
+    execution, a second row under ``LOOP:schedule`` (``:`` is in no configured name): ``op``
+    the active set's index, ``mode`` ``SET<i>`` (``NONE`` before the first selection), ``pv``
+    the scheduling variable at the last selection, SP NaN, quality ``BAD`` while a bad
+    scheduling signal holds the set (``schedule_bad``) or none is active. :meth:`close`
+    flushes and closes the file."""
 
     def __init__(self, recorder: TrendRecorder):
         self.recorder = recorder
@@ -62,6 +67,11 @@ class TrendHook:
                 c = b.config
                 rec(t, name, b.sp, b.pv, b.op, b.mode.name, b.pv_quality.name, b.limited,
                     utc=utc, fallback=b.fallback_state, pv_unit=c.pv_unit, op_unit=c.op_unit)
+                if b.schedule is not None:
+                    v, i, label = b.schedule.trend_row()
+                    held = i != i or "schedule_bad" in b.alarms.active
+                    rec(t, f"{name}:schedule", math.nan, v, i, label,
+                        "BAD" if held else "GOOD", False, utc=utc)
         for name, sel in ex.selectors.items():
             n = sel.blocks[0].executions         # it runs with its loops
             if seen.get(("selector", name), 0) != n:

@@ -279,3 +279,27 @@ def test_the_active_set_is_in_the_status_of_the_control_socket(tmp_path):
         st = json.loads(smcrt("status", "--json").stdout)["loops"]["TIC1S"]
         assert st["schedule"]["active"] == 2 and st["schedule"]["switches"] == 1
         assert st["model"]["gain"] == 0.192
+
+
+def test_the_trend_shows_the_active_set(capsys, tmp_path):
+    """The example's trend (smcrt sim --out): per execution of TIC1S a row TIC1S:schedule,
+    ``mode`` SET<i> and ``op`` i of the set in service, ``pv`` the variable (its SP); the
+    sets follow the SP steps 40 -> 36 -> 56 -> 44 (sets 0, 0, 2, 1): two switches, at the
+    steps to 56 and to 44; the fixed loop has no such row."""
+    from runtime.trend import read_trend
+
+    out = tmp_path / "t.csv"
+    rc, _, err = run_inprocess(capsys, "sim", str(EXAMPLES / "gain-schedule.yaml"),
+                               "--out", str(out))
+    assert rc == 0, err
+    tr = read_trend(out)
+    assert "TIC1F:schedule" not in tr
+    row, loop = tr["TIC1S:schedule"], tr["TIC1S"]
+    assert row["t"] == loop["t"]                          # one row per execution
+    assert row["pv"] == loop["sp"]                        # the variable: the working SP
+    at = {t: (m, op) for t, m, op in zip(row["t"], row["mode"], row["op"])}
+    assert at[40.0] == ("SET0", 0.0) and at[700.0] == ("SET0", 0.0)
+    assert at[1500.0] == ("SET2", 2.0) and at[2300.0] == ("SET1", 1.0)
+    assert set(row["quality"]) == {"GOOD"} and all(x != x for x in row["sp"])
+    switches = [t for t, a, b in zip(row["t"][1:], row["mode"], row["mode"][1:]) if a != b]
+    assert len(switches) == 2 and 800.0 <= switches[0] < 805.0 and 1600.0 <= switches[1] < 1605.0
