@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from runtime.alarms import AlarmEvent
 from runtime.feedforward import FeedforwardConfig, LeadLag
@@ -49,7 +49,7 @@ from runtime.ratio import RatioConfig
 
 log = logging.getLogger("runtime.online")
 
-__all__ = ["FunctionChange", "prepare"]
+__all__ = ["FunctionChange", "keep_wiring", "prepare"]
 
 
 @dataclass
@@ -74,6 +74,24 @@ class FunctionChange:
         if self.schedule is not None:
             notes += _swap_schedule(block, self.schedule, now)
         return notes
+
+
+def keep_wiring(running, new):
+    """``new`` (a LoopConfig) with what only a restart changes taken from ``running``: a
+    function added or removed, a function's input (feedforward, ratio station) or variable
+    (gain schedule), and the split outputs (with the OP limits they give). So a
+    ``--partial`` reload leaves those as they run (they are listed in ``restart_pending``)
+    and applies the rest; a reload without ``--partial`` was refused before this."""
+    keep = {}
+    for key, wire in (("ff", "input"), ("ratio", "input"), ("schedule", "variable")):
+        a, b = getattr(running, key), getattr(new, key)
+        if (a is None) != (b is None):
+            keep[key] = a                   # added or removed: as it runs
+        elif a is not None and getattr(a, wire) != getattr(b, wire):
+            keep[key] = replace(b, **{wire: getattr(a, wire)})    # its other settings new
+    if new.split != running.split:
+        keep.update(split=running.split, op_low=running.op_low, op_high=running.op_high)
+    return replace(new, **keep) if keep else new
 
 
 def _restart_needed(loop: str, what: str) -> ValueError:

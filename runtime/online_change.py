@@ -415,6 +415,7 @@ def prepare(rt, new, changes: list[Change]) -> Plan:
         facts = _point_facts(drivers, old_spec.schema.pv, old_spec.schema.op)
         cfg = replace(cfg, pv_unit=facts.get("pv_unit", ""), op_unit=facts.get("op_unit", ""),
                       pv_range=facts.get("pv_range"))
+        cfg = function_change.keep_wiring(block.config, cfg)   # and its functions' wiring
         if cfg != block.config:
             plan.loops[name] = cfg
             fc = function_change.prepare(block, cfg)

@@ -152,3 +152,48 @@ def test_apply_of_a_tune_ff_fragment_puts_it_in_service(ls, tmp_path):
     ans = ls.apply(prop)
     assert not ans["ok"] and "the file was not written" in ans["message"]
     assert [c["path"] for c in ans["restart"]] == ["loops.TIC1.ff.input"]
+
+
+def test_partial_applies_the_gain_and_keeps_the_input_for_a_restart(ls, tmp_path):
+    """``--partial`` with the input and the gain changed: the loop keeps its running input
+    (listed in restart_pending) and takes the new gain bumplessly; the other settings too."""
+    ls.run(200.0)
+    b = ls.rt.blocks["TIC1"]
+    text = edit(FF, ff="ff: {input: y, gain: -1.0}", op_high="op_high: 90.0")
+    ans = ls.reload(write(tmp_path, text, "b.yaml"), partial=True)
+    assert ans["ok"] and ans["applied"], ans
+    assert [c["path"] for c in ans["restart_pending"]] == ["loops.TIC1.ff.input"]
+    assert b.config.ff.input == "d" and b.config.ff.gain == -1.0 and b._ff.gain == -1.0
+    assert b.config.op_high == 90.0
+    ls.run(2.0)
+    t, op = ls.ops("TIC1")
+    i = t.index(ans["scan_time"])
+    assert abs(op[i] - op[i - 1]) <= 1e-6 and b.ff_term == pytest.approx(-10.0)
+
+
+def test_partial_keeps_a_split_as_it_runs(tmp_path):
+    """A split changed under ``--partial`` stays as the scan plan wired it (with its OP
+    limits): the block's configuration never mixes a new split with the old outputs."""
+    from runtime.split_range import SplitOutput
+
+    text = FF.replace("    op: u\n", "    split:\n      - {output: u, op_range: [0, 50], "
+                                     "out_range: [0, 100]}\n      - {output: u2, op_range: "
+                                     "[50, 100], out_range: [0, 100]}\n")
+    text = text.replace("    op_low: 0.0\n    op_high: 100.0\n", "")
+    text = text.replace('outputs: [{name: u, unit: "%"}]',
+                        'outputs: [{name: u, unit: "%"}, {name: u2, unit: "%"}]').replace(
+        "load_sensor: d}\n", "load_sensor: d}\n      - {plant: {name: foptd, gain: 1.0, tau: "
+                             "5.0}, actuator: u2, sensor: y2}\n")
+    s = Lockstep(write(tmp_path, text))
+    try:
+        s.run(5.0)
+        b = s.rt.blocks["TIC1"]
+        new = text.replace("op_range: [0, 50]", "op_range: [0, 40]").replace(
+            "ff: {input: d, gain: -0.5}", "ff: {input: d, gain: -0.8}")
+        ans = s.reload(write(tmp_path, new, "b.yaml"), partial=True)
+        assert ans["applied"], ans
+        assert [c["path"] for c in ans["restart_pending"]] == ["loops.TIC1.split"]
+        assert b.config.split[0] == SplitOutput("u", (0.0, 50.0), (0.0, 100.0))
+        assert (b.config.op_low, b.config.op_high) == (0.0, 100.0) and b.config.ff.gain == -0.8
+    finally:
+        s.close()
