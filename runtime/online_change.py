@@ -652,7 +652,8 @@ class Reloader:
             return ans
         ans["backup"] = str(bak)
         res = self._reload(target, False, False, source)
-        ans.update({k: res[k] for k in ("ok", "applied", "changes", "restart", "issues")})
+        ans.update({k: res[k] for k in ("ok", "applied", "changes", "restart", "issues",
+                                        "scan_time") if k in res})
         if res["ok"]:
             ans["message"] = f"{res['message']}; {target} written (previous in {bak})"
             return ans
