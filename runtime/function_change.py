@@ -49,7 +49,7 @@ from runtime.ratio import RatioConfig
 
 log = logging.getLogger("runtime.online")
 
-__all__ = ["FunctionChange", "keep_wiring", "prepare"]
+__all__ = ["FunctionChange", "keep_wiring", "prepare", "scheduled_set_in_service"]
 
 
 @dataclass
@@ -92,6 +92,17 @@ def keep_wiring(running, new):
     if new.split != running.split:
         keep.update(split=running.split, op_low=running.op_low, op_high=running.op_high)
     return replace(new, **keep) if keep else new
+
+
+def scheduled_set_in_service(block) -> str:
+    """Why a reloaded loop-level law must not go in service in ``block`` (``""``: it may): a
+    gain schedule with a set selected runs that set's law, and the loop's own model and
+    tuning are the law before the first selection (:mod:`runtime.gain_schedule`)."""
+    gs = block.schedule
+    if gs is None or gs.active is None:
+        return ""
+    return (f"{block.name}: gain-scheduled, set {gs.active} in service: the loop's model and "
+            f"tuning apply before the schedule's first selection (set {gs.active} kept)")
 
 
 def _restart_needed(loop: str, what: str) -> ValueError:

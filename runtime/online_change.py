@@ -309,6 +309,7 @@ class Plan:
     def apply(self, ex, source: str) -> tuple[bool, str]:
         """Apply every prepared change (scan thread, at the start of a scan). Nothing here
         can be refused: what could fail was built by :func:`prepare`."""
+        from runtime import function_change
         t = self.t = ex.k * ex.period_ns / 1e9
         blocks = self.rt.blocks
         notes = []
@@ -316,7 +317,11 @@ class Plan:
             notes += blocks[name].reconfigure(cfg)
         for name, (spec, law) in self.laws.items():
             b = blocks[name]
-            b.install_law(spec, law)
+            held = function_change.scheduled_set_in_service(b)
+            if held:
+                notes.append(held)
+            else:
+                b.install_law(spec, law)
             b.configured_law = spec         # the retained fingerprint follows the file
         for name, fc in self.functions.items():
             notes += fc.apply(blocks[name], t)

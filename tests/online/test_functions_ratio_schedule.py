@@ -223,3 +223,26 @@ def test_bad_boundaries_are_refused_at_their_key(tmp_path):
         assert s.rt.blocks["TIC1S"].schedule.config.bounds == [42.0, 50.0]
     finally:
         s.close()
+
+
+def test_a_loop_model_reload_keeps_the_scheduled_set_in_service(tmp_path):
+    """The loop-level model of a scheduled loop is its law before the first selection: a
+    reload of it while a set is in service keeps that set's law (with a note), and becomes
+    the configured law (the retained fingerprint)."""
+    s = _run(tmp_path, SCHEDULE)
+    try:
+        s.run(100.0)
+        b = s.rt.blocks["TIC1S"]
+        law = b.law
+        assert b.schedule.active == 0 and law is b.schedule.laws[0]
+        text = SCHEDULE.replace("    model: {kind: foptd, gain: 0.192, tau: 20.0, dead_time: 20.0}",
+                                "    model: {kind: foptd, gain: 0.3, tau: 20.0, dead_time: 20.0}",
+                                1)
+        ans = s.reload(write(tmp_path, text, "b.yaml"))
+        assert ans["applied"] and [c["path"] for c in ans["changes"]] == [
+            "loops.TIC1S.model.gain", "loops.TIC1S.tuning.kd"]        # tuning: auto
+        assert "TIC1S: gain-scheduled, set 0 in service" in ans["message"]
+        assert b.law is law and b.law_spec.model.gain == 0.5333
+        assert b.configured_law.model.gain == 0.3
+    finally:
+        s.close()
