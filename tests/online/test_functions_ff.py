@@ -197,3 +197,24 @@ def test_partial_keeps_a_split_as_it_runs(tmp_path):
         assert (b.config.op_low, b.config.op_high) == (0.0, 100.0) and b.config.ff.gain == -0.8
     finally:
         s.close()
+
+
+def test_inside_the_control_gap_a_feedforward_change_does_not_step_the_output(tmp_path):
+    """In the gap the law's share is held and only the term's change is applied: the new
+    term counts from its own steady state, so the change itself moves nothing."""
+    s = Lockstep(write(tmp_path, FF.replace("    ff: {input: d, gain: -0.5}\n",
+                                            "    ff: {input: d, gain: -0.5}\n    gap: 5.0\n")))
+    try:
+        s.run(200.0)
+        b = s.rt.blocks["TIC1"]
+        assert b.in_gap
+        ans = s.reload(write(tmp_path, edit(FF, ff=NEW_FF).replace(
+            "    ff: {input", "    gap: 5.0\n    ff: {input"), "b.yaml"))
+        assert ans["applied"], ans
+        s.run(5.0)
+        t, op = s.ops("TIC1")
+        i = t.index(ans["scan_time"])
+        assert b.in_gap and b.ff_term == pytest.approx(-10.0)
+        assert max(abs(op[k] - op[k - 1]) for k in range(i, len(op))) == 0.0
+    finally:
+        s.close()
