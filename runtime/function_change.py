@@ -43,7 +43,7 @@ import math
 from dataclasses import dataclass, replace
 
 from runtime.alarms import AlarmEvent
-from runtime.feedforward import FeedforwardConfig, LeadLag
+from runtime.feedforward import LeadLag
 from runtime.gain_schedule import GainSchedule
 from runtime.ratio import RatioConfig
 
@@ -54,12 +54,11 @@ __all__ = ["FunctionChange", "keep_wiring", "prepare", "scheduled_set_in_service
 
 @dataclass
 class FunctionChange:
-    """What :func:`prepare` built for one loop: ``ff`` the new filter (with its config),
-    ``ratio`` the new ratio station's config, ``schedule`` the new gain schedule (``None``:
-    that function unchanged)."""
+    """What :func:`prepare` built for one loop: ``ff`` the new filter, ``ratio`` the new ratio
+    station's config, ``schedule`` the new gain schedule (``None``: that function unchanged)."""
 
     loop: str
-    ff: tuple[FeedforwardConfig, LeadLag] | None = None
+    ff: LeadLag | None = None
     ratio: RatioConfig | None = None
     schedule: GainSchedule | None = None
 
@@ -68,7 +67,7 @@ class FunctionChange:
         returns the notes (values clamped, sets switched) for the reload's answer."""
         notes: list[str] = []
         if self.ff is not None:
-            _swap_feedforward(block, self.ff[1])
+            _swap_feedforward(block, self.ff)
         if self.ratio is not None:
             notes += _swap_ratio(block, self.ratio, now)
         if self.schedule is not None:
@@ -120,7 +119,7 @@ def prepare(block, new) -> FunctionChange | None:
             raise _restart_needed(name, "feedforward added or removed")
         if new.ff.input != old.ff.input:
             raise _restart_needed(name, "the feedforward input is wired when the loop is built")
-        fc.ff = (new.ff, LeadLag(new.ff, block.period))
+        fc.ff = LeadLag(new.ff, block.period)
     if new.ratio != old.ratio:
         if old.ratio is None or new.ratio is None:
             raise _restart_needed(name, "ratio station added or removed")
