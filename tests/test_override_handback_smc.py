@@ -22,7 +22,15 @@ TS = 0.25
 
 
 def _example(tmp_path, law: str, edits=()):
-    """The override example with ``law`` as both loops' law and ``edits`` (old, new) applied."""
+    """The override example's rows with ``law`` as both loops' law and ``edits`` (old, new)
+    applied (:func:`example_runtime`)."""
+    return example_runtime(tmp_path, law, edits)[1]
+
+
+def example_runtime(tmp_path, law: str, edits=()):
+    """The override example with ``law`` as both loops' law and ``edits`` (old, new) applied,
+    run to 600 s: ``(runtime, rows)`` (rows as ``test_override._run_example``'s; running the
+    runtime's executive further appends to them)."""
     text = (EXAMPLES / "override.yaml").read_text().replace("law: imc", f"law: {law}")
     for old, new in edits:
         assert old in text, old
@@ -31,7 +39,7 @@ def _example(tmp_path, law: str, edits=()):
                         f"scenario: {EXAMPLES / 'override.scenario.yaml'}")
     path = tmp_path / f"override-{law}.yaml"
     path.write_text(text)
-    return _run_example(path)[1]
+    return _run_example(path)
 
 
 def _bumps(rows):
