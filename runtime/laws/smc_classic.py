@@ -57,7 +57,10 @@ the limitation above: choose ``KD`` above the largest load to reject.
 Operating point (``initialize(sp, pv, u)``): the law is written in deviation variables, so a
 loop entering automatic at ``(pv, u)`` in absolute units takes that point as its operating
 point, ``u_op = u - pv/K``, added to ``U_C`` until ``reset``; the integral then only has to
-carry deviations from it, which the boundary layer can express.
+carry deviations from it, which the boundary layer can express. An error at the transfer with
+``|c_e e| >= KD`` cannot be expressed. The base's transfer bias carries it and ramps out, so
+the output moves afterwards. ``u_op`` taking it would make the error a permanent offset
+(docs/baselines-smc-mm99.md, 'Re-initialized with an error').
 """
 
 from __future__ import annotations

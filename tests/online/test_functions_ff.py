@@ -91,7 +91,8 @@ INTEGRATING = ("{name: ifoptd, gain: 1.0, tau: 1.28, dead_time: 20.64}",
 def test_every_law_takes_a_feedforward_change_without_a_bump(tmp_path, law):
     """The first output after the change is the one before (within the loop's own move at
     rest); what follows is the law's own return from its re-initialization (classical SMC's
-    operating-point bias decays: about 0.25 % of OP per scan here, as on any engagement)."""
+    transfer bias ramps out: about 0.25 % of OP per scan here, as on any engagement with an
+    error its boundary layer cannot carry; tests/test_smc_classic_engagement.py)."""
     from runtime.laws import law_class
 
     text, settle = edit(FF, law=f"law: {law}"), 60.0
