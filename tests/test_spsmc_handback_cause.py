@@ -72,8 +72,8 @@ def test_any_perturbation_of_the_loop_alone_ends_in_the_same_limit_cycle(pulse):
 def test_the_sliding_term_on_the_self_regulating_plant_is_what_destabilizes():
     """The same pulse (1e-2 %): with ``KD = 0`` the loop decays (below 1e-9 from 300 s,
     measured 6e-15); with KD halved the cycle is a third (+-0.63 m3/h, steps 4.6 %); with
-    ``tau_d = 0`` it is small (+-0.048 at 600 s: the +-0.05 band of
-    test_override_handback_smc's proportional filter). On the integrating plant the law was
+    ``tau_d = 0`` it is small (+-0.048 m3/h from 420 s; with it the example's flow ends
+    within 0.05 of its SP, test_override_handback_smc). On the integrating plant the law was
     designed for (IFOPTD 0.25, 1 s, 1 s), eq 35's tuning decays (below 1e-9 from 120 s)."""
     lo, hi, _ = _swing(*_loop_alone(1e-2, kd=0.0), after=300.0)
     assert max(-lo, hi) < 1e-9
