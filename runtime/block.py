@@ -5,7 +5,9 @@ Per execution (every ``period`` seconds, called by the scan executive)::
     PV in (value, quality) -> quality screen -> PV filter
     set point: operator / cascade source / PV tracking -> limits -> ramp
     mode: MANUAL (operator output) | AUTO (law) | CASCADE (law, SP from another signal)
-    output: rate limit -> high/low limits -> law.track(applied)  (anti-windup, every mode)
+    output: rate limit -> high/low limits -> law.track(applied)  (anti-windup, every mode;
+            a sample whose applied share equals the law's request stays open: the next
+            update closes it, one law call per unlimited sample)
     alarms: PV high/low, deviation, bad PV, output limited, watchdog
 
 Conventions: all values in engineering units; time in seconds; the output ``op`` is in the
@@ -500,7 +502,9 @@ class LoopBlock:
     def install_law(self, spec: LawSpec, law: ControlLaw) -> None:
         """Put ``law`` (built from ``spec`` at this block's period, e.g. outside the scan)
         in service, bumpless: initialized from the current output at the next automatic
-        execution."""
+        execution. The outgoing law's open sample is closed first (a gain schedule puts it
+        back in service later)."""
+        self.law.close()
         self.law_spec = spec
         self.law = law
         self._needs_init = True
@@ -671,6 +675,7 @@ class LoopBlock:
         op_prev = self.op
         in_gap = False
         limited = False
+        u_law = None        # the law's request this execution (None: no update ran)
         fallback = self.fallback
         if self.track_output is not None and not self.watchdog_tripped:
             t = self.track_output       # another controller drives the element: follow it
@@ -698,7 +703,7 @@ class LoopBlock:
             if self._needs_init:
                 law.initialize(self.sp, self.pv, op_prev if ff is None else op_prev - term)
                 self._needs_init = False
-            u = law.update(self.sp, self.pv)
+            u = u_law = law.update(self.sp, self.pv)
             if ff is not None:
                 u += term
             if u - u != 0.0:
@@ -723,7 +728,11 @@ class LoopBlock:
         if op - op != 0.0:       # defensive: never a non-finite output
             op = op_prev if op_prev - op_prev == 0.0 else (c.safe_output or 0.0)
         if not self.external_reset:
-            self.law.track(op if ff is None else op - term)   # the law's share of what was applied
+            share = op if ff is None else op - term     # the law's share of what was applied
+            if share != u_law:      # limited, a law fault, or no update ran: track closes it
+                if u_law is None:
+                    self.law.close()    # the last execution's sample, left open as requested
+                self.law.track(share)
         self._term_prev = term
         self.in_gap = in_gap
         self.op = op

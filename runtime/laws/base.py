@@ -12,7 +12,10 @@ once per sample::
 *applied* output, so nothing winds up while the output is held at a limit or in manual. A sample
 may also be closed by ``track`` alone (manual mode: no ``update``). If ``update`` is called again
 without a ``track`` in between, the previous sample is closed with the requested output, so a
-law used on its own (tests, simulations without limits) needs no ``track`` calls at all.
+law used on its own (tests, simulations without limits) needs no ``track`` calls at all, and a
+caller may track only the samples whose applied output differs from the request (the loop
+block does): :meth:`ControlLaw.close` closes a sample left open with its request, for a caller
+that tracks a sample without ``update`` next or puts the law out of service.
 
 ``initialize(sp, pv, u)`` sets every internal state so that the next ``update(sp, pv)`` returns
 ``u`` (bumpless transfer from manual, or after a tuning change). Laws set their model states to
@@ -237,7 +240,10 @@ class ControlLaw(ABC):
         self._open = False
 
     def initialize(self, sp: float, pv: float, u: float) -> None:
-        """Set all states so that the next ``update(sp, pv)`` returns ``u`` (bumpless)."""
+        """Set all states so that the next ``update(sp, pv)`` returns ``u`` (bumpless); a
+        sample still open is closed first, with its requested output (:meth:`close`)."""
+        if self._open:
+            self._close_requested()
         u = float(u)
         self._bias = 0.0
         u_next = self._initialize(float(sp), float(pv), u)
@@ -245,6 +251,14 @@ class ControlLaw(ABC):
         self._bias = residual if abs(residual) > 1e-12 * max(1.0, abs(u)) else 0.0
         self._open = False
         self._u_requested = u
+
+    def close(self) -> None:
+        """Close the sample ``update`` left open with the output it requested (nothing when no
+        sample is open): what the next ``update`` would do first. For a caller that closes
+        samples with ``track`` only when the applied output differs from the request (the loop
+        block), before it tracks a sample without ``update`` or puts the law out of service."""
+        if self._open:
+            self._close_requested()
 
     def reset(self) -> None:
         """All states to zero: the law's rest state (deviation variables)."""
