@@ -1,10 +1,17 @@
 """Cost of one control-law sample against simple-pid's call, in the same process.
 
-For each law: the time of one ``update(sp, pv)`` followed by ``track(u)`` (what the runtime
-does every scan; a law's models advance in one or the other), divided by the time of one
-``simple_pid.PID.__call__(pv, dt)`` measured in the same run. Reported as ratios (the figure
-that transfers between machines) and nanoseconds (which do not). Goals (issue 17): every
-law <= 1.0x, the PID <= 0.5x.
+For each law, two figures, each divided by the time of one ``simple_pid.PID.__call__(pv, dt)``
+measured in the same run:
+
+* ``update`` (the goal's figure): one ``update(sp, pv)`` alone, which also closes the last
+  sample with its request: what the loop block does per sample whose output is not limited
+  (it calls ``track`` only when the law's share of the applied output differs from the
+  request, or no ``update`` ran: ``runtime/block.py``);
+* ``update_track``: ``update(sp, pv)`` then ``track(u)``, the sample closed by ``track`` (what
+  the block does per limited sample, without the back-calculation of a differing output).
+
+Reported as ratios (the figure that transfers between machines) and nanoseconds (which do
+not). Goals (issue 17): every law <= 1.0x, the PID <= 0.5x.
 
 Method: each candidate runs a closed loop against a cheap first-order plant (so the law sees
 changing inputs, not a constant that a branch predictor would love), in ``--rounds`` rounds
@@ -14,9 +21,9 @@ samples, about 15 ms each) rather than a few long ones: on a loaded machine a 10
 rarely escapes a preemption, a 15 ms one often does. The plant's own cost is measured the
 same way and subtracted from every figure.
 
-The figure of a law includes the base class's ``update``/``track`` protocol (two calls from the
-loop, two into the law, the open-sample and transfer-bias bookkeeping); it is measured on its
-own as ``protocol``, a law that computes only ``sp - pv``: the floor under every law.
+The figures of a law include the base class's protocol (the calls from the loop and into the
+law, the open-sample and transfer-bias bookkeeping); it is measured on its own as
+``protocol``, a law that computes only ``sp - pv``: the floor under every law.
 
     python bench/laws.py [--samples N] [--rounds R] [--json]
 """
@@ -107,7 +114,18 @@ def _loop_simple_pid(n: int) -> float:
     return (time.perf_counter_ns() - t0) / n
 
 
-def _loop_law(law, n: int) -> float:
+def _loop_law_update(law, n: int) -> float:
+    a, b = math.exp(-TS / 1.3), 1.0 - math.exp(-TS / 1.3)
+    update = law.update
+    y = 0.0
+    t0 = time.perf_counter_ns()
+    for _ in range(n):
+        u = update(1.0, y)
+        y = a * y + b * u
+    return (time.perf_counter_ns() - t0) / n
+
+
+def _loop_law_update_track(law, n: int) -> float:
     a, b = math.exp(-TS / 1.3), 1.0 - math.exp(-TS / 1.3)
     update, track = law.update, law.track
     y = 0.0
@@ -129,6 +147,7 @@ def run(samples: int, rounds: int) -> dict:
             skipped[name] = f"{type(exc).__name__}: {exc}"
     laws["protocol"] = _Protocol(_model("foptd"), TS)
     best = {name: math.inf for name in ["plant", "simple_pid", *laws]}
+    best_track = dict.fromkeys(laws, math.inf)
     gc.disable()
     try:
         for _ in range(rounds):
@@ -136,16 +155,20 @@ def run(samples: int, rounds: int) -> dict:
             best["simple_pid"] = min(best["simple_pid"], _loop_simple_pid(samples))
             for name, law in laws.items():
                 law.reset()
-                best[name] = min(best[name], _loop_law(law, samples))
+                best[name] = min(best[name], _loop_law_update(law, samples))
+                law.reset()
+                best_track[name] = min(best_track[name], _loop_law_update_track(law, samples))
     finally:
         gc.enable()
     plant = best["plant"]
     base = best["simple_pid"] - plant
-    results = {
-        name: {"ns_per_sample": round(best[name] - plant, 1),
-               "ratio_to_simple_pid": round((best[name] - plant) / base, 3)}
-        for name in laws
-    }
+
+    def figure(ns: float) -> dict:
+        return {"ns_per_sample": round(ns - plant, 1),
+                "ratio_to_simple_pid": round((ns - plant) / base, 3)}
+
+    results = {name: {**figure(best[name]), "update_track": figure(best_track[name])}
+               for name in laws}
     protocol = results.pop("protocol")
     goals = {name: (0.5 if name == "pid" else 1.0) for name in CASES}
     return {
@@ -176,14 +199,21 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print(f"simple-pid call: {r['simple_pid_ns_per_call']:.0f} ns "
           f"(Python {r['python']}, {r['machine']}, best of {r['rounds']} x {r['samples_per_round']})")
-    print(f"{'law':<10} {'ns/sample':>10} {'x simple-pid':>13}  goal")
+    print("update: a sample the block does not limit (update alone, the last sample's close "
+          "included); update+track: a limited one")
+    print(f"{'law':<10} {'ns/sample':>10} {'x simple-pid':>13}  {'goal':<16} "
+          f"{'update+track ns':>15} {'x simple-pid':>13}")
+
+    def row(name: str, v: dict, goal: str) -> None:
+        t = v["update_track"]
+        print(f"{name:<10} {v['ns_per_sample']:>10.0f} {v['ratio_to_simple_pid']:>13.2f}  "
+              f"{goal:<16} {t['ns_per_sample']:>15.0f} {t['ratio_to_simple_pid']:>13.2f}")
+
     for name, v in r["laws"].items():
         g = r["goals"].get(name)
-        goal = "" if g is None else f"<= {g['max_ratio']:.1f}x {'met' if g['met'] else 'NOT met'}"
-        print(f"{name:<10} {v['ns_per_sample']:>10.0f} {v['ratio_to_simple_pid']:>13.2f}  {goal}")
-    v = r["protocol"]
-    print(f"{'protocol':<10} {v['ns_per_sample']:>10.0f} {v['ratio_to_simple_pid']:>13.2f}  "
-          "(update + track of a law computing sp - pv: in every figure above)")
+        row(name, v, "" if g is None else
+            f"<= {g['max_ratio']:.1f}x {'met' if g['met'] else 'NOT met'}")
+    row("protocol", r["protocol"], "(sp - pv only)")
     for name, why in r["skipped"].items():
         print(f"{name:<10} skipped: {why}")
     return 0

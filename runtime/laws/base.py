@@ -219,13 +219,16 @@ class ControlLaw(ABC):
         adds any operating-point bias). ``sp`` and ``pv`` must be finite: the loop block screens
         bad signals before they reach a law.
         """
-        if self._open:
-            self._close_requested()
+        if self._open:          # _close_requested inline (one call less per sample); stays open
+            self._advance(self._u_requested)
+            if self._bias != 0.0:
+                self._decay_bias()
+        else:
+            self._open = True
         u = self._compute(sp, pv)
         if self._bias != 0.0:
             u += self._bias
         self._u_requested = u
-        self._open = True
         return u
 
     def track(self, u_applied: float) -> None:
