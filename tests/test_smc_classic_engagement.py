@@ -111,7 +111,8 @@ def test_after_a_feedforward_change_the_ramp_out_takes_the_loop_to_its_set_point
     """The feedforward example with classical SMC: the load (10 %) exceeds KD, so before the
     change PV holds 53.27 with SP 50 (the law's documented limitation). The new feedforward
     (gain -1) cancels the load; at the change the first output is the one before, the bias is
-    4.01 (3.85 after the scan's decay), and the output then moves at most 0.254 % a scan
+    4.01 (it decays as each sample closes: the scan's own sample is still open, as the block
+    leaves an unlimited sample), and the output then moves at most 0.254 % a scan
     (measured). It is the law acting on the error its boundary layer could not remove:
     PV at the SP 50 within 0.01 by 150 s after the change."""
     s = Lockstep(write(tmp_path, edit(FF, law="law: smc")))
@@ -121,7 +122,7 @@ def test_after_a_feedforward_change_the_ramp_out_takes_the_loop_to_its_set_point
         assert b.pv == pytest.approx(53.27, abs=0.01)
         ans = s.reload(write(tmp_path, edit(edit(FF, law="law: smc"), ff=NEW_FF), "b.yaml"))
         assert ans["applied"], ans
-        assert b.law.transfer_bias == pytest.approx(3.854, abs=0.01)
+        assert b.law.transfer_bias == pytest.approx(4.011, abs=0.01)
         s.run(150.0)
         t, op = s.ops("TIC1")
         i = t.index(ans["scan_time"])
