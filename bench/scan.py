@@ -184,7 +184,7 @@ def build(n_loops: int, period: float, clock, plant: str = "sim_plant"):
     timed = TimedDevice(device)
     drv = SimDriver(timed, [AnalogInput(f"y{i}") for i in range(n_loops)],
                     [AnalogOutput(f"u{i}", safe_value=0.0) for i in range(n_loops)],
-                    clock=lambda: clock.now_ns() / 1e9)
+                    clock=clock.now_s)
     drv.open()
     loops = []
     for i in range(n_loops):

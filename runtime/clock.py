@@ -42,6 +42,11 @@ class Clock(ABC):
     @abstractmethod
     def sleep_until(self, deadline_ns: int) -> None: ...
 
+    def now_s(self) -> float:
+        """:meth:`now_ns` in seconds (``now_ns() / 1e9``, the same float): the drivers' clock,
+        one call per read or write."""
+        return self.now_ns() / 1e9
+
     #: wall time (ns) for measuring execution, the real one even under a virtual clock
     #: (``time.perf_counter_ns`` itself: no Python frame per call)
     wall_ns = staticmethod(time.perf_counter_ns)
@@ -53,6 +58,9 @@ class RealTimeClock(Clock):
 
     def now_ns(self) -> int:
         return time.monotonic_ns()
+
+    def now_s(self) -> float:
+        return time.monotonic_ns() / 1e9
 
     def sleep_until(self, deadline_ns: int) -> None:
         remaining = deadline_ns - time.monotonic_ns()
@@ -68,18 +76,25 @@ class VirtualClock(Clock):
     virtual = True
 
     def __init__(self, start_ns: int = 0):
-        self._now = int(start_ns)
+        self._set(int(start_ns))
+
+    def _set(self, now_ns: int) -> None:
+        self._now = now_ns
+        self._now_s = now_ns / 1e9      # computed once per change, read by every driver call
 
     def now_ns(self) -> int:
         return self._now
 
+    def now_s(self) -> float:
+        return self._now_s
+
     def sleep_until(self, deadline_ns: int) -> None:
         if deadline_ns > self._now:
-            self._now = int(deadline_ns)
+            self._set(int(deadline_ns))
 
     def advance(self, ns: int) -> None:
         """Let virtual time pass inside a scan (tests: a block that 'takes' time)."""
-        self._now += int(ns)
+        self._set(self._now + int(ns))
 
 
 @dataclass(frozen=True)

@@ -414,3 +414,23 @@ def test_drivers_with_a_service_of_their_own_are_serviced_every_scan():
     ex.run(scans=7, open_drivers=False, report=False)
     assert Serviced.calls == 7 and len(patched) == 7
     assert ex._serviced == [drv, r.driver]
+
+
+def test_now_s_is_now_ns_in_seconds_on_both_clocks():
+    """The drivers' clock (``now_s``) is the same float as ``now_ns() / 1e9``: the virtual
+    clock's after every jump (its cached value follows ``sleep_until`` and ``advance``), the
+    real-time clock's within the time between two reads."""
+    c = VirtualClock(start_ns=7)
+    assert c.now_s() == 7 / 1e9
+    for step in (100_000_000, 1, 333_333_333, 999_999_999_999):
+        c.sleep_until(c.now_ns() + step)
+        assert c.now_s() == c.now_ns() / 1e9
+        c.advance(step // 3)
+        assert c.now_s() == c.now_ns() / 1e9
+    c.sleep_until(0)                    # in the past: no jump back
+    assert c.now_s() == c.now_ns() / 1e9 > 0
+    rt = RealTimeClock()
+    a = rt.now_ns() / 1e9
+    s = rt.now_s()
+    b = rt.now_ns() / 1e9
+    assert a <= s <= b

@@ -338,9 +338,7 @@ def build(config: Config, *, clock: Clock | None = None, trend_path: str | Path 
     schema = config.schema
     period = schema.scan.period
 
-    def drv_clock() -> float:
-        return clock.now_ns() / 1e9
-
+    drv_clock = clock.now_s
     safe = {}
     for s in config.loops.values():     # a split loop's safe output, mapped to each output
         safe.update(point_safe_values(s.schema.op, _split_of(s.schema), s.schema.safe_output))

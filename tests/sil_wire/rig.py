@@ -102,7 +102,7 @@ def runtime(make_driver: Callable[[Callable[[], float]], Driver], law: LawSpec =
     driver that ``make_driver(clock)`` builds; the trend rows are those of
     :func:`tests.sil.rig`."""
     clock = clock or VirtualClock()
-    driver = make_driver(lambda: clock.now_ns() / 1e9)
+    driver = make_driver(clock.now_s)
     if open_driver:
         driver.open()
     block = LoopBlock(config or loop_config(), law, period)
