@@ -22,18 +22,15 @@ class FaultyDevice:
     def __init__(self, device):
         self.device = device
         self.override: dict[str, float | None] = {}
-
-    def advance_to(self, t):
-        self.device.advance_to(t)
+        # passed through as the device's own bound methods (no wrapper frame per scan)
+        self.advance_to = device.advance_to
+        self.write = device.write
 
     def read(self, names):
         v = self.device.read(names)
         if self.override:
             v.update({k: o for k, o in self.override.items() if k in v})
         return v
-
-    def write(self, values):
-        self.device.write(values)
 
 
 @dataclass
@@ -58,7 +55,7 @@ def rig(config: LoopConfig | None = None, law: LawSpec = IMSMC_41, period: float
     plant_dev = PlantDevice([Channel(plant, "u", "y", u0=u0, y0=y0, load=load)], period)
     dev = FaultyDevice(plant_dev)
     drv = SimDriver(dev, [AnalogInput("y", max_age=max_age)], [AnalogOutput("u", safe_value=0.0)],
-                    clock=lambda: clock.now_ns() / 1e9)
+                    clock=clock.now_s)
     drv.open()
     block = LoopBlock(config, law, period)
     trend: list = []
