@@ -583,8 +583,9 @@ class Driver(ABC):
         out: dict[str, Sample] = {}
         raws: dict[str, float] = {}
         sent: dict[str, tuple[float, Quality]] = {}
+        outputs = self.outputs
         for name, v in values.items():
-            point = self.outputs.get(name)
+            point = outputs.get(name)
             if point is None:
                 out[name] = Sample(NAN, Quality.BAD, Reason.UNKNOWN_POINT, now)
                 self.stats.record_error(Reason.UNKNOWN_POINT, f"write to unknown output {name!r}")
@@ -611,12 +612,13 @@ class Driver(ABC):
             out.update(self._all_bad(raws, *self._classify(exc)))
             return out
         new = _tuple_new
+        last_sent = self._sent
         for name, (eu, quality) in sent.items():
             fault = faults.get(name) if faults else None
             if fault is None:
                 out[name] = new(Sample, (eu, quality,
                                          _NONE if quality is _GOOD else Reason.CLAMPED, now))
-                self._sent[name] = eu
+                last_sent[name] = eu
             else:
                 out[name] = new(Sample, (NAN, _BAD, fault.reason, now))
         return out
