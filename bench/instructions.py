@@ -73,13 +73,13 @@ def main(argv=None) -> int:
                     help="scans of the shorter run (default 1000 for sil, 200 for loops)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    if shutil.which("valgrind") is None:
-        ap.error("valgrind is not installed (Debian package valgrind)")
     if args.loops < 1:
         ap.error("--loops must be >= 1")
     scans = args.scans or (1000 if args.rig == "sil" else 200)
     if scans < 1:
         ap.error("--scans must be >= 1")
+    if shutil.which("valgrind") is None:
+        ap.error("valgrind is not installed (Debian package valgrind; .ci/bench-packages.sh)")
     loops = args.loops if args.rig == "loops" else 1
     out = {"rig": args.rig, "loops": loops, "scans": [scans, 3 * scans],
            "instructions_per_scan": per_scan(args.rig, scans, loops)}

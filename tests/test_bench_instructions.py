@@ -2,6 +2,7 @@
 only, never a timing assertion)."""
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -10,7 +11,14 @@ from pathlib import Path
 import pytest
 
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "instructions.py"
-pytestmark = pytest.mark.skipif(shutil.which("valgrind") is None, reason="needs valgrind")
+
+def needs_valgrind():
+    """Skip without valgrind, unless SMCRT_VALGRIND=require (CI, once .ci/bench-packages.sh
+    installed it): then its absence fails."""
+    if shutil.which("valgrind") is None:
+        if os.environ.get("SMCRT_VALGRIND") == "require":
+            pytest.fail("valgrind not found and SMCRT_VALGRIND=require")
+        pytest.skip("needs valgrind (.ci/bench-packages.sh)")
 
 
 def run(*args):
@@ -20,6 +28,7 @@ def run(*args):
 
 @pytest.mark.slow
 def test_instructions_per_scan_of_one_loop_are_counted_from_two_runs():
+    needs_valgrind()
     out = run("--rig", "loops", "--loops", "1", "--scans", "5", "--json")
     assert out.returncode == 0, out.stderr
     data = json.loads(out.stdout)
