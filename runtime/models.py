@@ -21,7 +21,10 @@ Dead time is a delay line of samples. When ``theta/Ts`` is not an integer, ``the
 with integer ``d`` and ``0 < f < 1``: over one sample the delayed input holds the older value
 ``u[k-d-1]`` for the first ``f Ts`` and ``u[k-d]`` for the remaining ``(1-f) Ts``. The update is
 split at that instant and each part is integrated exactly (the modified z-transform), so the
-delayed model is exact for any ``theta``, not rounded to a whole number of samples.
+delayed model is exact for any ``theta``, not rounded to a whole number of samples. The
+integrating model reads its delayed output instead from the delay-free trajectory ``theta``
+earlier (one hold of ``(1 - f) Ts`` per sample, kept in a ring of ``d`` samples): the same
+exact ZOH in another floating-point order (:class:`IntegratingLagZOH`).
 
 Derivatives of model outputs are read from the model states (``dy/dt = (K u - x)/tau`` for the
 lag, ``dy/dt = v`` for the integrating lag), never by differencing.
@@ -161,7 +164,8 @@ class _DelayedZOH:
     call per sample would double the cost of the laws' hot path (for the same reason one
     object steps both the delayed and the delay-free copy, ``y`` and ``y_free``).
     With a fraction of a sample the ring holds ``d + 1`` samples, so both ``u[k-d]`` and
-    ``u[k-d-1]`` are at hand.
+    ``u[k-d-1]`` are at hand. :class:`IntegratingLagZOH` keeps delayed outputs in the ring
+    instead (``d`` samples).
     """
 
     __slots__ = ("gain", "tau", "ts", "y", "_frac", "_buf", "_i", "_n")
@@ -261,64 +265,105 @@ class IntegratingLagZOH(_DelayedZOH):
     Over a hold of length ``h``: ``v+ = a v + K(1-a) u``, ``y+ = y + tau(1-a) v +
     K(h - tau(1-a)) u`` with ``a = exp(-h/tau)``. ``y_free`` and ``v_free`` are the states of
     the same model without the dead time, stepped with the same input (as in :class:`LagZOH`).
+
+    The delayed output ``y`` is not integrated a second time: with ``theta = (d + f) Ts`` it
+    is the delay-free trajectory ``theta`` earlier, ``y[k+1] = y_free((k + 1 - d - f) Ts)``,
+    i.e. one hold of ``(1 - f) Ts`` from the delay-free state at sample ``k - d`` with the
+    input ``u[k-d]`` (the whole sample when ``f = 0``). Each ``step`` computes that value from
+    the delay-free state and input of its own sample and keeps it ``d`` samples in the ring:
+    one sub-step per sample instead of two (issue 17). Only ``y`` of the delayed copy is kept
+    (its rate is no state here: the laws read ``v_free``). :meth:`set_state` gives the same
+    trajectories as two independent copies would: the ring holds the delayed copy's own
+    trajectory under the constant history input, and where the given delayed and delay-free
+    states are not one trajectory ``theta`` apart, their difference (a free response:
+    ``dy + tau dv (1 - exp(-t/tau))``) is added from then on.
     """
 
-    __slots__ = ("v", "y_free", "v_free", "_c", "_c_f", "_c_1f")
+    __slots__ = ("y_free", "v_free", "_c", "_c_z", "_diff")
 
     def __init__(self, gain: float, tau: float, ts: float, dead_time: float = 0.0) -> None:
         self.gain = float(gain)
         self.tau = float(tau)
         self.ts = float(ts)
         self.y = self.y_free = 0.0
-        self.v = self.v_free = 0.0
+        self.v_free = 0.0
         self._init_delay(dead_time, ts)
-        f = self._frac
+        d = self._n - (1 if self._frac > 0.0 else 0)
+        self._n = d                      # the ring holds delayed outputs: d samples
+        self._buf = [0.0] * max(d, 1)
         self._c = self._coefficients(ts)
-        self._c_f = self._coefficients(f * ts)
-        self._c_1f = self._coefficients((1.0 - f) * ts)
+        self._c_z = self._coefficients((1.0 - self._frac) * ts)[2:]
+        self._diff = None                # or [samples to wait, offset, decaying part]
 
     def _coefficients(self, h: float) -> tuple[float, float, float, float]:
         a = math.exp(-h / self.tau)
         k = self.gain
         return a, k * (1.0 - a), self.tau * (1.0 - a), k * (h - self.tau * (1.0 - a))
 
+    @property
+    def delay_samples(self) -> tuple[int, float]:
+        return (self._n, self._frac)
+
+    def _free_response(self, y: float, v: float, u: float, t: float) -> tuple[float, float]:
+        """``(y, v)`` after ``t`` seconds from ``(y, v)`` under the constant input ``u``."""
+        e = math.exp(-t / self.tau)
+        w = v - self.gain * u
+        return (y + self.tau * (1.0 - e) * w + self.gain * u * t, self.gain * u + w * e)
+
     def set_state(self, y: float, v: float, u_history: float, *,
                   y_free: float | None = None) -> None:
         """Set ``y``, ``v``, the delay-free states to ``y_free`` (default ``y``) and ``v``, and
-        fill the delay line with the constant input ``u_history``."""
-        self.y = float(y)
-        self.v = self.v_free = float(v)
-        self.y_free = self.y if y_free is None else float(y_free)
-        self._fill(u_history)
+        the input over the last dead time to the constant ``u_history``."""
+        y, v, u = float(y), float(v), float(u_history)
+        self.y = y
+        self.v_free = v
+        self.y_free = y if y_free is None else float(y_free)
+        d, f, ts = self._n, self._frac, self.ts
+        for j in range(d):
+            self._buf[j] = self._free_response(y, v, u, (j + 1) * ts)[0]
+        self._i = 0
+        # The delayed copy's state one dead time on, against the delay-free state now.
+        y_th, v_th = self._free_response(y, v, u, (d + f) * ts)
+        dy, dv = y_th - self.y_free, v_th - v
+        if dy == 0.0 and dv == 0.0:
+            self._diff = None
+        else:
+            self._diff = [d, dy + self.tau * dv,
+                          -self.tau * dv * math.exp(-(1.0 - f) * ts / self.tau)]
 
     def step(self, u: float) -> float:
         a, bv, cy, dy = self._c
         y, v = self.y_free, self.v_free
         self.y_free = y + cy * v + dy * u
         self.v_free = a * v + bv * u
+        cz, dz = self._c_z
+        y_next = y + cz * v + dz * u     # y_free (1 - f) Ts after this sample's start
         n = self._n
-        y, v = self.y, self.v
-        if n != 0:
+        if n:
             buf = self._buf
             i = self._i
-            u_old = buf[i]
-            buf[i] = u
+            y_del = buf[i]               # computed d samples ago
+            buf[i] = y_next
             i += 1
             if i == n:
                 i = 0
             self._i = i
-            if self._frac != 0.0:
-                a, bv, cy, dy = self._c_f
-                y, v = y + cy * v + dy * u_old, a * v + bv * u_old
-                u_old = buf[i]           # u[k-d] over the rest of the sample
-                a, bv, cy, dy = self._c_1f
-                y, v = y + cy * v + dy * u_old, a * v + bv * u_old
-                self.y, self.v = y, v
-                return y
-            u = u_old                    # whole samples: the coefficients of one sample
-        self.y = y = y + cy * v + dy * u
-        self.v = a * v + bv * u
-        return y
+        else:
+            y_del = y_next
+        if self._diff:
+            y_del = self._difference(y_del)
+        self.y = y_del
+        return y_del
+
+    def _difference(self, y_del: float) -> float:
+        """Add the free response of the difference left by :meth:`set_state` (class doc)."""
+        diff = self._diff
+        wait, off, g = diff
+        if wait > 0:
+            diff[0] = wait - 1           # a ring value from set_state: exact already
+            return y_del
+        diff[2] = self._c[0] * g
+        return y_del + off + g
 
 
 def make_lag(model: ProcessModel, ts: float, with_dead_time: bool):

@@ -95,7 +95,7 @@ def test_y_free_is_the_delay_free_model_to_the_last_bit(theta, integrating):
         both.step(u)
         assert both.y_free.hex() == free.step(u).hex()
         if integrating:
-            assert both.v_free.hex() == free.v.hex()
+            assert both.v_free.hex() == free.v_free.hex()
 
 
 def test_mm99_integrator_y_free_is_the_delay_free_integrator():
