@@ -279,7 +279,7 @@ class IntegratingLagZOH(_DelayedZOH):
     ``dy + tau dv (1 - exp(-t/tau))``) is added from then on.
     """
 
-    __slots__ = ("y_free", "v_free", "_c", "_c_z", "_diff")
+    __slots__ = ("y_free", "v_free", "_c", "_diff")
 
     def __init__(self, gain: float, tau: float, ts: float, dead_time: float = 0.0) -> None:
         self.gain = float(gain)
@@ -291,8 +291,8 @@ class IntegratingLagZOH(_DelayedZOH):
         d = self._n - (1 if self._frac > 0.0 else 0)
         self._n = d                      # the ring holds delayed outputs: d samples
         self._buf = [0.0] * max(d, 1)
-        self._c = self._coefficients(ts)
-        self._c_z = self._coefficients((1.0 - self._frac) * ts)[2:]
+        # one sample's coefficients, then the y part of a (1 - f) Ts hold's: one tuple read
+        self._c = self._coefficients(ts) + self._coefficients((1.0 - self._frac) * ts)[2:]
         self._diff = None                # or [samples to wait, offset, decaying part]
 
     def _coefficients(self, h: float) -> tuple[float, float, float, float]:
@@ -332,11 +332,10 @@ class IntegratingLagZOH(_DelayedZOH):
                           -self.tau * dv * math.exp(-(1.0 - f) * ts / self.tau)]
 
     def step(self, u: float) -> float:
-        a, bv, cy, dy = self._c
+        a, bv, cy, dy, cz, dz = self._c
         y, v = self.y_free, self.v_free
         self.y_free = y + cy * v + dy * u
         self.v_free = a * v + bv * u
-        cz, dz = self._c_z
         y_next = y + cz * v + dz * u     # y_free (1 - f) Ts after this sample's start
         n = self._n
         if n:
