@@ -36,6 +36,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from itertools import accumulate, repeat
+from operator import mul
 from typing import Literal
 
 from runtime.checks import check_nonnegative, check_nonzero, check_positive
@@ -319,8 +321,16 @@ class IntegratingLagZOH(_DelayedZOH):
         self.v_free = v
         self.y_free = y if y_free is None else float(y_free)
         d, f, ts = self._n, self._frac, self.ts
-        for j in range(d):
-            self._buf[j] = self._free_response(y, v, u, (j + 1) * ts)[0]
+        if d:
+            # The delayed copy's outputs at the next d samples: _free_response's y at j Ts,
+            # with the powers of a = exp(-Ts/tau) as products (a million samples in ~0.1 s).
+            ku, tw = self.gain * u, self.tau * (v - self.gain * u)
+            if tw == 0.0:                # at the rate of the history input (every law's case)
+                self._buf = [y + ku * (j * ts) for j in range(1, d + 1)] if ku else [y] * d
+            else:
+                powers = accumulate(repeat(self._c[0], d), mul)
+                self._buf = [y + tw * (1.0 - e) + ku * (j * ts)
+                             for j, e in enumerate(powers, 1)]
         self._i = 0
         # The delayed copy's state one dead time on, against the delay-free state now.
         y_th, v_th = self._free_response(y, v, u, (d + f) * ts)

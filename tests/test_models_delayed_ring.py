@@ -105,3 +105,17 @@ def test_a_restart_mid_run_refills_the_ring():
     for u in _inputs(rng, 300):
         yn, yo = new.step(u), old.step(u)
         assert _close(yn, yo, max(1.0, abs(yo)))
+
+
+@pytest.mark.parametrize("u_history", [0.0, 0.45])
+def test_a_state_at_the_history_input_rate_fills_the_ring_as_the_two_copies(u_history):
+    """``v = K u_history`` (the laws' initial states: SPSMC at rest, MM99's ramp) takes the
+    ring's shortcut; the outputs still follow the two copies."""
+    gain, tau, ts, theta = -0.8, 1.28, 0.1, 2.064
+    new, old = IntegratingLagZOH(gain, tau, ts, theta), TwoCopies(gain, tau, ts, theta)
+    v = gain * u_history
+    new.set_state(3.0, v, u_history, y_free=3.0 + v * theta)
+    old.set_state(3.0, v, u_history, 3.0 + v * theta)
+    for u in _inputs(random.Random(3), 300):
+        yn, yo = new.step(u), old.step(u)
+        assert _close(yn, yo, max(1.0, abs(yo)))
