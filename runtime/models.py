@@ -263,8 +263,8 @@ class LagZOH(_DelayedZOH):
 class IntegratingLagZOH(_DelayedZOH):
     """Exact ZOH realisation of ``K/(s (tau s + 1))`` with an optional input dead time.
 
-    States: ``v`` (= dy/dt) and ``y``. ``step(u)`` returns the output at the next sample.
-    Over a hold of length ``h``: ``v+ = a v + K(1-a) u``, ``y+ = y + tau(1-a) v +
+    States: ``v`` (= dy/dt, PV units per second) and ``y`` (PV units). ``step(u)`` returns
+    the output at the next sample. Over a hold of length ``h``: ``v+ = a v + K(1-a) u``, ``y+ = y + tau(1-a) v +
     K(h - tau(1-a)) u`` with ``a = exp(-h/tau)``. ``y_free`` and ``v_free`` are the states of
     the same model without the dead time, stepped with the same input (as in :class:`LagZOH`).
 
@@ -278,7 +278,8 @@ class IntegratingLagZOH(_DelayedZOH):
     trajectories as two independent copies would: the ring holds the delayed copy's own
     trajectory under the constant history input, and where the given delayed and delay-free
     states are not one trajectory ``theta`` apart, their difference (a free response:
-    ``dy + tau dv (1 - exp(-t/tau))``) is added from then on.
+    ``dy + tau dv (1 - exp(-t/tau))``) is added from then on. ``set_state`` is O(d): it
+    fills the ring.
     """
 
     __slots__ = ("y_free", "v_free", "_c", "_diff")
