@@ -292,8 +292,8 @@ class IntegratingLagZOH(_DelayedZOH):
         self.v_free = 0.0
         self._init_delay(dead_time, ts)
         d = self._n - (1 if self._frac > 0.0 else 0)
-        self._n = d                      # the ring holds delayed outputs: d samples
-        self._buf = [0.0] * max(d, 1)
+        self._n = d + 1                  # the ring: this sample's value and the d before it
+        self._buf = [0.0] * (d + 1)
         # one sample's coefficients, then the y part of a (1 - f) Ts hold's: one tuple read
         self._c = self._coefficients(ts) + self._coefficients((1.0 - self._frac) * ts)[2:]
         self._diff = None                # or [samples to wait, offset, decaying part]
@@ -305,7 +305,7 @@ class IntegratingLagZOH(_DelayedZOH):
 
     @property
     def delay_samples(self) -> tuple[int, float]:
-        return (self._n, self._frac)
+        return (self._n - 1, self._frac)
 
     def _free_response(self, y: float, v: float, u: float, t: float) -> tuple[float, float]:
         """``(y, v)`` after ``t`` seconds from ``(y, v)`` under the constant input ``u``."""
@@ -321,17 +321,18 @@ class IntegratingLagZOH(_DelayedZOH):
         self.y = y
         self.v_free = v
         self.y_free = y if y_free is None else float(y_free)
-        d, f, ts = self._n, self._frac, self.ts
+        d, f, ts = self._n - 1, self._frac, self.ts
+        self._buf[0] = 0.0               # written by the next step before it is read
         if d:
             # The delayed copy's outputs at the next d samples: _free_response's y at j Ts,
             # with the powers of a = exp(-Ts/tau) as products (a million samples in ~0.1 s).
             ku, tw = self.gain * u, self.tau * (v - self.gain * u)
             if tw == 0.0:                # at the rate of the history input (every law's case)
-                self._buf = [y + ku * (j * ts) for j in range(1, d + 1)] if ku else [y] * d
+                self._buf[1:] = [y + ku * (j * ts) for j in range(1, d + 1)] if ku else [y] * d
             else:
                 powers = accumulate(repeat(self._c[0], d), mul)
-                self._buf = [y + tw * (1.0 - e) + ku * (j * ts)
-                             for j, e in enumerate(powers, 1)]
+                self._buf[1:] = [y + tw * (1.0 - e) + ku * (j * ts)
+                                 for j, e in enumerate(powers, 1)]
         self._i = 0
         # The delayed copy's state one dead time on, against the delay-free state now.
         y_th, v_th = self._free_response(y, v, u, (d + f) * ts)
@@ -348,18 +349,14 @@ class IntegratingLagZOH(_DelayedZOH):
         self.y_free = y + cy * v + dy * u
         self.v_free = a * v + bv * u
         y_next = y + cz * v + dz * u     # y_free (1 - f) Ts after this sample's start
-        n = self._n
-        if n:
-            buf = self._buf
-            i = self._i
-            y_del = buf[i]               # computed d samples ago
-            buf[i] = y_next
-            i += 1
-            if i == n:
-                i = 0
-            self._i = i
-        else:
-            y_del = y_next
+        buf = self._buf
+        i = self._i
+        buf[i] = y_next
+        i += 1
+        if i == self._n:
+            i = 0
+        self._i = i
+        y_del = buf[i]                   # computed d samples ago (this one when d = 0)
         if self._diff:
             y_del = self._difference(y_del)
         self.y = y_del
