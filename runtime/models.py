@@ -37,7 +37,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from itertools import accumulate, repeat
-from operator import mul
+from operator import add, mul
 from typing import Literal
 
 from runtime.checks import check_nonnegative, check_nonzero, check_positive
@@ -322,17 +322,17 @@ class IntegratingLagZOH(_DelayedZOH):
         self.v_free = v
         self.y_free = y if y_free is None else float(y_free)
         d, f, ts = self._n - 1, self._frac, self.ts
-        self._buf[0] = 0.0               # written by the next step before it is read
-        if d:
-            # The delayed copy's outputs at the next d samples: _free_response's y at j Ts,
-            # with the powers of a = exp(-Ts/tau) as products (a million samples in ~0.1 s).
-            ku, tw = self.gain * u, self.tau * (v - self.gain * u)
-            if tw == 0.0:                # at the rate of the history input (every law's case)
-                self._buf[1:] = [y + ku * (j * ts) for j in range(1, d + 1)] if ku else [y] * d
-            else:
-                powers = accumulate(repeat(self._c[0], d), mul)
-                self._buf[1:] = [y + tw * (1.0 - e) + ku * (j * ts)
-                                 for j, e in enumerate(powers, 1)]
+        # The ring: the delayed copy's outputs at the next d samples (index 1 on; index 0 is
+        # written by the next step before it is read), _free_response's y at j Ts.
+        ku, tw = self.gain * u, self.tau * (v - self.gain * u)
+        if tw == 0.0 and ku == 0.0:      # at rest
+            self._buf = [y] * (d + 1)
+        elif tw == 0.0:                  # at the history input's rate: a ramp, summed
+            self._buf = list(accumulate(repeat(ku * ts, d), add, initial=y))
+        else:                            # the powers of a = exp(-Ts/tau) as products
+            powers = accumulate(repeat(self._c[0], d), mul)
+            self._buf = [y] + [y + tw * (1.0 - e) + ku * (j * ts)
+                               for j, e in enumerate(powers, 1)]
         self._i = 0
         # The delayed copy's state one dead time on, against the delay-free state now.
         y_th, v_th = self._free_response(y, v, u, (d + f) * ts)
