@@ -23,7 +23,7 @@ with integer ``d`` and ``0 < f < 1``: over one sample the delayed input holds th
 split at that instant and each part is integrated exactly (the modified z-transform), so the
 delayed model is exact for any ``theta``, not rounded to a whole number of samples. The
 integrating model reads its delayed output instead from the delay-free trajectory ``theta``
-earlier (one hold of ``(1 - f) Ts`` per sample, kept in a ring of ``d`` samples): the same
+earlier (one hold of ``(1 - f) Ts`` per sample, kept in a ring of ``d + 1`` values): the same
 exact ZOH in another floating-point order (:class:`IntegratingLagZOH`).
 
 Derivatives of model outputs are read from the model states (``dy/dt = (K u - x)/tau`` for the
@@ -167,7 +167,7 @@ class _DelayedZOH:
     object steps both the delayed and the delay-free copy, ``y`` and ``y_free``).
     With a fraction of a sample the ring holds ``d + 1`` samples, so both ``u[k-d]`` and
     ``u[k-d-1]`` are at hand. :class:`IntegratingLagZOH` keeps delayed outputs in the ring
-    instead (``d`` samples).
+    instead (``d + 1`` values).
     """
 
     __slots__ = ("gain", "tau", "ts", "y", "_frac", "_buf", "_i", "_n")
@@ -263,10 +263,12 @@ class LagZOH(_DelayedZOH):
 class IntegratingLagZOH(_DelayedZOH):
     """Exact ZOH realisation of ``K/(s (tau s + 1))`` with an optional input dead time.
 
-    States: ``v`` (= dy/dt, PV units per second) and ``y`` (PV units). ``step(u)`` returns
-    the output at the next sample. Over a hold of length ``h``: ``v+ = a v + K(1-a) u``, ``y+ = y + tau(1-a) v +
-    K(h - tau(1-a)) u`` with ``a = exp(-h/tau)``. ``y_free`` and ``v_free`` are the states of
-    the same model without the dead time, stepped with the same input (as in :class:`LagZOH`).
+    The model's states: ``v`` (= dy/dt, PV units per second) and ``y`` (PV units).
+    ``step(u)`` returns the output at the next sample. Over a hold of length ``h``:
+    ``v+ = a v + K(1-a) u``, ``y+ = y + tau(1-a) v + K(h - tau(1-a)) u`` with
+    ``a = exp(-h/tau)``. ``y_free`` and ``v_free`` are the states of the model without the
+    dead time, stepped with the same input (as in :class:`LagZOH`); ``y`` is the delayed
+    output.
 
     The delayed output ``y`` is not integrated a second time: with ``theta = (d + f) Ts`` it
     is the delay-free trajectory ``theta`` earlier, ``y[k+1] = y_free((k + 1 - d - f) Ts)``,
