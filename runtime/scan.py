@@ -487,8 +487,10 @@ class Executive:
                           if getattr(type(d), "service", None) is not Driver.service
                           or "service" in getattr(d, "__dict__", ())]
         self._commands: deque[Command] = deque()
-        self._stop = threading.Event()
-        self._tripped = threading.Event()
+        self._stop_requested = False    # set by stop() from any thread (a plain attribute, as below)
+        # set by the watchdog's thread, read and cleared by the scan: a plain attribute (one
+        # store, atomic under the GIL; an Event's is_set is a Python call, three per scan)
+        self._trip_requested = False
         self._lock = threading.Lock()
         self.k = 0                      # absolute period index of the next scan
         self.t0_ns: int | None = None
@@ -616,7 +618,7 @@ class Executive:
             for b in self.blocks.values():
                 b.acknowledge(cmd.value, t, cmd.source)
             self.alarms.acknowledge(cmd.value, t, cmd.source)
-            self._tripped.clear()
+            self._trip_requested = False
             return True, "all alarms acknowledged"
         if cmd.action in ("shelve", "unshelve"):
             return self._shelve(cmd, t)
@@ -676,7 +678,7 @@ class Executive:
     def _watchdog_trip(self, elapsed_s: float) -> None:
         log.error("watchdog: scan running for %.3f s (limit %.3f s): outputs to safe state",
                   elapsed_s, self.watchdog.limit_ns / 1e9)
-        self._tripped.set()
+        self._trip_requested = True
         for name, drv in self.drivers.items():
             res = drv.write_safe_state(budget=self.io_budget)
             bad = [n for n, s in res.items() if s.quality is Quality.BAD]
@@ -721,14 +723,15 @@ class Executive:
         k = self.k
         t = k * self.period_ns / 1e9
         wall0 = self.clock.wall_ns()
-        if self.watchdog:
-            self.watchdog.scan_started(wall0, k)
-        if self._tripped.is_set():
+        wd = self.watchdog
+        if wd is not None:
+            wd.scan_started(wall0, k)
+        if self._trip_requested:
             self._enter_safe_state(t)
         if self._commands:
             self._apply_commands(t)
         self._read(t)
-        if self._tripped.is_set():      # the watchdog tripped while the read hung
+        if self._trip_requested:        # the watchdog tripped while the read hung
             self._enter_safe_state(t)
         if self._cascades:
             self._cascade_tracking()
@@ -765,7 +768,7 @@ class Executive:
         for task, sel in self._selectors:
             if task in due:
                 sel.apply(t)
-        if self._tripped.is_set():      # tripped during this scan: never overwrite safe values
+        if self._trip_requested:        # tripped during this scan: never overwrite safe values
             self._enter_safe_state(t)
         self._write(t)
         for hook in self.housekeeping:
@@ -774,8 +777,8 @@ class Executive:
             except Exception:
                 log.exception("housekeeping hook %r failed", hook)
         wall1 = self.clock.wall_ns()
-        if self.watchdog:
-            self.watchdog.scan_ended()
+        if wd is not None:
+            wd.scan_ended()
         for st in due_stats:
             st.executions += 1
             st.exec_ns.push(wall1 - wall0)
@@ -788,7 +791,7 @@ class Executive:
 
     def _enter_safe_state(self, t: float) -> None:
         """Latch the watchdog trip in every block (MANUAL at its safe output, alarm)."""
-        self._tripped.clear()
+        self._trip_requested = False
         for block in self.blocks.values():
             if not block.watchdog_tripped:
                 block.trip_watchdog(t)
@@ -819,10 +822,10 @@ class Executive:
         t0, T = self.t0_ns, self.period_ns
         if self.watchdog:
             self.watchdog.start()
-        stopped, sleep_until, now_ns = self._stop.is_set, clock.sleep_until, clock.now_ns
+        sleep_until, now_ns = clock.sleep_until, clock.now_ns
         push_latency = self.scan_stats.latency_ns.push
         try:
-            while not stopped() and (limit_k is None or self.k < limit_k):
+            while not self._stop_requested and (limit_k is None or self.k < limit_k):
                 deadline = t0 + self.k * T
                 sleep_until(deadline)
                 start = now_ns()
@@ -867,7 +870,7 @@ class Executive:
 
     def stop(self) -> None:
         """Ask :meth:`run` to return after the current scan (thread-safe)."""
-        self._stop.set()
+        self._stop_requested = True
 
     # -- observation -------------------------------------------------------------------------
     def status(self) -> dict:

@@ -162,7 +162,7 @@ def test_the_safe_output_is_mapped_to_each_outputs_safe_value_and_the_watchdog_u
     outs = rt.drivers["plant"].outputs
     assert (outs["cool"].safe_value, outs["heat"].safe_value) == (0.0, 0.0)
     ex = rt.executive
-    ex._tripped.set()               # what the watchdog thread does on a trip
+    ex._trip_requested = True       # what the watchdog thread does on a trip
     ex.run(scans=1, report=False)
     assert (ex.outputs["cool"], ex.outputs["heat"]) == (0.0, 0.0)
     assert rt.blocks["TIC"].mode.value == "manual"
