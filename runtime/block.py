@@ -764,7 +764,9 @@ class LoopBlock:
                     alarms.set("deviation", cond, now, f"|SP-PV| = {dev:.6g} > {lim:.6g}")
         if al.output_limited and limited != ("output_limited" in active):
             alarms.set("output_limited", limited, now, f"output held at {op:.6g}")
-        alarms.tick(now, self.mode is _MANUAL)
+        manual = self.mode is _MANUAL
+        if alarms.shelved or manual != alarms.manual:    # tick's work, only when it has some
+            alarms.tick(now, manual)
         return op
 
     def _select_set(self, gs: GainSchedule, now: float, pv_good: bool) -> None:

@@ -168,7 +168,7 @@ class SimDriver(Driver):
         now = self.clock()
         self.device.advance_to(now)
         self.stats.requests += 1
-        values = self.device.read(list(names))
+        values = self.device.read(names)
         out: dict[str, Raw | PointFault] = {}
         new = tuple.__new__
         for name in names:
