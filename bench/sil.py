@@ -31,13 +31,18 @@ a virtual clock, process CPU per scan (best of ``--repeat``), and the marginal c
 between consecutive counts (``(cpu(N) - cpu(M)) / (N - M)``); the goal: the marginal cost at
 the largest count within 1.2x of that at 100. ``--setups`` runs a subset of the set-ups.
 
+``--long 200,20000`` adds the cost per scan of long runs: the 4.1 example through ``smcrt
+sim``'s path (:func:`runtime.config.scenario.run_scenario`, the history on, the collector
+frozen) for each simulated duration; the goal (issue 17): the longest within 1.1x of the
+shortest, per scan.
+
 ``--handoff`` adds the floor of a two-thread exchange on the virtual bus: one 16-byte frame
 each way between two threads (send, the other thread's ``recv`` wakes and answers), the
 minimum any lockstep scan over the virtual bus pays on top of its own work, on one CPU and on
 all of them.
 
     .venv/bin/python bench/sil.py [--seconds 200] [--repeat 3] [--json] [--setups in_process,...]
-                                  [--loops 1,10,100,1000] [--handoff]
+                                  [--loops 1,10,100,1000] [--long 200,20000] [--handoff]
 """
 
 from __future__ import annotations
@@ -78,6 +83,7 @@ from tests.sil_wire.rig import (  # noqa: E402
 LOADS = [[100.0, 0.1]]
 SETUPS = ("in_process", "virtual_can", "virtual_can_2cpu", "virtual_can_v1", "modbus_tcp")
 GOAL_MARGINAL_RATIO = 1.2
+GOAL_LONG_RATIO = 1.1       # issue 17: a 20,000 s run costs per scan within 10 % of a 200 s one
 GOALS = {"in_process": 10000.0,   # issue 17 (issue 5 asked for 2000x)
          "virtual_can": 500.0, "virtual_can_2cpu": 500.0, "virtual_can_v1": 500.0,
          "modbus_tcp": 100.0}
@@ -204,6 +210,48 @@ def scaling(counts: list[int], scans: int, repeat: int, freeze_gc: bool = False)
     return out
 
 
+def long_runs(durations: list[float], repeat: int) -> dict:
+    """Cost per scan of ``smcrt sim config/examples/paper-4.1-imsmc.yaml --duration D`` (its
+    scenario, the history on, the collector frozen as ``smcrt sim`` does) for each ``D``: the
+    scans' wall time as :func:`run_scenario` measures it (metrics excluded) and the process CPU
+    of the whole call, best of ``repeat``; the goal: the longest within 1.1x of the shortest."""
+    import gc
+
+    from runtime.clock import VirtualClock
+    from runtime.config.build import build
+    from runtime.config.scenario import load_scenario, run_scenario
+    from runtime.config.validate import load_config
+
+    path = ROOT / "config" / "examples" / "paper-4.1-imsmc.yaml"
+    cfg = load_config(str(path))
+    scenario = load_scenario(str(cfg.resolve(("sim", "scenario"), cfg.schema.sim.scenario)), cfg)
+    out: dict = {"config": str(path.relative_to(ROOT)), "runs": {}}
+    for d in durations:
+        walls, cpus, scans = [], [], 0
+        for _ in range(repeat):
+            rt = build(cfg, clock=VirtualClock(), trend_path=None, trend_append=False,
+                       use_retain=False, history=True, use_config_trend=False, use_journal=False)
+            rt.open()
+            gc.collect()
+            gc.freeze()
+            try:
+                c0 = time.process_time()
+                res = run_scenario(rt, scenario, d)
+                cpus.append(time.process_time() - c0)
+            finally:
+                gc.unfreeze()
+                rt.shutdown()
+            walls.append(res.wall_s)
+            scans = res.scans
+        out["runs"][f"{d:g}"] = {"scans": scans, "wall_per_scan_us": min(walls) / scans * 1e6,
+                                 "cpu_per_scan_us": min(cpus) / scans * 1e6}
+    runs = list(out["runs"].values())
+    if len(runs) >= 2:
+        ratio = runs[-1]["wall_per_scan_us"] / runs[0]["wall_per_scan_us"]
+        out.update(ratio=ratio, goal_ratio=GOAL_LONG_RATIO, goal_met=ratio <= GOAL_LONG_RATIO)
+    return out
+
+
 def measure(seconds: float, repeat: int, setups=SETUPS) -> dict:
     results: dict = {}
     reference = None
@@ -257,6 +305,9 @@ def main(argv=None) -> int:
     ap.add_argument("--loops", default="",
                     help="also measure the in-process cost per scan for these loop counts, "
                          "e.g. 1,10,100,1000")
+    ap.add_argument("--long", default="",
+                    help="also measure the cost per scan of the 4.1 example run through smcrt "
+                         "sim's path for these simulated durations, e.g. 200,20000")
     ap.add_argument("--scaling-scans", type=int, default=200,
                     help="scans per --loops run (default 200)")
     args = ap.parse_args(argv)
@@ -270,6 +321,12 @@ def main(argv=None) -> int:
         ap.error(f"--loops takes comma-separated loop counts, got {args.loops!r}")
     if any(c < 1 for c in counts):
         ap.error("--loops: every count must be >= 1")
+    try:
+        longs = sorted({float(d) for d in args.long.split(",") if d.strip()})
+    except ValueError:
+        ap.error(f"--long takes comma-separated durations in s, got {args.long!r}")
+    if any(not d > 0 for d in longs):
+        ap.error("--long: every duration must be > 0 s")
     load_before = loadavg1()
     results = measure(args.seconds, args.repeat, setups)
     out = {"case": "4.1 IM-SMC, Ts = 0.1 s, lockstep", "seconds": args.seconds, "repeat": args.repeat,
@@ -278,6 +335,8 @@ def main(argv=None) -> int:
     if counts:
         out["scaling"] = scaling(counts, args.scaling_scans, args.repeat)
         out["scaling_gc_frozen"] = scaling(counts, args.scaling_scans, args.repeat, freeze_gc=True)
+    if longs:
+        out["long_runs"] = long_runs(longs, args.repeat)
     if args.handoff:
         from drivers.can import _Msg
 
@@ -308,6 +367,15 @@ def main(argv=None) -> int:
         if "marginal_ratio" in sc:
             print(f"  marginal at {counts[-1]} / at 100: {sc['marginal_ratio']:.2f} (goal <= "
                   f"{sc['goal_ratio']}: {'met' if sc['goal_met'] else 'MISSED'})")
+    lr = out.get("long_runs")
+    if lr:
+        print(f"{lr['config']} through smcrt sim's path, per scan (best of {args.repeat}; wall: the "
+              "scans, metrics excluded; CPU: the whole run_scenario):")
+        print("  " + ", ".join(f"{d} s ({r['scans']} scans) {r['wall_per_scan_us']:.1f} us wall, "
+                               f"{r['cpu_per_scan_us']:.1f} us CPU" for d, r in lr["runs"].items()))
+        if "ratio" in lr:
+            print(f"  longest / shortest (wall): {lr['ratio']:.2f} (goal <= {lr['goal_ratio']}: "
+                  f"{'met' if lr['goal_met'] else 'MISSED'})")
     if args.handoff:
         print(f"virtual bus, two threads, one 16-byte FD frame each way: "
               f"{out['virtual_bus_handoff']['round_trip_us']:.1f} us per round trip (can.Message), "

@@ -32,3 +32,20 @@ def test_bench_startup_runs_and_prints_ratios_as_json():
     assert set(data["commands"]) == {"smcrt --help", "smcrt status --help",
                                      "smcrt validate --help"}
     assert all(v["ratio_best"] > 0 for v in data["commands"].values())
+
+
+def test_bench_sil_long_runs_report_the_cost_per_scan_of_each_duration():
+    out = smcrt("bench", "sil", "--json", "--", "--setups", "in_process", "--seconds", "2",
+                "--repeat", "1", "--long", "20,2")
+    assert out.returncode == 0, out.stderr
+    lr = json.loads(out.stdout)["long_runs"]
+    assert lr["config"] == "config/examples/paper-4.1-imsmc.yaml"
+    assert list(lr["runs"]) == ["2", "20"]                  # shortest first, whatever the order given
+    assert [r["scans"] for r in lr["runs"].values()] == [40, 400]     # Ts = 0.05 s
+    assert lr["goal_ratio"] == 1.1
+    assert lr["ratio"] == lr["runs"]["20"]["wall_per_scan_us"] / lr["runs"]["2"]["wall_per_scan_us"]
+
+
+def test_bench_sil_rejects_a_duration_that_is_not_positive():
+    out = smcrt("bench", "sil", "--", "--setups", "in_process", "--long", "200,-1")
+    assert out.returncode == 2 and "--long: every duration must be > 0 s" in out.stderr

@@ -123,6 +123,12 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 def _run(argv: list[str]) -> int:
     parser = build_parser(argv)
     args, extra = parser.parse_known_args(argv)
+    if "--" in argv and getattr(args, "accepts_extra", False):
+        # what follows '--' is the command's pass-through (smcrt bench sil -- --repeat 1), also
+        # when a positional nargs='*' would otherwise swallow it as more positionals
+        cut = argv.index("--")
+        args, extra = parser.parse_known_args(argv[:cut])
+        extra = [*extra, "--", *argv[cut + 1:]]
     if extra:
         if not getattr(args, "accepts_extra", False):
             parser.error(f"unrecognized arguments: {' '.join(extra)}")
