@@ -14,7 +14,9 @@ scaling of :mod:`drivers.scaling`) and an implementation fills three narrow hook
     configuration problem reported before the first scan); it must not block on a dead device.
 ``_read_raw(names, budget)``
     return ``{name: Raw}``: the raw value of each input (register value, signal value) with the
-    time it was acquired, or a :class:`PointFault` with the reason it could not be.
+    time it was acquired, or a :class:`PointFault` with the reason it could not be. A plain
+    float (or another real number) is a value acquired when the call began (the clock's
+    reading just before it): a simulated device's own ``{name: float}`` serves as it is.
 ``_write_raw(raws, budget)``
     send ``{name: raw}`` and return ``{name: PointFault}`` for the points that could not be written.
 ``_read_back_raw(names, budget)`` (optional, with ``reads_back = True``)
@@ -93,7 +95,9 @@ __all__ = [
 
 NAN = math.nan
 _tuple_new = tuple.__new__      # builds a NamedTuple without its Python-level __new__
-_GOOD, _BAD, _NONE = Quality.GOOD, Quality.BAD, Reason.NONE
+_GOOD, _BAD, _STALE = Quality.GOOD, Quality.BAD, Quality.STALE
+_OOR = Quality.OUT_OF_RANGE
+_NONE, _NO_DATA, _CLAMPED = Reason.NONE, Reason.NO_DATA, Reason.CLAMPED
 
 
 # --------------------------------------------------------------------------------------------
@@ -270,6 +274,15 @@ class PointFault(NamedTuple):
 
     reason: Reason
     detail: str = ""
+
+
+def _as_raw(raw: Any, t: float) -> tuple[float, float]:
+    """``(value, time)`` as floats of a hook's value that is neither a float nor a
+    :class:`Raw`: another real number (acquired at ``t``) or a ``(value, time)`` pair;
+    ``TypeError``/``ValueError`` for anything else (the whole read is then ``BAD``)."""
+    if isinstance(raw, tuple):
+        return float(raw[0]), float(raw[1])
+    return float(raw), t
 
 
 def _check_name(name: object) -> str:
@@ -486,7 +499,7 @@ class Driver(ABC):
             raise ValueError(f"point names used as both input and output: {sorted(dup)}")
         self.stats = DriverStats(ring=latency_ring)
         self._last: dict[str, Sample] = {}
-        self._sent: dict[str, float] = {}     # output -> last value written (EU), this run
+        self._written: dict[str, Sample] = {}  # output -> its last write that went out, this run
         self._is_open = False
         self._open_lock = threading.Lock()
 
@@ -541,36 +554,37 @@ class Driver(ABC):
         names = self.inputs.keys()
         if not self._is_open:
             return self._all_bad(names, Reason.NOT_OPEN, "driver not open")
-        try:
-            raws = self._read_raw(names, budget)
-        except Exception as exc:
-            return self._all_bad(names, *self._classify(exc))
-        now = self.clock()
-        out: dict[str, Sample] = {}
         last = self._last
         new = _tuple_new
-        for name, point in self.inputs.items():
-            raw = raws.get(name)
-            if raw is None:
-                sample = new(Sample, (NAN, _BAD, Reason.NO_DATA, now))
-            elif type(raw) is PointFault:
-                sample = new(Sample, (NAN, _BAD, raw.reason, now))
-            else:
-                v, ts = raw
+        t_read = self.clock()           # the time of a plain value (see _read_raw)
+        try:
+            raws = self._read_raw(names, budget)
+            now = self.clock()
+            for name, point in self.inputs.items():     # one pass: into the latest samples
+                raw = raws.get(name)
+                if type(raw) is float:
+                    v, ts = raw, t_read
+                elif type(raw) is Raw:
+                    v, ts = raw
+                elif raw is None or type(raw) is PointFault:
+                    last[name] = new(Sample, (NAN, _BAD, _NO_DATA if raw is None else raw.reason,
+                                              now))
+                    continue
+                else:
+                    v, ts = _as_raw(raw, t_read)
                 scaling = point.scaling
                 if scaling is IDENTITY and v - v == 0.0:        # fast path: finite, raw == EU
                     value, quality, reason = v, _GOOD, _NONE
                 else:
                     value, quality, reason = scaling.to_eu(v)
                 if quality is _BAD:
-                    sample = new(Sample, (NAN, quality, reason, ts))
-                else:
-                    if point.max_age is not None and now - ts > point.max_age:
-                        quality, reason = Quality.STALE, Reason.STALE
-                    sample = new(Sample, (value, quality, reason, ts))
-            out[name] = sample
-            last[name] = sample
-        return out
+                    value = NAN
+                elif point.max_age is not None and now - ts > point.max_age:
+                    quality, reason = _STALE, Reason.STALE
+                last[name] = new(Sample, (value, quality, reason, ts))
+        except Exception as exc:
+            return self._all_bad(names, *self._classify(exc))
+        return last.copy()      # its keys are the inputs' in order: a copy is one memcpy
 
     def write_outputs(self, values: Mapping[str, float], budget: float | None = None) -> dict[str, Sample]:
         """Write the given outputs (engineering units); ``{name: Sample}`` of what was sent.
@@ -580,26 +594,31 @@ class Driver(ABC):
         """
         now = self.clock()
         out: dict[str, Sample] = {}
-        raws: dict[str, float] = {}
-        sent: dict[str, tuple[float, Quality]] = {}
+        raws = values           # sent as they are while each value is its own raw value
+        all_sent = True         # every sample in out is a value sent (none BAD)
         outputs = self.outputs
-        for name, v in values.items():
+        new = _tuple_new
+        for name, v in values.items():      # one pass: the samples, as if every write succeeds
             point = outputs.get(name)
+            if point is not None and point.scaling is IDENTITY and type(v) is float \
+                    and v - v == 0.0:                           # fast path: finite, EU == raw
+                out[name] = new(Sample, (v, _GOOD, _NONE, now))
+                continue
+            if raws is values:
+                raws = dict(values)
             if point is None:
-                out[name] = Sample(NAN, Quality.BAD, Reason.UNKNOWN_POINT, now)
+                del raws[name]
+                out[name], all_sent = new(Sample, (NAN, _BAD, Reason.UNKNOWN_POINT, now)), False
                 self.stats.record_error(Reason.UNKNOWN_POINT, f"write to unknown output {name!r}")
                 continue
-            if point.scaling is IDENTITY and type(v) is float and v - v == 0.0:
-                raws[name] = v                                  # fast path: finite, EU == raw
-                sent[name] = (v, _GOOD)
-                continue
             try:
-                raw, eu, clamped = point.scaling.to_raw(v)
+                raws[name], eu, clamped = point.scaling.to_raw(v)
             except (TypeError, ValueError):
-                out[name] = Sample(NAN, Quality.BAD, Reason.INVALID_VALUE, now)
+                del raws[name]
+                out[name], all_sent = new(Sample, (NAN, _BAD, Reason.INVALID_VALUE, now)), False
                 continue
-            raws[name] = raw
-            sent[name] = (eu, Quality.OUT_OF_RANGE if clamped else _GOOD)
+            out[name] = new(Sample, (eu, _OOR, _CLAMPED, now) if clamped else
+                            (eu, _GOOD, _NONE, now))
         if not raws:
             return out
         if not self._is_open:
@@ -610,16 +629,12 @@ class Driver(ABC):
         except Exception as exc:
             out.update(self._all_bad(raws, *self._classify(exc)))
             return out
-        new = _tuple_new
-        last_sent = self._sent
-        for name, (eu, quality) in sent.items():
-            fault = faults.get(name) if faults else None
-            if fault is None:
-                out[name] = new(Sample, (eu, quality,
-                                         _NONE if quality is _GOOD else Reason.CLAMPED, now))
-                last_sent[name] = eu
-            else:
-                out[name] = new(Sample, (NAN, _BAD, fault.reason, now))
+        if faults:
+            for name, fault in faults.items():
+                if name in raws:
+                    out[name], all_sent = new(Sample, (NAN, _BAD, fault.reason, now)), False
+        self._written.update(out if all_sent else
+                             {n: s for n, s in out.items() if s.quality is not _BAD})
         return out
 
     def write_safe_state(self, budget: float | None = None) -> dict[str, Sample]:
@@ -634,7 +649,8 @@ class Driver(ABC):
         safe = {}
         for n, p in self.outputs.items():
             if p.on_stop == "hold":
-                rep.held[n] = self._sent.get(n)
+                s = self._written.get(n)
+                rep.held[n] = None if s is None else s.value
             elif p.safe_value is None:
                 rep.untouched.append(n)
             else:
@@ -705,8 +721,10 @@ class Driver(ABC):
         """Release the link."""
 
     @abstractmethod
-    def _read_raw(self, names: Iterable[str], budget: float | None) -> Mapping[str, Raw | PointFault]:
-        """``{name: Raw | PointFault}`` for the inputs ``names``; a missing name means ``NO_DATA``."""
+    def _read_raw(self, names: Iterable[str], budget: float | None) -> Mapping[str, Raw | float | PointFault | None]:
+        """``{name: Raw | float | PointFault}`` for the inputs ``names`` (a float: acquired
+        when the call began); a missing name (or ``None``) means ``NO_DATA``. The mapping is
+        only read, and may hold other names."""
 
     def _read_back_raw(self, names: Iterable[str], budget: float | None) -> Mapping[str, Raw | PointFault]:
         """``{name: Raw | PointFault}``: the raw value the device holds for the outputs
@@ -715,4 +733,5 @@ class Driver(ABC):
 
     @abstractmethod
     def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> Mapping[str, PointFault] | None:
-        """Send ``{name: raw}``; return the faults of the points not written (or None)."""
+        """Send ``{name: raw}`` (a mapping only read: the caller's own values when each is
+        its raw value); return the faults of the points not written (or None)."""

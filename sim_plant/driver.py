@@ -34,9 +34,8 @@ from collections.abc import Callable, Iterable, Mapping
 from typing import Any, ClassVar
 
 from drivers.base import (AnalogInput, AnalogOutput, ConfigKeyError, Driver, DriverContext,
-                          PointFault, Raw)
+                          PointFault)
 from drivers.point_config import ConfigModel, InputMixin, OutputMixin, PointSchema, suggest
-from drivers.quality import Reason
 from drivers.scaling import scaling_from_config
 from runtime.scenario_format import ScenarioEvent, schedule
 from sim_plant import catalog
@@ -164,27 +163,15 @@ class SimDriver(Driver):
         drv.simulated_plant = SimulatedPlant(name, device, rebuild)
         return drv
 
-    def _read_raw(self, names: Iterable[str], budget: float | None) -> Mapping[str, Raw | PointFault]:
-        now = self.clock()
-        self.device.advance_to(now)
+    def _read_raw(self, names: Iterable[str], budget: float | None) -> Mapping[str, Any]:
+        # the device's own {name: float | (value, t) | None}: the base reads a float as acquired
+        # at the clock's reading before this call, the time the device is advanced to here
+        self.device.advance_to(self.clock())
         self.stats.requests += 1
-        values = self.device.read(names)
-        out: dict[str, Raw | PointFault] = {}
-        new = tuple.__new__
-        for name in names:
-            v = values.get(name)
-            if v is None:
-                out[name] = PointFault(Reason.NO_DATA, "simulated sensor gives no value")
-            elif type(v) is float:
-                out[name] = new(Raw, (v, now))
-            elif isinstance(v, tuple):
-                out[name] = Raw(float(v[0]), float(v[1]))
-            else:
-                out[name] = Raw(float(v), now)
-        return out
+        return self.device.read(names)
 
     def _write_raw(self, raws: Mapping[str, float], budget: float | None) -> Mapping[str, PointFault]:
-        self.device.write(raws)             # the base builds it for this call alone
+        self.device.write(raws)             # read only: it may be the scan's output image
         self.stats.requests += 1
         return {}
 

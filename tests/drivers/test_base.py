@@ -205,3 +205,66 @@ def test_an_equal_identity_scaling_takes_the_shared_fast_path_object():
     assert AnalogInput("c", scaling=bounded).scaling is bounded
     clamping = Identity(clamp=True)
     assert AnalogOutput("d", scaling=clamping).scaling is clamping
+
+
+class SlowFloatDriver(TableDriver):
+    """A hook that answers plain floats (a simulated device's own mapping) and whose read
+    takes ``read_s`` of the injected clock."""
+
+    read_s = 0.0
+
+    def _read_raw(self, names, budget):
+        values = super()._read_raw(names, budget)
+        self.clock.t += self.read_s
+        return values
+
+
+def test_a_plain_float_is_acquired_when_the_read_began():
+    clock = FakeClock(20.0)
+    d = SlowFloatDriver([AnalogInput("level", linear(0, 27648, 0.0, 100.0), max_age=2.0),
+                         AnalogInput("flow")], clock=clock).open()
+    d.raw_in = {"level": 13824.0, "flow": 7.5, "other": "not one of its inputs"}
+    d.read_s = 1.5
+    s = d.read_inputs()
+    assert s["level"] == (pytest.approx(50.0), Quality.GOOD, Reason.NONE, 20.0)
+    assert s["flow"] == (7.5, Quality.GOOD, Reason.NONE, 21.5 - 1.5) and set(s) == {"level", "flow"}
+    d.read_s = 2.5  # the value is older than max_age once the read returns
+    s = d.read_inputs()
+    assert s["level"].quality is Quality.STALE and s["level"].timestamp == 21.5
+    assert s["flow"].good  # no max_age
+
+
+def test_other_numbers_and_pairs_become_floats_and_garbage_fails_the_read():
+    clock = FakeClock(3.0)
+    d = SlowFloatDriver([AnalogInput("a"), AnalogInput("b"), AnalogInput("c")], clock=clock).open()
+    d.raw_in = {"a": 4, "b": (5, 1), "c": None}
+    s = d.read_inputs()
+    assert type(s["a"].value) is float and s["a"] == (4.0, Quality.GOOD, Reason.NONE, 3.0)
+    assert type(s["b"].value) is float and s["b"] == (5.0, Quality.GOOD, Reason.NONE, 1.0)
+    assert s["c"].quality is Quality.BAD and s["c"].reason is Reason.NO_DATA
+    d.raw_in = {"a": 1.0, "b": "12 V", "c": 2.0}
+    s = d.read_inputs()
+    assert {x.reason for x in s.values()} == {Reason.DRIVER_ERROR}
+    assert d.stats.last_error.endswith("could not convert string to float: '12 V'")
+    assert d.last_samples() == s
+
+
+def test_the_values_written_are_not_changed_and_a_failed_write_is_not_held():
+    d = make()
+    values = {"pump": 2.0, "valve": 150.0, "nope": 1.0, "pump2": 3.0}
+    w = d.write_outputs(values)
+    assert values == {"pump": 2.0, "valve": 150.0, "nope": 1.0, "pump2": 3.0}
+    assert d.written == {"pump": 2.0, "valve": 27648.0}  # raw values, the unknown names not sent
+    assert list(w) == list(values)  # the results in the order asked
+    assert d.write_stop_state().held == {}  # no output holds on stop
+    hold = TableDriver([], [AnalogOutput("p", on_stop="hold"), AnalogOutput("q", on_stop="hold")],
+                       clock=FakeClock()).open()
+    assert hold.write_stop_state().held == {"p": None, "q": None}
+    hold.write_outputs({"p": 1.0, "q": 2.0})
+    hold.write_faults = {"p": PointFault(Reason.TIMEOUT)}
+    w = hold.write_outputs({"p": 5.0, "q": math.nan})
+    assert w["p"].reason is Reason.TIMEOUT and w["q"].reason is Reason.INVALID_VALUE
+    assert hold.write_stop_state().held == {"p": 1.0, "q": 2.0}
+    hold.write_faults = {}
+    hold.write_outputs({"p": 6.0})
+    assert hold.write_stop_state().held == {"p": 6.0, "q": 2.0}
