@@ -300,7 +300,7 @@ def _shared_identity(point) -> None:
         object.__setattr__(point, "scaling", IDENTITY)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)   # read per point per scan: one block, no dict
 class AnalogInput:
     """An analog input point.
 
@@ -327,7 +327,7 @@ ON_STOP = ("safe", "hold")
 """The values of :attr:`AnalogOutput.on_stop`."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)   # read per point per scan: one block, no dict
 class AnalogOutput:
     """An analog output point.
 
