@@ -207,6 +207,12 @@ class ControlLaw(ABC):
     * ``_reset()``: states to zero (the rest state of deviation variables).
     """
 
+    # A law lives per loop and is read on every execution: its state in slots (no instance
+    # dict to follow), the ones ``update`` reads first. A law kind that declares no
+    # ``__slots__`` of its own keeps an instance dict for its attributes.
+    __slots__ = ("_open", "_u_requested", "_bias", "model", "ts", "bumpless_time",
+                 "_bias_decay")
+
     kind: ClassVar[str] = ""
     """Registry key, the ``kind`` of a loop's ``law`` in the config."""
     model_kinds: ClassVar[tuple[str, ...]] = ("foptd",)

@@ -54,6 +54,10 @@ class IMSMC(ControlLaw):
         bumpless_time: decay time (s) of the transfer bias, see :mod:`runtime.laws.base`.
     """
 
+    # per-sample state first (one or two cache lines read per sample), the tuning after
+    __slots__ = ("_advance", "_coef", "_model", "_predictor", "_integral", "_integral_before",
+                 "_sp", "_pv", "lam", "kd", "delta", "error_reading", "_sgn", "_inv_k", "_c_e")
+
     kind = "imsmc"
     model_kinds = ("foptd",)
     tuner = "runtime.tuning.paper:imsmc"
@@ -76,9 +80,11 @@ class IMSMC(ControlLaw):
         self._coef = (self.ts, self._sgn, self.lam, self._inv_k, self._c_e, self.kd, self.delta)
         self._integral = 0.0
         self._integral_before = 0.0
-        self._e = 0.0
-        self._e_free = 0.0
-        self._y_free = 0.0
+        # the open sample's SP and PV (the block's own float objects, no new ones): a
+        # back-calculation recomputes its errors from them and the model, which only the
+        # close of the sample moves
+        self._sp = 0.0
+        self._pv = 0.0
 
     def _error(self, sp: float, pv: float, y_free: float) -> float:
         if self._predictor:
@@ -94,7 +100,7 @@ class IMSMC(ControlLaw):
         self._integral_before = integral = self._integral
         self._integral = integral = integral + e * ts
         s = sgn * (e_free + lam * integral)
-        self._e, self._e_free, self._y_free = e, e_free, y_free
+        self._sp, self._pv = sp, pv
         return y_free * inv_k + c_e * e + kd * s / (abs(s) + delta)  # sat()
 
     def _sigma_for(self, u: float, y_free: float, e: float) -> float:
@@ -114,9 +120,10 @@ class IMSMC(ControlLaw):
         if self.kd == 0.0:
             self._integral = self._integral_before
             return
-        e_free = self._e_free
+        sp, y_free = self._sp, self._model.y_free      # as _compute read them (not moved)
+        e, e_free = self._error(sp, self._pv, y_free), sp - y_free
         s_now = self._sgn * (e_free + self.lam * self._integral)
-        s = tracking_s(self._sigma_for(u_applied, self._y_free, self._e), self.delta, s_now)
+        s = tracking_s(self._sigma_for(u_applied, y_free, e), self.delta, s_now)
         self._integral = (self._sgn * s - e_free) / self.lam
 
     def _initialize(self, sp: float, pv: float, u: float) -> float:
