@@ -298,14 +298,17 @@ class LoopBlock:
     # One block per loop, read and written on every execution: its state in slots, a fixed
     # record of references (past 30 attributes CPython 3.11 gives each instance a dict of its
     # own; docs/benchmarks.md, issue 17). ``__dict__`` stays, for any attribute not listed.
+    # In the order an execution reads them: the slots every execution reads lie in the first
+    # cache lines of the object, the ones read at commands, status and retained state after.
     __slots__ = (
-        "config", "name", "period", "law_spec", "_configured_law", "_configured_fp", "law",
-        "alarms", "mode", "sp_target", "sp", "op", "manual_op", "pv", "pv_raw", "pv_time",
-        "pv_quality", "limited", "fallback", "tracking", "track_output", "ff_sample",
-        "ff_term", "_ff", "_ff_running", "ratio_sample", "ratio", "schedule_sample",
-        "schedule", "external_reset", "_term_prev", "in_gap", "watchdog_tripped",
-        "_good_time", "_grace_left", "awaiting_pv", "_bad_delay_n", "_bad_left",
-        "_shed_manual", "_needs_init", "_pv_filter_a", "_op_step", "_sp_step", "executions",
+        "config", "executions", "pv_raw", "pv_quality", "mode", "alarms", "pv", "pv_time",
+        "_pv_filter_a", "_grace_left", "_bad_left", "_bad_delay_n", "ratio", "sp_target", "sp",
+        "_sp_step", "fallback", "watchdog_tripped", "_shed_manual", "schedule", "_ff", "op",
+        "track_output", "tracking", "_gap", "law", "_needs_init", "_op_step", "_op_high",
+        "_op_low", "external_reset", "_term_prev", "in_gap", "limited", "awaiting_pv",
+        "_pv_limits", "_deviation", "_deadband", "_output_limited_alarm", "manual_op",
+        "_good_time", "ff_sample", "ff_term", "_ff_running", "ratio_sample", "schedule_sample",
+        "name", "period", "law_spec", "_configured_law", "_configured_fp",
         "__dict__", "__weakref__")
 
     def __init__(self, config: LoopConfig, law: LawSpec, period: float):
@@ -354,13 +357,10 @@ class LoopBlock:
         self._grace_left = math.ceil(c.startup_grace / self.period - 1e-9) if c.startup_grace > 0 else 0
         self.awaiting_pv = False      # this execution's output held by the start-up grace
         # executions a bad PV may last before bad_pv_action (reloaded by each good PV)
-        self._bad_delay_n = math.ceil(c.bad_pv_delay / self.period - 1e-9) if c.bad_pv_delay > 0 else 0
         self._bad_left = 0
         self._shed_manual = False     # MANUAL by bad_pv_action 'manual', until a mode is set
         self._needs_init = True       # initialize the law at the first automatic execution
-        self._pv_filter_a = math.exp(-self.period / c.pv_filter) if c.pv_filter > 0 else 0.0
-        self._op_step = c.op_rate * self.period if c.op_rate is not None else _INF
-        self._sp_step = c.sp_ramp * self.period if c.sp_ramp is not None else _INF
+        self._derive(c)
         self.executions = 0
 
     @property
@@ -374,14 +374,33 @@ class LoopBlock:
         self._configured_law = spec
         self._configured_fp = _fingerprint(spec)
 
+    def _derive(self, c: LoopConfig) -> None:
+        """What an execution reads of the configuration ``c``, computed once per configuration
+        (at construction and at each online change, :meth:`reconfigure`) and kept in the
+        block's slots: steps per execution, the PV filter's coefficient, executions of bad-PV
+        delay, the OP limits, the control gap and the PV alarms' limits as ``(name, limit,
+        high)`` for the configured ones, in the order they are checked."""
+        p = self.period
+        self._bad_delay_n = math.ceil(c.bad_pv_delay / p - 1e-9) if c.bad_pv_delay > 0 else 0
+        self._pv_filter_a = math.exp(-p / c.pv_filter) if c.pv_filter > 0 else 0.0
+        self._op_step = c.op_rate * p if c.op_rate is not None else _INF
+        self._sp_step = c.sp_ramp * p if c.sp_ramp is not None else _INF
+        self._op_low, self._op_high, self._gap = c.op_low, c.op_high, c.gap
+        al = c.alarms
+        self._pv_limits = tuple((name, limit, high) for name, limit, high in (
+            ("pv_high_high", al.pv_high_high, True), ("pv_high", al.pv_high, True),
+            ("pv_low", al.pv_low, False), ("pv_low_low", al.pv_low_low, False))
+            if limit is not None)
+        self._deviation, self._deadband = al.deviation, al.deadband
+        self._output_limited_alarm = al.output_limited
+
     # -- helpers ---------------------------------------------------------------------------
     def _clamp_sp(self, v: float) -> float:
         c = self.config
         return min(c.sp_high, max(c.sp_low, v))
 
     def _clamp_op(self, v: float) -> float:
-        c = self.config
-        return min(c.op_high, max(c.op_low, v))
+        return min(self._op_high, max(self._op_low, v))
 
     @property
     def automatic(self) -> bool:
@@ -529,10 +548,7 @@ class LoopBlock:
                 spec = a.specs.get(name)
                 alarm.priority = spec.priority if spec else default_priority(name)
                 alarm.suppressed = a.manual and name in a.suppress_in_manual
-        self._bad_delay_n = math.ceil(c.bad_pv_delay / self.period - 1e-9) if c.bad_pv_delay > 0 else 0
-        self._pv_filter_a = math.exp(-self.period / c.pv_filter) if c.pv_filter > 0 else 0.0
-        self._op_step = c.op_rate * self.period if c.op_rate is not None else _INF
-        self._sp_step = c.sp_ramp * self.period if c.sp_ramp is not None else _INF
+        self._derive(c)
         for key in ("op", "manual_op"):
             v = getattr(self, key)
             if _finite(v) and not c.op_low <= v <= c.op_high:
@@ -595,7 +611,8 @@ class LoopBlock:
                 self.pv = a * self.pv + (1.0 - a) * pv
             else:
                 self.pv = pv
-            self._good_time += self.period
+            if self.fallback is not None:   # the only reader: auto_return of a latched fallback
+                self._good_time += self.period
             self.pv_time = now
             self._grace_left = 0
             self._bad_left = self._bad_delay_n
@@ -692,7 +709,7 @@ class LoopBlock:
             op = op_prev
         elif fallback is BadPVAction.SAFE:
             op = c.safe_output
-        elif c.gap > 0 and abs(self.sp - self.pv) <= c.gap:
+        elif self._gap > 0 and abs(self.sp - self.pv) <= self._gap:
             # control gap: the law's share held (its sample closed by track below), the
             # feedforward's change still applied; the law resumes from here bumplessly
             op = self._clamp_op(op_prev + (term - self._term_prev)) if ff is not None else op_prev
@@ -719,7 +736,7 @@ class LoopBlock:
                     op = op_prev + step
                 elif op < op_prev - step:
                     op = op_prev - step
-                hi, lo = c.op_high, c.op_low
+                hi, lo = self._op_high, self._op_low
                 if op > hi:
                     op = hi
                 elif op < lo:
@@ -743,26 +760,22 @@ class LoopBlock:
             self.manual_op = op
 
         # alarms (messages are built only when an alarm changes state)
-        al = c.alarms
         if good:
-            dead = al.deadband
+            dead = self._deadband
             pv_f = self.pv
-            if al.pv_high_high is not None:
-                alarms.limit_high("pv_high_high", pv_f, al.pv_high_high, dead, now)
-            if al.pv_high is not None:
-                alarms.limit_high("pv_high", pv_f, al.pv_high, dead, now)
-            if al.pv_low is not None:
-                alarms.limit_low("pv_low", pv_f, al.pv_low, dead, now)
-            if al.pv_low_low is not None:
-                alarms.limit_low("pv_low_low", pv_f, al.pv_low_low, dead, now)
-            if al.deviation is not None:
+            for name, limit, high in self._pv_limits:
+                if high:
+                    alarms.limit_high(name, pv_f, limit, dead, now)
+                else:
+                    alarms.limit_low(name, pv_f, limit, dead, now)
+            lim = self._deviation
+            if lim is not None:
                 dev = abs(self.sp - pv_f)
-                lim = al.deviation
                 was = "deviation" in active
                 cond = self.automatic and dev > (lim - dead if was else lim)
                 if cond != was:
                     alarms.set("deviation", cond, now, f"|SP-PV| = {dev:.6g} > {lim:.6g}")
-        if al.output_limited and limited != ("output_limited" in active):
+        if self._output_limited_alarm and limited != ("output_limited" in active):
             alarms.set("output_limited", limited, now, f"output held at {op:.6g}")
         manual = self.mode is _MANUAL
         if alarms.shelved or manual != alarms.manual:    # tick's work, only when it has some
