@@ -154,6 +154,11 @@ class AlarmSet:
         max_shelve: the longest shelving an operator may ask for (s).
     """
 
+    # one set per loop, read on every execution (the active names, shelving and the mode it
+    # suppresses for): slots, those first
+    __slots__ = ("active", "shelved", "manual", "alarms", "specs", "period", "events", "source",
+                 "suppress_in_manual", "max_shelve")
+
     def __init__(self, source: str, events: deque | None = None, max_events: int = 1000, *,
                  period: float | None = None, specs: Mapping[str, AlarmSpec] | None = None,
                  suppress_in_manual: tuple[str, ...] = SUPPRESS_IN_MANUAL,
