@@ -68,6 +68,9 @@ class IMC(ControlLaw):
         bumpless_time: decay time (s) of the transfer bias, see :mod:`runtime.laws.base`.
     """
 
+    # per-sample state first, the tuning after (runtime/laws/base.py: ControlLaw.__slots__)
+    __slots__ = ("_delayed", "_w", "_x", "_c_w", "_c_x", "_a", "_b", "tau_f", "tau_q")
+
     kind = "imc"
     model_kinds = ("foptd",)
     tuner = "runtime.tuning.classic:imc"

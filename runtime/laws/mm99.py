@@ -127,6 +127,11 @@ class MM99(ControlLaw):
         bumpless_time: decay time (s) of the transfer bias, see :mod:`runtime.laws.base`.
     """
 
+    # per-sample state first, the tuning after (runtime/laws/base.py: ControlLaw.__slots__)
+    __slots__ = ("_coef", "_model", "_ef", "_u_d", "kr", "ko", "td", "predictor",
+                 "derivative_filter", "_sgn", "_kr", "_ko", "_kod", "_a_f",
+                 "predictor_dead_time")
+
     kind = "mm99"
     model_kinds = ("ifoptd",)
     tuner = "runtime.tuning.baselines:mm99"

@@ -129,6 +129,10 @@ class PID(ControlLaw):
             every transfer).
     """
 
+    # per-sample state first, the tuning after (runtime/laws/base.py: ControlLaw.__slots__)
+    __slots__ = ("_coef", "_i", "_d", "_v", "_pd", "_de", "_g", "_integrating", "_sgn", "kc",
+                 "ti", "td", "n", "b", "c", "form", "tracking_time", "kp", "ki", "kd", "tf")
+
     kind = "pid"
     model_kinds = ("foptd", "ifoptd")
     tuner = "runtime.tuning.classic:pid"

@@ -98,6 +98,11 @@ class ClassicSMC(ControlLaw):
         bumpless_time: decay time (s) of the transfer bias, see :mod:`runtime.laws.base`.
     """
 
+    # per-sample state first, the tuning after (runtime/laws/base.py: ControlLaw.__slots__)
+    __slots__ = ("_coef", "_xf", "_integral", "_integral_before", "_u_op", "_pre", "_s_rest",
+                 "lam1", "lam0", "kd", "delta", "derivative_filter", "_sgn", "_inv_k", "_c_dx",
+                 "_c_e", "_a_f", "_inv_tf")
+
     kind = "smc"
     model_kinds = ("foptd",)
     tuner = "runtime.tuning.baselines:classic_smc"

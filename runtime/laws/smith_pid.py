@@ -47,6 +47,9 @@ class SmithPID(ControlLaw):
         bumpless_time: decay time (s) of the transfer bias, see :mod:`runtime.laws.base`.
     """
 
+    # per-sample state first, the tuning after (runtime/laws/base.py: ControlLaw.__slots__)
+    __slots__ = ("_advance", "_model", "_pid_compute", "pid")
+
     kind = "smith_pid"
     model_kinds = ("foptd",)
     tuner = "runtime.tuning.classic:smith_pid"

@@ -80,6 +80,12 @@ class SPSMC(ControlLaw):
         bumpless_time: decay time (s) of the transfer bias, see :mod:`runtime.laws.base`.
     """
 
+    # per-sample state first, the tuning after (runtime/laws/base.py: ControlLaw.__slots__)
+    __slots__ = ("_coef", "_model", "_em_prev", "_d_em", "_predictor", "_integral",
+                 "_integral_before", "_u_d", "_e", "_v", "lam1", "lam0", "kd", "delta", "ko",
+                 "tau_d", "derivative_filter_n", "error_reading", "_sgn", "_ko", "_c_v",
+                 "_c_e", "_df_a", "_df_b")
+
     kind = "spsmc"
     model_kinds = ("ifoptd",)
     tuner = "runtime.tuning.paper:spsmc"

@@ -61,6 +61,11 @@ class TDSMC(ControlLaw):
         bumpless_time: decay time (s) of the transfer bias, see :mod:`runtime.laws.base`.
     """
 
+    # per-sample state first, the tuning after (runtime/laws/base.py: ControlLaw.__slots__)
+    __slots__ = ("_advance", "_model", "_gain_s", "_inv_k", "kd", "delta", "_use_drdt",
+                 "_tau_k", "_drdt", "_sp_prev", "_df_a", "_df_b", "ks", "setpoint_derivative",
+                 "setpoint_filter")
+
     kind = "tdsmc"
     model_kinds = ("foptd",)
     tuner = "runtime.tuning.paper:tdsmc"
