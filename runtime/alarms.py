@@ -66,6 +66,8 @@ DEFAULT_PRIORITY = {
 loop of an override selector can be selected, :mod:`runtime.selector`) are high, any other
 name medium."""
 
+_NONE: frozenset[str] = frozenset()
+
 SUPPRESS_IN_MANUAL = ("deviation", "output_limited")
 """Alarms not annunciated in MANUAL unless configured otherwise."""
 
@@ -165,7 +167,10 @@ class AlarmSet:
                  max_shelve: float = 8 * 3600.0):
         self.source = source
         self.alarms: dict[str, Alarm] = {}
-        self.active: set[str] = set()       # names of the active alarms (fast membership)
+        # names of the active alarms (fast membership), replaced on a change, never mutated:
+        # while none is active every set shares the one empty frozenset (no object of its own
+        # to read per execution)
+        self.active: frozenset[str] = _NONE
         self.events: deque[AlarmEvent] = events if events is not None else deque(maxlen=max_events)
         self.period = period
         self.specs = dict(specs or {})
@@ -205,10 +210,7 @@ class AlarmSet:
                 return
         alarm._pending = None
         alarm.active = condition
-        if condition:
-            self.active.add(name)
-        else:
-            self.active.discard(name)
+        self.active = self.active | {name} if condition else self.active - {name}
         alarm.since = now
         if condition:
             alarm.acknowledged = False

@@ -603,7 +603,6 @@ class LoopBlock:
         self.pv_quality = quality if (good or quality is not _GOOD) else Quality.BAD
         mode = self.mode
         alarms = self.alarms
-        active = alarms.active
         delayed = False
         if good:
             a = self._pv_filter_a
@@ -635,7 +634,7 @@ class LoopBlock:
         if mode is _CASCADE:
             if cascade_sp is not None and cascade_quality is _GOOD and cascade_sp - cascade_sp == 0.0:
                 self.sp_target = self._clamp_sp(cascade_sp)
-                if "cascade_source_bad" in active:
+                if "cascade_source_bad" in alarms.active:
                     alarms.set("cascade_source_bad", False, now)
             else:
                 self.mode = mode = Mode.AUTO
@@ -670,11 +669,11 @@ class LoopBlock:
                 and self._good_time >= c.auto_return:
             self.fallback = None
             self._needs_init = True
-        if (not good and (delayed or not grace)) != ("bad_pv" in active):
+        if (not good and (delayed or not grace)) != ("bad_pv" in alarms.active):
             alarms.set("bad_pv", not good, now, f"PV quality {quality.value}, value {pv!r}"
                        + (f": output held up to bad_pv_delay {c.bad_pv_delay:g} s" if delayed else ""))
         out_of_control = self.fallback is not None or self._shed_manual
-        if out_of_control != ("fallback" in active):
+        if out_of_control != ("fallback" in alarms.active):
             alarms.set("fallback", out_of_control, now,
                        f"bad PV: {self.fallback.value if self.fallback else 'manual'} latched"
                        + (f", auto_return after {c.auto_return:g} s of good PV"
@@ -728,7 +727,7 @@ class LoopBlock:
                 op = op_prev
                 self._needs_init = True
             else:
-                if "law_fault" in active:
+                if "law_fault" in alarms.active:
                     alarms.set("law_fault", False, now)
                 step = self._op_step
                 op = u
@@ -771,11 +770,11 @@ class LoopBlock:
             lim = self._deviation
             if lim is not None:
                 dev = abs(self.sp - pv_f)
-                was = "deviation" in active
+                was = "deviation" in alarms.active
                 cond = self.automatic and dev > (lim - dead if was else lim)
                 if cond != was:
                     alarms.set("deviation", cond, now, f"|SP-PV| = {dev:.6g} > {lim:.6g}")
-        if self._output_limited_alarm and limited != ("output_limited" in active):
+        if self._output_limited_alarm and limited != ("output_limited" in alarms.active):
             alarms.set("output_limited", limited, now, f"output held at {op:.6g}")
         manual = self.mode is _MANUAL
         if alarms.shelved or manual != alarms.manual:    # tick's work, only when it has some
