@@ -178,7 +178,7 @@ class AlarmSet:
             raise ValueError(f"{source}: alarm delays need the execution period")
         self.suppress_in_manual = frozenset(suppress_in_manual)
         self.max_shelve = float(max_shelve)
-        self.shelved: set[str] = set()
+        self.shelved: frozenset[str] = _NONE     # replaced on a change, as ``active``
         self.manual = False
 
     # -- conditions ---------------------------------------------------------------------------
@@ -267,7 +267,7 @@ class AlarmSet:
             return False, f"no alarm {name!r} on {self.source} (alarms: {known})"
         alarm = self.alarms[name]
         alarm.shelved_until, alarm.shelved_by = now + duration, by
-        self.shelved.add(name)
+        self.shelved = self.shelved | {name}
         self._event(alarm, now, "shelved", f"shelved for {duration:g} s", by)
         return True, f"{name} shelved for {duration:g} s"
 
@@ -279,7 +279,7 @@ class AlarmSet:
 
     def _unshelve(self, alarm: Alarm, now: float, message: str, by: str = "") -> None:
         alarm.shelved_until, alarm.shelved_by = None, ""
-        self.shelved.discard(alarm.name)
+        self.shelved = self.shelved - {alarm.name}
         self._event(alarm, now, "unshelved", message, by)
 
     # -- per execution ------------------------------------------------------------------------
@@ -287,7 +287,7 @@ class AlarmSet:
         """Once per execution, cheap: shelving that ran out ends; suppression follows the
         mode (``manual``)."""
         if self.shelved:
-            for name in list(self.shelved):
+            for name in self.shelved:        # (an unshelve replaces the set, not changes it)
                 alarm = self.alarms[name]
                 if now + 1e-9 >= alarm.shelved_until:
                     self._unshelve(alarm, now, "shelving expired")
