@@ -97,7 +97,9 @@ class IMSMC(ControlLaw):
         y_free = model.y_free
         e = sp - (y_free + (pv - model.y)) if self._predictor else sp - pv
         e_free = sp - y_free
-        self._integral_before = integral = self._integral
+        integral = self._integral
+        if kd == 0.0:       # kept for the back-calculation without a sliding term only
+            self._integral_before = integral
         self._integral = integral = integral + e * ts
         s = sgn * (e_free + lam * integral)
         self._sp, self._pv = sp, pv
