@@ -107,6 +107,30 @@ def test_reconfigure_keeps_the_state_and_recomputes_the_steps():
     assert not b._needs_init                       # the law continues as it was
 
 
+def test_the_next_execution_follows_the_new_limits_gap_and_alarm_limits():
+    """What an execution reads of the configuration (OP limits, control gap, PV alarm limits)
+    acts from the first execution after an online change: the block keeps it in its own
+    slots, refreshed by ``reconfigure``."""
+    from dataclasses import replace
+
+    from drivers.quality import Quality
+    from runtime.block import AlarmLimits
+    b = _block()
+    for k in range(20):                            # SP 55 over PV 50: the output rises
+        b.execute(k * 0.02, 50.0, Quality.GOOD)
+    assert 10.5 < b.op and not b.limited and "pv_high" not in b.alarms.active
+    b.reconfigure(replace(b.config, op_high=10.5, alarms=AlarmLimits(pv_high=40.0)))
+    assert b.execute(20 * 0.02, 50.0, Quality.GOOD) == 10.5     # clamped: the law starts here
+    assert b.execute(21 * 0.02, 50.0, Quality.GOOD) == 10.5 and b.limited
+    assert "pv_high" in b.alarms.active
+    b.reconfigure(replace(b.config, op_high=20.0, gap=6.0))     # |SP - PV| = 5 inside the gap
+    assert b.execute(22 * 0.02, 50.0, Quality.GOOD) == 10.5 and b.in_gap and not b.limited
+    b.reconfigure(replace(b.config, gap=0.0, alarms=AlarmLimits()))
+    assert b.execute(23 * 0.02, 50.0, Quality.GOOD) == 10.5 and not b.in_gap   # bumpless
+    assert b.execute(24 * 0.02, 50.0, Quality.GOOD) > 10.5                        # and rising
+    assert "pv_high" in b.alarms.active        # a limit removed: no check clears it (as before)
+
+
 def test_reconfigure_clamps_an_output_outside_the_new_limits_and_says_so():
     b = _block()
     b.op = b.manual_op = 18.0
