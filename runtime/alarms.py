@@ -66,6 +66,8 @@ DEFAULT_PRIORITY = {
 loop of an override selector can be selected, :mod:`runtime.selector`) are high, any other
 name medium."""
 
+_NONE: frozenset[str] = frozenset()
+
 SUPPRESS_IN_MANUAL = ("deviation", "output_limited")
 """Alarms not annunciated in MANUAL unless configured otherwise."""
 
@@ -154,13 +156,21 @@ class AlarmSet:
         max_shelve: the longest shelving an operator may ask for (s).
     """
 
+    # one set per loop, read on every execution (the active names, shelving and the mode it
+    # suppresses for): slots, those first
+    __slots__ = ("active", "shelved", "manual", "alarms", "specs", "period", "events", "source",
+                 "suppress_in_manual", "max_shelve")
+
     def __init__(self, source: str, events: deque | None = None, max_events: int = 1000, *,
                  period: float | None = None, specs: Mapping[str, AlarmSpec] | None = None,
                  suppress_in_manual: tuple[str, ...] = SUPPRESS_IN_MANUAL,
                  max_shelve: float = 8 * 3600.0):
         self.source = source
         self.alarms: dict[str, Alarm] = {}
-        self.active: set[str] = set()       # names of the active alarms (fast membership)
+        # names of the active alarms (fast membership), replaced on a change, never mutated:
+        # while none is active every set shares the one empty frozenset (no object of its own
+        # to read per execution)
+        self.active: frozenset[str] = _NONE
         self.events: deque[AlarmEvent] = events if events is not None else deque(maxlen=max_events)
         self.period = period
         self.specs = dict(specs or {})
@@ -168,7 +178,7 @@ class AlarmSet:
             raise ValueError(f"{source}: alarm delays need the execution period")
         self.suppress_in_manual = frozenset(suppress_in_manual)
         self.max_shelve = float(max_shelve)
-        self.shelved: set[str] = set()
+        self.shelved: frozenset[str] = _NONE     # replaced on a change, as ``active``
         self.manual = False
 
     # -- conditions ---------------------------------------------------------------------------
@@ -200,10 +210,7 @@ class AlarmSet:
                 return
         alarm._pending = None
         alarm.active = condition
-        if condition:
-            self.active.add(name)
-        else:
-            self.active.discard(name)
+        self.active = self.active | {name} if condition else self.active - {name}
         alarm.since = now
         if condition:
             alarm.acknowledged = False
@@ -260,7 +267,7 @@ class AlarmSet:
             return False, f"no alarm {name!r} on {self.source} (alarms: {known})"
         alarm = self.alarms[name]
         alarm.shelved_until, alarm.shelved_by = now + duration, by
-        self.shelved.add(name)
+        self.shelved = self.shelved | {name}
         self._event(alarm, now, "shelved", f"shelved for {duration:g} s", by)
         return True, f"{name} shelved for {duration:g} s"
 
@@ -272,7 +279,7 @@ class AlarmSet:
 
     def _unshelve(self, alarm: Alarm, now: float, message: str, by: str = "") -> None:
         alarm.shelved_until, alarm.shelved_by = None, ""
-        self.shelved.discard(alarm.name)
+        self.shelved = self.shelved - {alarm.name}
         self._event(alarm, now, "unshelved", message, by)
 
     # -- per execution ------------------------------------------------------------------------
@@ -280,7 +287,7 @@ class AlarmSet:
         """Once per execution, cheap: shelving that ran out ends; suppression follows the
         mode (``manual``)."""
         if self.shelved:
-            for name in list(self.shelved):
+            for name in self.shelved:        # (an unshelve replaces the set, not changes it)
                 alarm = self.alarms[name]
                 if now + 1e-9 >= alarm.shelved_until:
                     self._unshelve(alarm, now, "shelving expired")
