@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import gc
 import json
 import logging
 import math
@@ -207,11 +208,17 @@ class _CountingHandler(logging.Handler):
 
 
 def run_config(period_ms: float, n_loops: int, seconds: float, spin_us: float | None,
-               plant: str = "sim_plant") -> dict:
-    """Run one configuration in real time; figures as a dict (times in us unless named)."""
+               plant: str = "sim_plant", freeze_gc: bool = False) -> dict:
+    """Run one configuration in real time; figures as a dict (times in us unless named).
+
+    freeze_gc: ``gc.freeze()`` after the build, as ``smcrt run`` does after building the
+    runtime (``scan.realtime.freeze_gc``), so that the loops' objects are out of the
+    collector's generations; unfrozen after the run."""
     period = period_ms / 1e3
     clock = RealTimeClock() if spin_us is None else RealTimeClock(spin_ns=int(spin_us * 1e3))
     ex, timed, drv = build(n_loops, period, clock, plant)
+    if freeze_gc:
+        apply_realtime_options(RealtimeOptions(freeze_gc=True))
     handler = _CountingHandler()
     rt_log = logging.getLogger("runtime")
     rt_log.addHandler(handler)
@@ -226,6 +233,8 @@ def run_config(period_ms: float, n_loops: int, seconds: float, spin_us: float | 
         rt_log.removeHandler(handler)
         rt_log.propagate = saved_propagate
         drv.close()
+        if freeze_gc:
+            gc.unfreeze()
     task = status["tasks"]["main"]
     scans = status["scans"]
     cpu_ns = c1 - c0
@@ -672,7 +681,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--priority", type=int, default=None,
                     help="SCHED_FIFO priority for us and cyclictest (refusals are reported)")
     ap.add_argument("--lock-memory", action="store_true", help="mlockall for this process")
-    ap.add_argument("--freeze-gc", action="store_true", help="gc.freeze() after start-up")
+    ap.add_argument("--freeze-gc", action="store_true",
+                    help="gc.freeze() after each configuration's build (smcrt run's default)")
     ap.add_argument("--cpu-dma-latency", type=int, default=None, metavar="US",
                     help="hold /dev/cpu_dma_latency at US for the whole run, cyclictest's "
                          "included (scan.realtime.cpu_dma_latency; needs root)")
@@ -728,9 +738,8 @@ def main(argv: list[str] | None = None) -> int:
             for n in loop_counts:
                 print(f"round {rnd}: executive at {p:g} ms, {n} loops, {args.seconds:g} s ...",
                       file=progress)
-                if args.freeze_gc:
-                    apply_realtime_options(RealtimeOptions(freeze_gc=True))
-                runs[n].append(run_config(p, n, args.seconds, args.spin_us))
+                runs[n].append(run_config(p, n, args.seconds, args.spin_us,
+                                          freeze_gc=args.freeze_gc))
         if floors:
             out["cyclictest"][key] = pool_cyclictest(floors)
         ct = out["cyclictest"][key]
@@ -751,7 +760,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"verification: {n} loops at 10 ms for {args.verify_seconds:g} s ...",
               file=progress)
         out["verification"] = run_config(10.0, n, args.verify_seconds, args.spin_us,
-                                         plant="fast")
+                                         plant="fast", freeze_gc=args.freeze_gc)
         del out["verification"]["_samples"]
     if args.profile:
         print(f"profile: {args.profile_loops} loops ...", file=progress)
