@@ -31,7 +31,11 @@ def ratio_server(directory: Path):
     from runtime.config import build, load_config
     from runtime.opcua_server import OpcUaServer, PasswordFile
 
-    cfg = load_config(EXAMPLE, overrides=["scan.period=0.05",
+    # the server shares this process's GIL with the scan (in production it has a process of
+    # its own): its start-up and collections of its objects can hold a scan for longer than
+    # the default watchdog (10 periods) on a loaded machine, and a trip would put FIC1 in
+    # MANUAL under the tests' feet (tests/interfaces/helpers.py running_rig, the same reason)
+    cfg = load_config(EXAMPLE, overrides=["scan.period=0.05", "scan.watchdog_factor=1000",
                                           "loops.FIC1.initial_mode=cascade"])
     rt = build(cfg, clock=RealTimeClock(), use_retain=False, use_config_trend=False,
                use_journal=False)
